@@ -1,0 +1,122 @@
+"""Preprocessing: range filter, distance-based sampling and farthest point sampling.
+
+Pure ``jax.numpy`` on fixed-shape, masked arrays: ``points`` float32 (N, 3) in metres and
+``valid`` bool (N,). Every function is jittable and vmappable and returns arrays whose shape
+depends only on its static arguments.
+
+The range box is x, y in [-50, 50] m and z in [-3, 3] m. The paper prints the axes the other
+way round (x, y in [-3, 3], z in [-50, 50]), which for a roof-mounted spinning lidar would keep a
+6 m x 6 m column of air; we read it as transposed. A minimum range (default 1 m) removes the
+no-return points that nuScenes stores near the origin and the returns from the ego vehicle.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["DEFAULT_BOX", "distance_sample", "farthest_point_sample", "range_filter"]
+
+# ((x_min, x_max), (y_min, y_max), (z_min, z_max)) in metres, sensor frame.
+DEFAULT_BOX = ((-50.0, 50.0), (-50.0, 50.0), (-3.0, 3.0))
+
+
+def range_filter(
+    points: jax.Array,
+    valid: jax.Array | None = None,
+    box=DEFAULT_BOX,
+    min_range: float = 1.0,
+) -> jax.Array:
+    """Returns the (N,) mask of valid points inside `box` and at least `min_range` from the sensor.
+
+    Args:
+      points: float (N, 3), metres.
+      valid: bool (N,), or None for all valid.
+      box: ((x_min, x_max), (y_min, y_max), (z_min, z_max)), metres, bounds inclusive.
+      min_range: minimum Euclidean distance from the sensor origin, metres.
+
+    Points with a non-finite coordinate are never kept.
+    """
+    points = jnp.asarray(points)
+    keep = jnp.all(jnp.isfinite(points), axis=-1)
+    if valid is not None:
+        keep = keep & jnp.asarray(valid, dtype=bool)
+    for axis, (low, high) in enumerate(box):
+        keep = keep & (points[..., axis] >= low) & (points[..., axis] <= high)
+    range_sq = jnp.sum(jnp.square(points), axis=-1)
+    return keep & (range_sq >= min_range * min_range)
+
+
+def _pad_to(points: jax.Array, valid: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
+    extra = n - points.shape[0]
+    if extra <= 0:
+        return points, valid
+    return (
+        jnp.concatenate([points, jnp.zeros((extra, 3), points.dtype)]),
+        jnp.concatenate([valid, jnp.zeros((extra,), bool)]),
+    )
+
+
+def distance_sample(
+    points: jax.Array, valid: jax.Array | None, n: int
+) -> tuple[jax.Array, jax.Array]:
+    """Keeps the `n` valid points closest to the sensor (the paper's distance-based sampling).
+
+    Args:
+      points: float (N, 3), metres.
+      valid: bool (N,), or None for all valid.
+      n: number of output points (static).
+
+    Returns:
+      ``(points[n, 3], valid[n])`` ordered by increasing range; ties in range are broken by
+      the lower input index. When fewer than `n` points are valid the tail is zero and invalid.
+    """
+    points = jnp.asarray(points, jnp.float32)
+    valid = jnp.ones(points.shape[0], bool) if valid is None else jnp.asarray(valid, bool)
+    points, valid = _pad_to(points, valid, n)
+    range_sq = jnp.where(valid, jnp.sum(jnp.square(points), axis=-1), jnp.inf)
+    order = jnp.argsort(range_sq, stable=True)[:n]
+    out_valid = valid[order]
+    out_points = jnp.where(out_valid[:, None], points[order], 0.0)
+    return out_points, out_valid
+
+
+def farthest_point_sample(
+    points: jax.Array, valid: jax.Array | None, n: int, key: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Farthest point sampling of `n` valid points, starting from a keyed random valid point.
+
+    Args:
+      points: float (N, 3), metres.
+      valid: bool (N,), or None for all valid.
+      n: number of output points (static).
+      key: PRNG key choosing the start point.
+
+    Returns:
+      ``(points[n, 3], valid[n])`` in selection order. Each valid input point is chosen at most
+      once; when fewer than `n` points are valid the tail is zero and invalid.
+    """
+    points = jnp.asarray(points, jnp.float32)
+    valid = jnp.ones(points.shape[0], bool) if valid is None else jnp.asarray(valid, bool)
+    points, valid = _pad_to(points, valid, n)
+    # Start uniformly among valid points: random scores, invalid ones pushed below.
+    scores = jnp.where(valid, jax.random.uniform(key, valid.shape), -1.0)
+    start = jnp.argmax(scores)
+    # Unchosen valid points hold their squared distance to the chosen set (>= 0); chosen points
+    # hold -1 and invalid ones -inf, so argmax only returns a chosen or invalid point once every
+    # valid point has been taken. Duplicates (distance 0) are still taken, after the rest.
+    init = jnp.where(valid, jnp.inf, -jnp.inf)
+
+    def body(i, carry):
+        distance, chosen, chosen_ok, current = carry
+        chosen = chosen.at[i].set(current)
+        chosen_ok = chosen_ok.at[i].set(distance[current] >= 0)
+        d = jnp.sum(jnp.square(points - points[current][None, :]), axis=-1)
+        distance = jnp.where(distance >= 0, jnp.minimum(distance, d), distance)
+        distance = distance.at[current].set(jnp.where(valid[current], -1.0, -jnp.inf))
+        return distance, chosen, chosen_ok, jnp.argmax(distance)
+
+    carry = (init, jnp.zeros(n, jnp.int32), jnp.zeros(n, bool), start.astype(jnp.int32))
+    _, chosen, chosen_ok, _ = jax.lax.fori_loop(0, n, body, carry)
+    out_points = jnp.where(chosen_ok[:, None], points[chosen], 0.0)
+    return out_points, chosen_ok
