@@ -1,0 +1,158 @@
+"""HDL-32E scan simulator: the built-in source of normal scans.
+
+``simulate_scan(seed, scene="urban")`` ray-casts one sweep of a Velodyne HDL-32E through a
+procedural scene (:mod:`jaxfault.sim.scene`) with the sensor model of
+:mod:`jaxfault.sim.sensor`. ``simulate_sequence(seed, n_frames)`` drives the ego vehicle through
+one scene. The same seed gives a bit-identical result in any process.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from jaxfault.io import PointCloud
+from jaxfault.sim.raycast import Scene, cast
+from jaxfault.sim.scene import FAMILIES, make_scene
+from jaxfault.sim.sensor import (
+    HDL32E_10HZ,
+    HDL32E_20HZ,
+    LASER_ELEVATIONS_DEG,
+    LASER_RING,
+    SensorConfig,
+    ray_directions,
+    sensor_preset,
+)
+
+__all__ = [
+    "FAMILIES",
+    "HDL32E_10HZ",
+    "HDL32E_20HZ",
+    "LASER_ELEVATIONS_DEG",
+    "Frame",
+    "SensorConfig",
+    "make_scene",
+    "sensor_preset",
+    "simulate_scan",
+    "simulate_sequence",
+]
+
+_NOISE_STREAM = 1_000  # SeedSequence branch for per-sweep measurement noise
+
+# Typical speeds per scene family, m/s.
+_SPEED = {"urban": 8.0, "highway": 25.0, "rural": 15.0}
+
+
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    """One sweep of a simulated drive: index, timestamp (s), ego x position (m), cloud."""
+
+    index: int
+    timestamp: float
+    position: float
+    cloud: PointCloud
+
+
+def _sweep(
+    scene: Scene,
+    sensor: SensorConfig,
+    rng: np.random.Generator,
+    position: tuple[float, float],
+    returns_only: bool,
+    night: bool,
+) -> PointCloud:
+    directions, _, time = ray_directions(sensor)
+    origin = np.array([position[0], position[1], sensor.height])
+    origin[2] += scene.ground.height(np.array(position[0]), np.array(position[1]))
+    t, reflectivity, cos_inc = cast(scene, directions, origin, rng, ego_body=sensor.ego_body)
+    n_f, n_l = t.shape
+    measured = t + rng.normal(0.0, sensor.range_noise, t.shape)
+    measured = np.round(measured / sensor.range_resolution) * sensor.range_resolution
+    received = reflectivity * cos_inc
+    # Dark or grazing targets far away return too little light to trigger a detection.
+    with np.errstate(invalid="ignore"):
+        signal = received * np.minimum(1.0, (40.0 / measured) ** 2)
+    ok = (
+        np.isfinite(measured)
+        & (measured >= sensor.min_range)
+        & (measured <= sensor.max_range)
+        & (signal >= sensor.dropout_reflectivity)
+    )
+    noise = 0.25 if night else 0.08
+    intensity = np.clip(np.round(255.0 * received * (1 + rng.normal(0, noise, t.shape))), 0, 255)
+    xyz = directions * np.where(ok, measured, 0.0)[..., None]
+    ring = np.broadcast_to(LASER_RING[None, :], (n_f, n_l))
+    intensity = np.where(ok, intensity, 0.0)
+    keep = ok.reshape(-1) if returns_only else np.ones(n_f * n_l, bool)
+    return PointCloud(
+        xyz=xyz.reshape(-1, 3)[keep],
+        intensity=intensity.reshape(-1)[keep],
+        ring=ring.reshape(-1)[keep],
+        time=time.reshape(-1)[keep],
+    )
+
+
+def _is_night(seed: int, night: bool | None) -> bool:
+    if night is not None:
+        return night
+    return bool(np.random.default_rng(np.random.SeedSequence([int(seed), 7])).random() < 0.3)
+
+
+def simulate_scan(
+    seed: int,
+    scene: str | Scene = "urban",
+    *,
+    sensor: SensorConfig = HDL32E_10HZ,
+    returns_only: bool = True,
+    night: bool | None = None,
+) -> PointCloud:
+    """One normal HDL-32E sweep.
+
+    Args:
+      seed: fixes the scene (when `scene` is a family name), day or night, and the noise.
+      scene: a family in :data:`FAMILIES` or a prebuilt :class:`~jaxfault.sim.raycast.Scene`.
+      sensor: sensor parameters; :data:`HDL32E_10HZ` (2,168 firings) or :data:`HDL32E_20HZ`.
+      returns_only: keep only returns (default), or one point per firing and laser with
+        no-returns at the origin (the nuScenes convention).
+      night: intensity noise of night driving; drawn from the seed (30 % of scans) when None.
+
+    Returns:
+      A :class:`~jaxfault.io.PointCloud` in the sensor frame (x forward, y left, z up) with
+      intensity 0-255, ring (0 = lowest laser) and time (s since the sweep start) filled.
+    """
+    if isinstance(scene, str):
+        scene = make_scene(seed, scene)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), _NOISE_STREAM]))
+    return _sweep(scene, sensor, rng, (0.0, 0.0), returns_only, _is_night(seed, night))
+
+
+def simulate_sequence(
+    seed: int,
+    n_frames: int,
+    scene: str = "urban",
+    *,
+    sensor: SensorConfig = HDL32E_10HZ,
+    speed: float | None = None,
+    returns_only: bool = True,
+    start_time: float = 0.0,
+) -> list[Frame]:
+    """A short drive through one scene: the ego moves along +x at `speed` m/s.
+
+    Frame ``i`` is taken at ``start_time + i / sensor.rotation_hz`` seconds, with noise seeded by
+    ``(seed, i)``, so any frame can be regenerated alone.
+    """
+    if n_frames < 1:
+        raise ValueError(f"n_frames must be at least 1, got {n_frames}")
+    speed = _SPEED.get(scene, 10.0) if speed is None else float(speed)
+    period = 1.0 / sensor.rotation_hz
+    travel = speed * period * (n_frames - 1)
+    world = make_scene(seed, scene, x_range=(-70.0, 70.0 + travel))
+    night = _is_night(seed, None)
+    frames = []
+    for i in range(n_frames):
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), _NOISE_STREAM, i]))
+        x = speed * period * i
+        cloud = _sweep(world, sensor, rng, (x, 0.0), returns_only, night)
+        frames.append(Frame(i, start_time + i * period, x, cloud))
+    return frames

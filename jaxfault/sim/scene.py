@@ -1,0 +1,281 @@
+"""Procedural, seeded scenes: highway, urban and rural road sections.
+
+World frame: x along the road (the ego drives towards +x), y to the left, z up, the ground under
+the ego start position at z = 0. Every draw comes from one ``numpy.random.Generator`` seeded by
+the caller, so a seed fixes the scene bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jaxfault.sim.raycast import Boxes, Cylinders, Ellipsoids, Ground, Scene, material_id
+
+__all__ = ["FAMILIES", "make_scene"]
+
+FAMILIES = ("highway", "urban", "rural")
+
+
+class _Builder:
+    """Collects primitives as rows, then freezes them into arrays."""
+
+    def __init__(self, rng: np.random.Generator, x_range: tuple[float, float]):
+        self.rng = rng
+        self.x_range = x_range
+        self.boxes: list[tuple] = []
+        self.cylinders: list[tuple] = []
+        self.ellipsoids: list[tuple] = []
+
+    def box(self, x, y, z_low, length, width, height, yaw, material):
+        self.boxes.append(
+            (
+                x,
+                y,
+                z_low + height / 2,
+                length / 2,
+                width / 2,
+                height / 2,
+                yaw,
+                material_id(material),
+            )
+        )
+
+    def cylinder(self, x, y, radius, z_low, z_high, material):
+        self.cylinders.append((x, y, radius, z_low, z_high, material_id(material)))
+
+    def ellipsoid(self, x, y, z, rx, ry, rz, porosity, material):
+        self.ellipsoids.append((x, y, z, rx, ry, rz, porosity, material_id(material)))
+
+    def along(self, spacing_low, spacing_high):
+        """Positions along x with random spacing covering the scene's x range."""
+        x0, x1 = self.x_range
+        xs = []
+        x = x0 + self.rng.uniform(0, spacing_high)
+        while x < x1:
+            xs.append(x)
+            x += self.rng.uniform(spacing_low, spacing_high)
+        return xs
+
+    # -- composite objects ------------------------------------------------------------------
+
+    def vehicle(self, x, y, yaw):
+        kind = self.rng.choice(3, p=[0.7, 0.2, 0.1])
+        length, width, height = [(4.5, 1.8, 1.5), (5.2, 2.0, 1.9), (10.0, 2.5, 3.2)][kind]
+        s = self.rng.uniform(0.9, 1.1)
+        self.box(x, y, 0.25, length * s, width * s, height * s - 0.25, yaw, "vehicle")
+        # Wheels and underbody: a lower, narrower box so that low rays see under the body.
+        self.box(x, y, 0.0, length * s * 0.8, width * s * 0.9, 0.3, yaw, "vehicle")
+
+    def pedestrian(self, x, y):
+        height = self.rng.uniform(1.5, 1.9)
+        self.cylinder(x, y, self.rng.uniform(0.2, 0.3), 0.0, height, "person")
+
+    def cyclist(self, x, y):
+        self.box(x, y, 0.0, 1.7, 0.5, 1.0, 0.0, "metal")
+        self.cylinder(x, y, 0.25, 0.9, 1.8, "person")
+
+    def tree(self, x, y):
+        trunk_h = self.rng.uniform(1.5, 3.5)
+        self.cylinder(x, y, self.rng.uniform(0.12, 0.35), 0.0, trunk_h + 0.5, "bark")
+        r = self.rng.uniform(1.5, 3.5)
+        self.ellipsoid(
+            x,
+            y,
+            trunk_h + r * 0.8,
+            r,
+            r,
+            r * self.rng.uniform(0.7, 1.2),
+            self.rng.uniform(0.15, 0.45),
+            "foliage",
+        )
+
+    def bush(self, x, y):
+        r = self.rng.uniform(0.5, 1.5)
+        self.ellipsoid(
+            x,
+            y,
+            r * 0.5,
+            r * self.rng.uniform(1, 2.5),
+            r,
+            r * 0.7,
+            self.rng.uniform(0.1, 0.4),
+            "foliage",
+        )
+
+    def pole(self, x, y):
+        self.cylinder(x, y, self.rng.uniform(0.08, 0.15), 0.0, self.rng.uniform(4, 9), "pole")
+
+    def finish(self, family: str, ground: Ground, seed: int) -> Scene:
+        def arr(rows, width):
+            return np.array(rows, dtype=np.float64).reshape(-1, width)
+
+        b, c, e = arr(self.boxes, 8), arr(self.cylinders, 6), arr(self.ellipsoids, 8)
+        return Scene(
+            family=family,
+            ground=ground,
+            boxes=Boxes(b[:, 0:3], b[:, 3:6], b[:, 6], b[:, 7].astype(np.int64)),
+            cylinders=Cylinders(c[:, 0:2], c[:, 2], c[:, 3], c[:, 4], c[:, 5].astype(np.int64)),
+            ellipsoids=Ellipsoids(e[:, 0:3], e[:, 3:6], e[:, 6], e[:, 7].astype(np.int64)),
+            seed=seed,
+        )
+
+
+def _ground(rng, roughness, road_half_width, near, far) -> Ground:
+    n_waves = 4
+    wavelength = rng.uniform(2.0, 25.0, n_waves)
+    angle = rng.uniform(0, 2 * np.pi, n_waves)
+    wave = np.stack([np.cos(angle), np.sin(angle)], axis=1) * (2 * np.pi / wavelength)[:, None]
+    return Ground(
+        slope=np.tan(np.radians(rng.uniform(-1.5, 1.5, 2))),
+        amplitude=rng.uniform(0.3, 1.0, n_waves) * roughness,
+        wave=wave,
+        phase=rng.uniform(0, 2 * np.pi, n_waves),
+        road_half_width=road_half_width,
+        material_near=material_id(near),
+        material_far=material_id(far),
+    )
+
+
+def _traffic(s: _Builder, lanes_y, density, on_ego_lane_gap=8.0):
+    for y in lanes_y:
+        for x in s.along(8.0, 8.0 + 40.0 * (1 - density)):
+            if abs(y) < 2 and abs(x) < on_ego_lane_gap:
+                continue  # keep the ego's own lane clear around it
+            s.vehicle(x, y + s.rng.uniform(-0.3, 0.3), s.rng.normal(0, 0.03))
+
+
+def _urban(s: _Builder):
+    rng = s.rng
+    half = rng.uniform(4.5, 9.0)  # road half width to the curb
+    walk = rng.uniform(3.0, 6.0)  # sidewalk width
+    for side in (-1, 1):
+        s.box(
+            0.5 * sum(s.x_range),
+            side * (half + 0.15),
+            0.0,
+            s.x_range[1] - s.x_range[0],
+            0.3,
+            0.15,
+            0.0,
+            "concrete",
+        )  # curb
+        # Building fronts with gaps (side streets, driveways).
+        x = s.x_range[0] + rng.uniform(0, 10)
+        while x < s.x_range[1]:
+            length = rng.uniform(8, 35)
+            if rng.random() > 0.3:
+                depth = rng.uniform(8, 20)
+                setback = half + walk + rng.uniform(0, 8)
+                s.box(
+                    x + length / 2,
+                    side * (setback + depth / 2),
+                    0.0,
+                    length,
+                    depth,
+                    rng.uniform(4, 20),
+                    rng.normal(0, 0.02),
+                    "glass" if rng.random() < 0.2 else "building",
+                )
+            x += length + rng.uniform(0, 15)
+        for x in s.along(6, 25):  # parked cars
+            s.vehicle(x, side * (half - 1.1), rng.normal(0, 0.03))
+        for x in s.along(8, 30):
+            s.tree(x, side * (half + walk * rng.uniform(0.3, 0.6)))
+        for x in s.along(15, 40):
+            s.pole(x, side * (half + 0.5))
+        for x in s.along(4, 20):
+            s.pedestrian(x, side * (half + walk * rng.uniform(0.2, 0.9)))
+        for x in s.along(30, 90):
+            s.cyclist(x, side * (half - 2.2))
+    _traffic(s, [-1.8, 1.8] if half > 4.5 else [0.0], density=rng.uniform(0.2, 0.7))
+    return _ground(rng, 0.02, half, "asphalt", "concrete")
+
+
+def _highway(s: _Builder):
+    rng = s.rng
+    lanes = int(rng.integers(2, 5))
+    width = 3.7 * lanes
+    lanes_y = [-(i + 0.5) * 3.7 for i in range(lanes)] + [
+        (i + 0.5) * 3.7 + 1.5 for i in range(lanes)
+    ]
+    _traffic(s, lanes_y, density=rng.uniform(0.0, 0.6))
+    mid = s.x_range[1] - s.x_range[0]
+    centre = 0.5 * sum(s.x_range)
+    s.box(centre, 0.75, 0.5, mid, 0.3, 0.35, 0.0, "metal")  # median guard rail
+    for side, edge in ((-1, width + 1.0), (1, width + 2.5)):
+        s.box(centre, side * edge, 0.45, mid, 0.3, 0.35, 0.0, "metal")
+        for x in s.along(4, 4):
+            s.cylinder(x, side * edge, 0.06, 0.0, 0.5, "metal")  # guard rail posts
+        if rng.random() < 0.4:  # noise barrier
+            s.box(
+                centre,
+                side * (edge + rng.uniform(3, 8)),
+                0.0,
+                mid,
+                0.4,
+                rng.uniform(3, 5),
+                0.0,
+                "concrete",
+            )
+        for x in s.along(2, 10):
+            s.bush(x, side * (edge + rng.uniform(2, 12)))
+        for x in s.along(6, 30):
+            s.tree(x, side * (edge + rng.uniform(6, 25)))
+        for x in s.along(40, 80):
+            s.pole(x, side * (edge + 0.8))
+    return _ground(rng, 0.015, width + 1.5, "asphalt", "grass")
+
+
+def _rural(s: _Builder):
+    rng = s.rng
+    half = rng.uniform(2.8, 4.0)
+    for side in (-1, 1):
+        for x in s.along(5, 25):
+            s.tree(x, side * (half + rng.uniform(1.5, 20)))
+        for x in s.along(2, 12):
+            s.bush(x, side * (half + rng.uniform(1, 15)))
+        for x in s.along(30, 60):
+            s.pole(x, side * (half + 1.5))
+        if rng.random() < 0.6:  # a farmhouse or barn
+            x = rng.uniform(*s.x_range)
+            s.box(
+                x,
+                side * (half + rng.uniform(10, 30)),
+                0.0,
+                rng.uniform(8, 20),
+                rng.uniform(6, 12),
+                rng.uniform(4, 8),
+                rng.uniform(0, np.pi),
+                "building",
+            )
+        if rng.random() < 0.5:  # a wall or fence line
+            s.box(
+                0.5 * sum(s.x_range),
+                side * (half + rng.uniform(3, 8)),
+                0.0,
+                s.x_range[1] - s.x_range[0],
+                0.3,
+                rng.uniform(0.8, 1.5),
+                0.0,
+                "concrete",
+            )
+    _traffic(s, [-1.6, 1.6], density=rng.uniform(0.0, 0.3))
+    for x in s.along(60, 200):
+        s.pedestrian(x, rng.choice([-1, 1]) * (half + 0.6))
+    return _ground(rng, 0.05, half, "asphalt", "grass")
+
+
+def make_scene(seed: int, family: str = "urban", x_range=(-70.0, 70.0)) -> Scene:
+    """A seeded scene of one family over the road section `x_range` (metres)."""
+    if family == "urban":
+        build = _urban
+    elif family == "highway":
+        build = _highway
+    elif family == "rural":
+        build = _rural
+    else:
+        raise ValueError(f"scene family must be one of {FAMILIES}, got {family!r}")
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), FAMILIES.index(family)]))
+    builder = _Builder(rng, x_range)
+    ground = build(builder)
+    return builder.finish(family, ground, seed)

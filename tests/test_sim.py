@@ -1,0 +1,180 @@
+"""HDL-32E simulator: sensor model, determinism, output conventions, realism against nuScenes."""
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from jaxfault.io import read_points
+from jaxfault.preprocess import range_filter
+from jaxfault.sim import (
+    FAMILIES,
+    HDL32E_10HZ,
+    HDL32E_20HZ,
+    LASER_ELEVATIONS_DEG,
+    SensorConfig,
+    make_scene,
+    sensor_preset,
+    simulate_scan,
+    simulate_sequence,
+)
+from jaxfault.sim.realism import sweep_statistics
+from jaxfault.sim.sensor import LASER_RING
+
+
+def test_laser_table_and_firing_order():
+    assert LASER_ELEVATIONS_DEG.shape == (32,)
+    assert LASER_ELEVATIONS_DEG[0] == -30.67 and LASER_ELEVATIONS_DEG[1] == -9.33
+    assert LASER_ELEVATIONS_DEG[2] == -29.33 and LASER_ELEVATIONS_DEG[31] == 10.67
+    ordered = np.sort(LASER_ELEVATIONS_DEG)
+    np.testing.assert_allclose(np.diff(ordered), 4 / 3, atol=0.011)
+    assert ordered[0] == -30.67 and ordered[-1] == 10.67
+    # ring is elevation order; laser index is not.
+    np.testing.assert_array_equal(ordered[LASER_RING], LASER_ELEVATIONS_DEG)
+    assert not np.array_equal(LASER_RING, np.arange(32))
+
+
+def test_presets():
+    assert sensor_preset(20).firings_per_rev == 1084 and sensor_preset(10) is HDL32E_10HZ
+    with pytest.raises(ValueError, match="presets"):
+        sensor_preset(15)
+    with pytest.raises(ValueError, match="min_range"):
+        SensorConfig(min_range=5, max_range=2)
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_scan_fields_and_ranges(family):
+    cloud = simulate_scan(3, family)
+    n = len(cloud)
+    assert 30_000 < n <= 32 * HDL32E_10HZ.firings_per_rev
+    r = np.linalg.norm(cloud.xyz, axis=1)
+    assert r.min() >= 1.0 - 1e-3 and r.max() <= 100.0 + 1e-3
+    assert set(np.unique(cloud.ring)) <= set(range(32))
+    assert cloud.time.min() >= 0 and cloud.time.max() < 0.1
+    assert 0 <= cloud.intensity.min() and cloud.intensity.max() <= 255
+    # Ranges are quantised to 2 mm.
+    q = r / 0.002
+    assert np.mean(np.abs(q - np.round(q)) < 0.02) > 0.95
+    # The ground is about 1.84 m below the sensor.
+    assert -2.1 < np.quantile(cloud.xyz[:, 2], 0.05) < -1.6
+
+
+def test_firing_time_and_order():
+    cloud = simulate_scan(0, returns_only=False, sensor=HDL32E_20HZ)
+    assert len(cloud) == 32 * 1084
+    # One firing is 32 consecutive points in laser order, 1.152 us apart.
+    np.testing.assert_array_equal(cloud.ring[:32], LASER_RING)
+    np.testing.assert_allclose(np.diff(cloud.time[:32]), 1.152e-6, rtol=1e-3)
+    per_firing = cloud.time.reshape(1084, 32)[:, 0]
+    np.testing.assert_allclose(np.diff(per_firing), 0.05 / 1084, rtol=1e-4)
+
+
+def test_no_return_convention_matches_preprocessing():
+    full = simulate_scan(5, returns_only=False)
+    returns = simulate_scan(5)
+    at_origin = np.all(full.xyz == 0, axis=1)
+    assert at_origin.sum() == len(full) - len(returns) > 0
+    np.testing.assert_array_equal(full.xyz[~at_origin], returns.xyz)
+    assert not np.asarray(range_filter(full.xyz))[at_origin].any()
+
+
+def test_ego_body_hides_lowest_lasers():
+    stats = sweep_statistics(simulate_scan(1, returns_only=False, sensor=HDL32E_20HZ))
+    per_ring = stats["returns_per_ring"]
+    assert per_ring[0] < 0.4 * 1084 and per_ring[10] > 0.9 * 1084
+
+
+def test_same_seed_bit_identical_and_seeds_differ():
+    a, b = simulate_scan(11, "rural"), simulate_scan(11, "rural")
+    np.testing.assert_array_equal(a.xyz, b.xyz)
+    np.testing.assert_array_equal(a.intensity, b.intensity)
+    c = simulate_scan(12, "rural")
+    assert len(a) != len(c) or not np.array_equal(a.xyz, c.xyz)
+
+
+def test_bit_identical_in_another_process():
+    code = textwrap.dedent(
+        """
+        import hashlib, sys
+        from jaxfault.sim import simulate_scan
+        c = simulate_scan(21, "highway")
+        sys.stdout.write(hashlib.sha256(c.xyz.tobytes() + c.intensity.tobytes()).hexdigest())
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    import hashlib
+
+    c = simulate_scan(21, "highway")
+    assert out.stdout == hashlib.sha256(c.xyz.tobytes() + c.intensity.tobytes()).hexdigest()
+
+
+def test_scene_families_contain_their_objects():
+    urban, highway, rural = (make_scene(0, f) for f in ("urban", "highway", "rural"))
+    assert len(urban.boxes.yaw) > 20 and len(urban.cylinders.radius) > 10
+    assert len(highway.boxes.yaw) > 3 and len(rural.ellipsoids.porosity) > 10
+    with pytest.raises(ValueError, match="family"):
+        make_scene(0, "desert")
+
+
+def test_sequence_moves_through_one_scene():
+    frames = simulate_sequence(4, 3, "urban", speed=10.0)
+    assert [f.index for f in frames] == [0, 1, 2]
+    np.testing.assert_allclose([f.timestamp for f in frames], [0.0, 0.1, 0.2])
+    np.testing.assert_allclose([f.position for f in frames], [0.0, 1.0, 2.0])
+    assert not np.array_equal(frames[0].cloud.xyz[:100], frames[1].cloud.xyz[:100])
+    again = simulate_sequence(4, 3, "urban", speed=10.0)
+    np.testing.assert_array_equal(frames[2].cloud.xyz, again[2].cloud.xyz)
+    with pytest.raises(ValueError, match="n_frames"):
+        simulate_sequence(0, 0)
+
+
+# --- realism against the real nuScenes HDL-32E sweep ------------------------------------------
+# Tolerances (also in README): ring elevations within 0.1 deg; ground-ring radii within 10 %;
+# total returns within 25 %; no-return fraction within 0.08; returns of every ring within 35 %;
+# range histogram of returns within 30 m at total-variation distance below 0.15. Simulated
+# figures are medians over 8 urban seeds in the nuScenes convention (20 Hz, one point per firing).
+
+
+@pytest.fixture(scope="module")
+def compared(realdata):
+    real = sweep_statistics(read_points(realdata / "nuscenes_hdl32e.pcd.bin"))
+    sims = [
+        sweep_statistics(simulate_scan(s, "urban", sensor=HDL32E_20HZ, returns_only=False))
+        for s in range(8)
+    ]
+
+    def median(key):  # over seeds, ignoring NaN (rings without enough returns)
+        stacked = np.ma.masked_invalid(np.stack([s[key] for s in sims]).astype(float))
+        return np.ma.filled(np.ma.median(stacked, axis=0), np.nan)
+
+    return real, median
+
+
+def test_realism_ring_elevations(compared):
+    real, sim = compared
+    both = np.isfinite(real["elevation_deg"]) & np.isfinite(sim("elevation_deg"))
+    assert both.sum() >= 12
+    np.testing.assert_allclose(sim("elevation_deg")[both], real["elevation_deg"][both], atol=0.1)
+
+
+def test_realism_ground_ring_radii(compared):
+    real, sim = compared
+    lowest = np.arange(12)  # the lowest lasers that hit the ground within 30 m
+    np.testing.assert_allclose(
+        sim("ground_radius")[lowest], real["ground_radius"][lowest], rtol=0.10
+    )
+
+
+def test_realism_return_counts(compared):
+    real, sim = compared
+    assert abs(sim("returns") / real["returns"] - 1) < 0.25
+    assert abs(sim("no_return_fraction") - real["no_return_fraction"]) < 0.08
+    np.testing.assert_allclose(sim("returns_per_ring"), real["returns_per_ring"], rtol=0.35)
+
+
+def test_realism_range_histogram(compared):
+    real, sim = compared
+    tv = 0.5 * np.abs(sim("range_histogram") - real["range_histogram"]).sum()
+    assert tv < 0.15
