@@ -131,7 +131,11 @@ def _knn_tree_host(points: np.ndarray, valid: np.ndarray, k: int) -> tuple[np.nd
         # need not come first, and when it is missing from the k + 1 the last one is dropped.
         q = min(k + 1, m)
         sub = points[members].astype(np.float64)
-        _, local = cKDTree(sub).query(sub, k=q, workers=-1)
+        # Sliding-midpoint build (balanced_tree=False): faster here, and the median build
+        # recurses deeply on duplicate-heavy clouds, which overflowed the small stack of the
+        # XLA thread that runs this callback (a segfault, seen with 46 identical points).
+        tree = cKDTree(sub, balanced_tree=False)
+        _, local = tree.query(sub, k=q, workers=-1)
         local = local.reshape(m, q)
         rest = local[:, 1:]
         own = np.arange(m)

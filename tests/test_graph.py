@@ -74,10 +74,14 @@ def test_duplicate_heavy(method, sites, choice, valid):
 
 
 @pytest.mark.parametrize("method", METHODS)
-def test_all_duplicates_self_excluded(method):
-    points = np.ones((N, 3), np.float32)
-    idx = np.asarray(_knn[method](points, K, np.ones(N, bool)))
-    assert not np.any(idx == np.arange(N)[:, None])
+@pytest.mark.parametrize("n_padded", [0, 2])
+def test_all_duplicates_self_excluded(method, n_padded):
+    # Regression: a cloud of identical points once crashed the KD-tree build in the callback.
+    points = np.full((N, 3), -0.0, np.float32)
+    valid = np.arange(N) >= n_padded
+    idx = np.asarray(_knn[method](points, K, valid))
+    assert not np.any(idx[valid] == np.arange(N)[valid, None])
+    check_knn(points, valid, K, idx)
 
 
 @pytest.mark.parametrize("method", METHODS)
