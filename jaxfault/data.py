@@ -1,0 +1,377 @@
+"""The labelled dataset: build (faults + preprocessing), sharded storage, split, loading.
+
+``python -m jaxfault.data build --out data/default`` turns normal scans (the simulator by
+default, or a directory) into, per source scan, one normal example and one of each fault, then
+range-filters, applies the fault and samples to ``n_input`` points. Examples are split 70/15/15
+into train/val/test **by source scan**, so every variant of a scan lands in one split.
+
+Layout of a build directory::
+
+    build.json                  the DataConfig it was built with (a resumed build must match)
+    train/shard-00000.npz ...   points (M, n, 3) float32, valid (M, n) bool, label (M,) int8,
+    val/...  test/...           scan_id (M,) str, params (M,) JSON str, n_points (M,) int32,
+                                skipped (S,) str ("scan_id: reason")
+    manifest.json               counts per split and class, shards with SHA-256, skipped scans,
+                                config and jaxfault version; written last
+
+Shards are written atomically (temporary file, then rename), so a killed build leaves only
+complete shards; rerunning the same command skips them and produces byte-identical results.
+Each shard depends only on the config and its scan ids, never on the number of workers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import hashlib
+import json
+import logging
+import multiprocessing
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import jax
+import numpy as np
+from tqdm import tqdm
+
+import jaxfault
+from jaxfault import CLASSES
+from jaxfault.faults import (
+    ChannelFailureConfig,
+    FaultConfig,
+    GlobalOcclusionConfig,
+    PartialOcclusionConfig,
+    apply_fault,
+)
+from jaxfault.preprocess import DEFAULT_BOX, distance_sample, farthest_point_sample, range_filter
+from jaxfault.sources import SkippedScan, SourceConfig, iter_scans, list_scans, scan_seed
+
+__all__ = ["SPLITS", "DataConfig", "build_dataset", "load_split", "main"]
+
+logger = logging.getLogger(__name__)
+
+SPLITS = ("train", "val", "test")
+_BUCKET = 4096
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """What to build.
+
+    Attributes:
+      source: where normal scans come from.
+      num_scans: source scans to use (the simulator needs it; a directory uses all when None).
+      n_input: points per example after sampling (paper: 12,000).
+      sampling: ``distance`` (the paper's: closest points) or ``fps``.
+      box: range-filter box, metres; min_range: minimum range, metres.
+      faults: fault parameter ranges.
+      split: train/val/test fractions of the source scans.
+      seed: fixes the split, every fault and FPS start points.
+      scans_per_shard: source scans per shard file (4 examples each).
+    """
+
+    source: SourceConfig = SourceConfig()
+    num_scans: int | None = 400
+    n_input: int = 2048
+    sampling: str = "distance"
+    box: tuple = DEFAULT_BOX
+    min_range: float = 1.0
+    faults: FaultConfig = FaultConfig()
+    split: tuple[float, float, float] = (0.7, 0.15, 0.15)
+    seed: int = 0
+    scans_per_shard: int = 32
+
+    def __post_init__(self):
+        if self.sampling not in ("distance", "fps"):
+            raise ValueError(f"sampling must be distance or fps, got {self.sampling!r}")
+        if self.n_input < 1 or self.scans_per_shard < 1:
+            raise ValueError("n_input and scans_per_shard must be positive")
+        if len(self.split) != 3 or abs(sum(self.split) - 1) > 1e-6 or min(self.split) < 0:
+            raise ValueError(
+                f"split must be three non-negative fractions summing to 1, got {self.split}"
+            )
+
+    def to_json(self) -> dict:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+
+def assign_splits(scan_ids: list[str], config: DataConfig) -> dict[str, list[str]]:
+    """Splits source scans 70/15/15 (config.split) by a seeded hash of their id."""
+
+    def rank(scan_id):
+        return hashlib.sha256(f"{config.seed}:{scan_id}".encode()).hexdigest()
+
+    order = sorted(scan_ids, key=rank)
+    n = len(order)
+    n_train = round(config.split[0] * n)
+    n_val = round(config.split[1] * n)
+    parts = (order[:n_train], order[n_train : n_train + n_val], order[n_train + n_val :])
+    return {name: sorted(part) for name, part in zip(SPLITS, parts, strict=True)}
+
+
+def _pad(xyz: np.ndarray):
+    n = len(xyz)
+    size = max(_BUCKET, -(-n // _BUCKET) * _BUCKET)
+    points = np.zeros((size, 3), np.float32)
+    points[:n] = xyz
+    return points, np.arange(size) < n
+
+
+@functools.partial(jax.jit, static_argnames=("box", "min_range"))
+def _filter(points, valid, box, min_range):
+    return range_filter(points, valid, box, min_range)
+
+
+@functools.partial(jax.jit, static_argnames="n")
+def _distance(points, valid, n):
+    return distance_sample(points, valid, n)
+
+
+@functools.partial(jax.jit, static_argnames="n")
+def _fps(points, valid, n, key):
+    return farthest_point_sample(points, valid, n, key)
+
+
+def _example_key(config: DataConfig, scan_id: str, class_id: int) -> jax.Array:
+    key = jax.random.fold_in(jax.random.key(config.seed), scan_seed(scan_id))
+    return jax.random.fold_in(key, class_id)
+
+
+def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
+    """The four examples (normal + each fault) of one source scan, preprocessed."""
+    points, valid = _pad(cloud.xyz)
+    keep = np.asarray(_filter(points, valid, tuple(map(tuple, config.box)), config.min_range))
+    boxed = cloud.select(keep[: len(cloud)])
+    examples = []
+    for class_id in range(len(CLASSES)):
+        key = _example_key(config, scan_id, class_id)
+        faulted, info = apply_fault(class_id, boxed, key, config.faults)
+        padded, pvalid = _pad(faulted.xyz)
+        if config.sampling == "distance":
+            out, out_valid = _distance(padded, pvalid, n=config.n_input)
+        else:
+            out, out_valid = _fps(padded, pvalid, config.n_input, jax.random.fold_in(key, 99))
+        examples.append(
+            {
+                "points": np.asarray(out),
+                "valid": np.asarray(out_valid),
+                "label": class_id,
+                "scan_id": scan_id,
+                "params": json.dumps(info.params, sort_keys=True),
+                "n_points": len(faulted),
+            }
+        )
+    return examples
+
+
+def _write_npz_atomic(path: Path, arrays: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with tmp.open("wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _build_shard(path: str, scan_ids: list[str], config: DataConfig) -> int:
+    """Builds and atomically writes one shard; returns how many scans it used."""
+    skipped: list[SkippedScan] = []
+    examples = []
+    for scan_id, cloud in iter_scans(config.source, scan_ids, skipped):
+        examples.extend(make_examples(scan_id, cloud, config))
+    n = config.n_input
+    arrays = {
+        "points": np.stack([e["points"] for e in examples])
+        if examples
+        else np.zeros((0, n, 3), np.float32),
+        "valid": np.stack([e["valid"] for e in examples]) if examples else np.zeros((0, n), bool),
+        "label": np.array([e["label"] for e in examples], np.int8),
+        "scan_id": np.array([e["scan_id"] for e in examples], dtype=str),
+        "params": np.array([e["params"] for e in examples], dtype=str),
+        "n_points": np.array([e["n_points"] for e in examples], np.int32),
+        "skipped": np.array([f"{s.scan_id}: {s.reason}" for s in skipped], dtype=str),
+    }
+    _write_npz_atomic(Path(path), arrays)
+    return len(scan_ids) - len(skipped)
+
+
+def _shard_tasks(out: Path, config: DataConfig) -> list[tuple[str, list[str]]]:
+    ids = list_scans(config.source, config.num_scans)
+    tasks = []
+    for split, members in assign_splits(ids, config).items():
+        (out / split).mkdir(parents=True, exist_ok=True)
+        for i in range(0, len(members), config.scans_per_shard):
+            path = out / split / f"shard-{i // config.scans_per_shard:05d}.npz"
+            tasks.append((str(path), members[i : i + config.scans_per_shard]))
+    return tasks
+
+
+def _check_build_config(out: Path, config: DataConfig) -> None:
+    record = out / "build.json"
+    wanted = {"version": jaxfault.__version__, "config": config.to_json()}
+    if record.exists():
+        found = json.loads(record.read_text())
+        if found != wanted:
+            raise ValueError(
+                f"{out} holds a build of a different configuration or version; use another "
+                f"--out or delete it (found {found}, wanted {wanted})"
+            )
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = record.with_suffix(".tmp")
+    tmp.write_text(json.dumps(wanted, indent=2, sort_keys=True))
+    os.replace(tmp, record)
+
+
+def build_dataset(
+    out: str | os.PathLike,
+    config: DataConfig,
+    *,
+    workers: int | None = None,
+    progress: bool = True,
+) -> dict:
+    """Builds (or resumes) the dataset in `out` and returns the manifest.
+
+    Args:
+      out: build directory.
+      config: what to build.
+      workers: processes (default: all CPUs); 1 builds in this process.
+      progress: show a progress bar with ETA on stderr.
+    """
+    out = Path(out)
+    _check_build_config(out, config)
+    tasks = _shard_tasks(out, config)
+    todo = [t for t in tasks if not Path(t[0]).exists()]
+    total_scans = sum(len(ids) for _, ids in tasks)
+    bar = tqdm(
+        total=total_scans,
+        initial=total_scans - sum(len(ids) for _, ids in todo),
+        unit="scan",
+        desc="build",
+        disable=not progress,
+        file=sys.stderr,
+    )
+    workers = (os.cpu_count() or 1) if workers is None else workers
+    if workers <= 1 or len(todo) <= 1:
+        for path, ids in todo:
+            _build_shard(path, ids, config)
+            bar.update(len(ids))
+    else:
+        context = multiprocessing.get_context("spawn")  # JAX is multithreaded: never fork it
+        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+            futures = {pool.submit(_build_shard, path, ids, config): len(ids) for path, ids in todo}
+            for future in as_completed(futures):
+                future.result()
+                bar.update(futures[future])
+    bar.close()
+    manifest = _manifest(out, tasks, config)
+    tmp = out / "manifest.json.tmp"
+    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True))
+    os.replace(tmp, out / "manifest.json")
+    if manifest["skipped"]:
+        logger.warning("%d scan(s) skipped; see manifest.json", len(manifest["skipped"]))
+    return manifest
+
+
+def _manifest(out: Path, tasks, config: DataConfig) -> dict:
+    counts = {s: dict.fromkeys(CLASSES, 0) for s in SPLITS}
+    shards, skipped = [], []
+    for path, _ in tasks:
+        path = Path(path)
+        with np.load(path) as shard:
+            labels = shard["label"]
+            skipped.extend(shard["skipped"].tolist())
+        split = path.parent.name
+        for class_id, name in enumerate(CLASSES):
+            counts[split][name] += int(np.sum(labels == class_id))
+        shards.append(
+            {
+                "path": path.relative_to(out).as_posix(),
+                "examples": int(labels.size),
+                "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+            }
+        )
+    return {
+        "version": jaxfault.__version__,
+        "config": config.to_json(),
+        "classes": CLASSES,
+        "counts": counts,
+        "shards": shards,
+        "skipped": skipped,
+    }
+
+
+def load_split(out: str | os.PathLike, split: str) -> dict[str, np.ndarray]:
+    """All examples of one split as arrays (points, valid, label, scan_id, params, n_points)."""
+    out = Path(out)
+    manifest_path = out / "manifest.json"
+    if not manifest_path.exists():
+        raise FileNotFoundError(f"{out} has no manifest.json: the build is missing or unfinished")
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    manifest = json.loads(manifest_path.read_text())
+    keys = ("points", "valid", "label", "scan_id", "params", "n_points")
+    parts = {k: [] for k in keys}
+    for shard in manifest["shards"]:
+        if not shard["path"].startswith(f"{split}/"):
+            continue
+        with np.load(out / shard["path"]) as data:
+            for k in keys:
+                parts[k].append(data[k])
+    if not parts["label"]:
+        raise ValueError(f"split {split!r} of {out} is empty")
+    return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m jaxfault.data", description="Build the labelled fault dataset."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("build", help="build or resume a dataset")
+    defaults = DataConfig()
+    b.add_argument("--out", required=True, help="build directory")
+    b.add_argument("--source", choices=("sim", "directory"), default="sim")
+    b.add_argument("--path", help="scan directory for --source directory")
+    b.add_argument("--num-scans", type=int, default=defaults.num_scans)
+    b.add_argument("--n-input", type=int, default=defaults.n_input)
+    b.add_argument("--sampling", choices=("distance", "fps"), default=defaults.sampling)
+    b.add_argument("--channel-method", choices=("clusters", "rings"), default="clusters")
+    b.add_argument("--rotation-hz", type=float, default=10.0)
+    b.add_argument("--seed", type=int, default=defaults.seed)
+    b.add_argument("--scans-per-shard", type=int, default=defaults.scans_per_shard)
+    b.add_argument("--workers", type=int, default=None)
+    b.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    config = DataConfig(
+        source=SourceConfig(kind=args.source, path=args.path, rotation_hz=args.rotation_hz),
+        num_scans=args.num_scans,
+        n_input=args.n_input,
+        sampling=args.sampling,
+        faults=FaultConfig(
+            channel_failure=ChannelFailureConfig(method=args.channel_method),
+            global_occlusion=GlobalOcclusionConfig(),
+            partial_occlusion=PartialOcclusionConfig(),
+        ),
+        seed=args.seed,
+        scans_per_shard=args.scans_per_shard,
+    )
+    manifest = build_dataset(args.out, config, workers=args.workers, progress=not args.no_progress)
+    print(
+        json.dumps(
+            {"out": args.out, "counts": manifest["counts"], "skipped": len(manifest["skipped"])},
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    # Run through the importable module so worker processes unpickle jaxfault.data functions.
+    import importlib
+
+    importlib.import_module("jaxfault.data").main()
