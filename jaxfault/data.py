@@ -298,7 +298,7 @@ def _manifest(out: Path, tasks, config: DataConfig) -> dict:
     return {
         "version": jaxfault.__version__,
         "config": config.to_json(),
-        "classes": CLASSES,
+        "classes": list(CLASSES),
         "counts": counts,
         "shards": shards,
         "skipped": skipped,

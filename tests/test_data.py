@@ -1,0 +1,148 @@
+"""Dataset builder: layout, split by source scan, resumption, worker independence, bad files."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxfault import CLASSES
+from jaxfault.data import SPLITS, DataConfig, assign_splits, build_dataset, load_split, main
+from jaxfault.io import PointCloud, write_points
+from jaxfault.sources import SourceConfig
+
+SMALL = DataConfig(num_scans=10, n_input=256, scans_per_shard=2)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds") / "small"
+    manifest = build_dataset(out, SMALL, workers=1, progress=False)
+    return out, manifest
+
+
+def _shard_bytes(out):
+    return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*.npz"))}
+
+
+def test_layout_and_counts(built):
+    out, manifest = built
+    counts = manifest["counts"]
+    assert sum(counts["train"].values()) == 7 * 4
+    assert sum(counts["val"].values()) == 2 * 4 and sum(counts["test"].values()) == 1 * 4
+    for split in SPLITS:  # one example of each class per source scan
+        assert len(set(counts[split].values())) == 1
+    assert manifest["classes"] == list(CLASSES) and manifest["skipped"] == []
+    on_disk = json.loads((out / "manifest.json").read_text())
+    assert on_disk["counts"] == counts
+
+
+def test_examples_are_preprocessed(built):
+    out, _ = built
+    data = load_split(out, "train")
+    assert data["points"].shape == (28, 256, 3) and data["points"].dtype == np.float32
+    assert data["valid"].all()  # a simulated sweep has far more than 256 points in the box
+    pts = data["points"]
+    assert np.abs(pts[..., :2]).max() <= 50 and np.abs(pts[..., 2]).max() <= 3
+    assert np.linalg.norm(pts, axis=-1).min() >= 1.0
+    # Distance sampling: each example is ordered by range.
+    r = np.linalg.norm(pts, axis=-1)
+    assert np.all(np.diff(r, axis=1) >= -1e-6)
+    # Faults remove points before sampling; normal examples keep the most.
+    normal = data["n_points"][data["label"] == 0].mean()
+    for c in (1, 2, 3):
+        assert data["n_points"][data["label"] == c].mean() < normal
+    params = [json.loads(p) for p in data["params"][data["label"] == 2]]
+    assert all(0.3 <= p["p_remove"] <= 0.5 for p in params)
+
+
+def test_split_by_source_scan_without_leakage(built):
+    out, _ = built
+    ids = {s: load_split(out, s)["scan_id"] for s in SPLITS}
+    for a in SPLITS:
+        for b in SPLITS:
+            if a < b:
+                assert not set(ids[a]) & set(ids[b]), f"scan in both {a} and {b}"
+    for split in SPLITS:
+        data = load_split(out, split)
+        for scan_id in set(data["scan_id"]):
+            assert sorted(data["label"][data["scan_id"] == scan_id]) == [0, 1, 2, 3]
+
+
+def test_assign_splits_fractions_and_seed():
+    ids = [f"s{i}" for i in range(200)]
+    parts = assign_splits(ids, DataConfig())
+    assert [len(parts[s]) for s in SPLITS] == [140, 30, 30]
+    assert sorted(sum(parts.values(), [])) == sorted(ids)
+    other = assign_splits(ids, DataConfig(seed=1))
+    assert other["test"] != parts["test"]
+
+
+def test_resume_after_kill_is_identical(built, tmp_path):
+    out, _ = built
+    again = tmp_path / "again"
+    build_dataset(again, SMALL, workers=1, progress=False)
+    # Simulate a build killed mid-way: shards missing, a torn temporary file, no manifest.
+    (again / "manifest.json").unlink()
+    (again / "train" / "shard-00001.npz").unlink()
+    (again / "test" / "shard-00000.npz").unlink()
+    (again / "train" / ".shard-00002.npz.tmp999").write_bytes(b"torn")
+    build_dataset(again, SMALL, workers=1, progress=False)
+    assert _shard_bytes(again) == _shard_bytes(out)
+    assert (again / "manifest.json").read_text() == (out / "manifest.json").read_text()
+
+
+def test_two_workers_same_result(built, tmp_path):
+    out, _ = built
+    build_dataset(tmp_path / "w2", SMALL, workers=2, progress=False)
+    assert _shard_bytes(tmp_path / "w2") == _shard_bytes(out)
+
+
+def test_incompatible_config_refused(built):
+    out, _ = built
+    with pytest.raises(ValueError, match="different configuration"):
+        build_dataset(
+            out, DataConfig(num_scans=10, n_input=128, scans_per_shard=2), workers=1, progress=False
+        )
+
+
+def test_directory_source_with_bad_files(tmp_path):
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(4):
+        xyz = rng.uniform(-20, 20, (3000, 3)) * np.array([1, 1, 0.1])
+        write_points(scans / f"{i}.bin", PointCloud(xyz, intensity=np.zeros(3000)))
+    (scans / "9.bin").write_bytes(b"\x01\x02\x03")
+    config = DataConfig(
+        source=SourceConfig(kind="directory", path=str(scans)),
+        num_scans=None,
+        n_input=128,
+        scans_per_shard=8,
+    )
+    manifest = build_dataset(tmp_path / "out", config, workers=1, progress=False)
+    assert len(manifest["skipped"]) == 1 and manifest["skipped"][0].startswith("9.bin:")
+    total = sum(sum(c.values()) for c in manifest["counts"].values())
+    assert total == 4 * 4
+
+
+def test_cli_build(tmp_path, capsys):
+    main(
+        [
+            "build",
+            "--out",
+            str(tmp_path / "cli"),
+            "--num-scans",
+            "3",
+            "--n-input",
+            "64",
+            "--workers",
+            "1",
+            "--no-progress",
+            "--channel-method",
+            "rings",
+        ]
+    )
+    printed = json.loads(capsys.readouterr().out)
+    assert sum(sum(c.values()) for c in printed["counts"].values()) == 12
+    with pytest.raises(FileNotFoundError, match="manifest"):
+        load_split(tmp_path / "nothing", "train")
