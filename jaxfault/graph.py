@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["gather_neighbours", "knn"]
+__all__ = ["gather_neighbours", "knn", "knn_query"]
 
 METHODS = ("auto", "tree", "blocked")
 
@@ -90,13 +90,63 @@ def _fill(idx: jax.Array, found: jax.Array, valid: jax.Array) -> jax.Array:
     return jnp.where(valid[:, None], idx, own).astype(jnp.int32)
 
 
-def _knn_blocked(points: jax.Array, valid: jax.Array, k: int, *, block_size: int) -> jax.Array:
-    n = points.shape[0]
-    block = min(block_size, n)
-    n_blocks = -(-n // block)
-    pad = n_blocks * block - n
-    rows = jnp.arange(n_blocks * block, dtype=jnp.int32).reshape(n_blocks, block)
-    queries = jnp.pad(points, ((0, pad), (0, 0))).reshape(n_blocks, block, 3)
+def knn_query(
+    queries: jax.Array,
+    points: jax.Array,
+    k: int,
+    valid: jax.Array | None = None,
+    *,
+    method: str = "auto",
+    block_size: int = 512,
+) -> jax.Array:
+    """Exact k nearest valid `points` of each query point (queries are not excluded).
+
+    Args:
+      queries: float (Q, 3) or (B, Q, 3), metres.
+      points: float (N, 3) or (B, N, 3).
+      k: neighbours per query (static).
+      valid: bool (N,) or (B, N) over `points`.
+      method, block_size: as for :func:`knn`.
+
+    Returns:
+      int32 (Q, k) or (B, Q, k) indices into `points`, nearest first. With m < k valid points,
+      slots m..k-1 repeat the nearest one; with none, all are 0.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    queries = jnp.asarray(queries, jnp.float32)
+    points = jnp.asarray(points, jnp.float32)
+    valid = jnp.ones(points.shape[:-1], bool) if valid is None else jnp.asarray(valid, bool)
+    if queries.ndim != points.ndim or valid.shape != points.shape[:-1]:
+        raise ValueError(
+            f"queries {queries.shape}, points {points.shape} and valid {valid.shape} disagree"
+        )
+    if method == "auto":
+        method = "tree" if jax.default_backend() == "cpu" else "blocked"
+
+    def single(q, p, v):
+        if method == "tree":
+            idx, found = _tree_callback(q, p, v, k, exclude_self=False)
+        else:
+            ids = jnp.full(q.shape[0], -1, jnp.int32)
+            idx, found = _blocked_raw(q, ids, p, v, k, block_size)
+        first = jnp.where(found[:, :1], idx[:, :1], 0)
+        return jnp.where(found, idx, first).astype(jnp.int32)
+
+    if points.ndim == 3:
+        return jax.vmap(single)(queries, points, valid)
+    return single(queries, points, valid)
+
+
+def _blocked_raw(queries, query_ids, points, valid, k, block_size):
+    """Blocked brute force: raw (Q, k) indices and found mask; a query never returns the point
+    whose index equals its id (ids of -1 exclude nothing)."""
+    n_q, n = queries.shape[0], points.shape[0]
+    block = min(block_size, n_q)
+    n_blocks = -(-n_q // block)
+    pad = n_blocks * block - n_q
+    ids = jnp.pad(query_ids, (0, pad), constant_values=-1).reshape(n_blocks, block)
+    q_blocks = jnp.pad(queries, ((0, pad), (0, 0))).reshape(n_blocks, block, 3)
     columns = jnp.arange(n, dtype=jnp.int32)
     k_eff = min(k, n)
 
@@ -110,75 +160,85 @@ def _knn_blocked(points: jax.Array, valid: jax.Array, k: int, *, block_size: int
         neg, idx = jax.lax.top_k(-d, k_eff)
         return idx.astype(jnp.int32), jnp.isfinite(neg)
 
-    idx, found = jax.lax.map(one_block, (queries, rows))
-    idx = idx.reshape(-1, k_eff)[:n]
-    found = found.reshape(-1, k_eff)[:n]
+    idx, found = jax.lax.map(one_block, (q_blocks, ids))
+    idx = idx.reshape(-1, k_eff)[:n_q]
+    found = found.reshape(-1, k_eff)[:n_q]
     if k_eff < k:
         idx = jnp.pad(idx, ((0, 0), (0, k - k_eff)))
         found = jnp.pad(found, ((0, 0), (0, k - k_eff)))
-    return _fill(idx, found, valid)
-
-
-def _knn_tree_host(points: np.ndarray, valid: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """numpy KD-tree kNN of one cloud; returns raw (N, k) indices and the found mask."""
-    n = points.shape[0]
-    idx = np.zeros((n, k), np.int32)
-    found = np.zeros((n, k), bool)
-    members = np.flatnonzero(valid)
-    m = members.size
-    if m >= 2:
-        # Query one extra neighbour so that self can be removed by index; with duplicates self
-        # need not come first, and when it is missing from the k + 1 the last one is dropped.
-        q = min(k + 1, m)
-        sub = points[members].astype(np.float64)
-        # Sliding-midpoint build (balanced_tree=False): faster here, and the median build
-        # recurses deeply on duplicate-heavy clouds, which overflowed the small stack of the
-        # XLA thread that runs this callback (a segfault, seen with 46 identical points).
-        tree = cKDTree(sub, balanced_tree=False)
-        _, local = tree.query(sub, k=q, workers=-1)
-        local = local.reshape(m, q)
-        rest = local[:, 1:]
-        own = np.arange(m)
-        misplaced = np.flatnonzero(local[:, 0] != own)
-        if misplaced.size:
-            rows = local[misplaced]
-            is_self = rows == misplaced[:, None]
-            is_self[~is_self.any(axis=1), q - 1] = True
-            rest[misplaced] = rows[~is_self].reshape(-1, q - 1)
-        width = min(k, q - 1)
-        if m == n:
-            idx[:, :width] = rest[:, :width]
-        else:
-            idx[members, :width] = members[rest[:, :width]]
-        found[members, :width] = True
     return idx, found
 
 
-def _knn_tree(points: jax.Array, valid: jax.Array, k: int) -> jax.Array:
-    n = points.shape[0]
-    shapes = (
-        jax.ShapeDtypeStruct((n, k), jnp.int32),
-        jax.ShapeDtypeStruct((n, k), jnp.bool_),
-    )
-    idx, found = jax.pure_callback(
-        functools.partial(_batched_tree_host, k=k),
-        shapes,
-        points,
-        valid,
-        vmap_method="expand_dims",
-    )
+def _knn_blocked(points: jax.Array, valid: jax.Array, k: int, *, block_size: int) -> jax.Array:
+    ids = jnp.arange(points.shape[0], dtype=jnp.int32)
+    idx, found = _blocked_raw(points, ids, points, valid, k, block_size)
     return _fill(idx, found, valid)
 
 
-def _batched_tree_host(points, valid, *, k: int):
-    """Host side of the callback; accepts a leading batch axis added by vmap."""
-    points, valid = np.asarray(points), np.asarray(valid)
+def _tree_host(queries, points, valid, k: int, exclude_self: bool):
+    """numpy KD-tree kNN of one cloud; raw (Q, k) indices into `points` and the found mask.
+
+    With `exclude_self`, queries are the points themselves and each row drops its own index.
+    """
+    n_q = queries.shape[0]
+    idx = np.zeros((n_q, k), np.int32)
+    found = np.zeros((n_q, k), bool)
+    members = np.flatnonzero(valid)
+    m = members.size
+    if m < (2 if exclude_self else 1):
+        return idx, found
+    # Query one extra neighbour so that self can be removed by index; with duplicates self
+    # need not come first, and when it is missing from the k + 1 the last one is dropped.
+    q = min(k + 1, m) if exclude_self else min(k, m)
+    sub = points[members].astype(np.float64)
+    # Sliding-midpoint build (balanced_tree=False): faster here, and the median build
+    # recurses deeply on duplicate-heavy clouds, which overflowed the small stack of the
+    # XLA thread that runs this callback (a segfault, seen with 46 identical points).
+    tree = cKDTree(sub, balanced_tree=False)
+    rows = members if exclude_self else np.arange(n_q)
+    ask = sub if exclude_self else queries.astype(np.float64)
+    _, local = tree.query(ask, k=q, workers=-1)
+    local = local.reshape(len(rows), q)
+    if exclude_self:
+        rest = local[:, 1:]
+        misplaced = np.flatnonzero(local[:, 0] != np.arange(m))
+        if misplaced.size:
+            cand = local[misplaced]
+            is_self = cand == misplaced[:, None]
+            is_self[~is_self.any(axis=1), q - 1] = True
+            rest[misplaced] = cand[~is_self].reshape(-1, q - 1)
+        local = rest
+    width = local.shape[1]
+    idx[rows, :width] = local if m == len(points) else members[local]
+    found[rows, :width] = True
+    return idx, found
+
+
+def _tree_callback(queries, points, valid, k: int, exclude_self: bool):
+    shapes = (
+        jax.ShapeDtypeStruct((queries.shape[0], k), jnp.int32),
+        jax.ShapeDtypeStruct((queries.shape[0], k), jnp.bool_),
+    )
+    host = functools.partial(_batched_tree_host, k=k, exclude_self=exclude_self)
+    return jax.pure_callback(host, shapes, queries, points, valid, vmap_method="expand_dims")
+
+
+def _knn_tree(points: jax.Array, valid: jax.Array, k: int) -> jax.Array:
+    idx, found = _tree_callback(points, points, valid, k, exclude_self=True)
+    return _fill(idx, found, valid)
+
+
+def _batched_tree_host(queries, points, valid, *, k: int, exclude_self: bool):
+    """Host side of the callback; accepts leading batch axes added by vmap (size 1 where an
+    argument was not batched)."""
+    queries, points, valid = np.asarray(queries), np.asarray(points), np.asarray(valid)
     if points.ndim == 2:
-        return _knn_tree_host(points, valid, k)
-    lead = points.shape[:-2]
-    flat_p = points.reshape(-1, *points.shape[-2:])
-    flat_v = np.broadcast_to(valid, (*lead, valid.shape[-1])).reshape(-1, valid.shape[-1])
-    results = [_knn_tree_host(p, v, k) for p, v in zip(flat_p, flat_v, strict=True)]
+        return _tree_host(queries, points, valid, k, exclude_self)
+    lead = np.broadcast_shapes(queries.shape[:-2], points.shape[:-2], valid.shape[:-1])
+    qs = np.broadcast_to(queries, (*lead, *queries.shape[-2:])).reshape(-1, *queries.shape[-2:])
+    ps = np.broadcast_to(points, (*lead, *points.shape[-2:])).reshape(-1, *points.shape[-2:])
+    vs = np.broadcast_to(valid, (*lead, valid.shape[-1])).reshape(-1, valid.shape[-1])
+    results = [_tree_host(q, p, v, k, exclude_self) for q, p, v in zip(qs, ps, vs, strict=True)]
     idx = np.stack([r[0] for r in results]).reshape(*lead, -1, k)
     found = np.stack([r[1] for r in results]).reshape(*lead, -1, k)
     return idx, found

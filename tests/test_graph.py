@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from jaxfault.graph import gather_neighbours, knn
+from jaxfault.graph import gather_neighbours, knn, knn_query
 
 N, K = 48, 6
 METHODS = ["tree", "blocked"]
@@ -152,3 +152,41 @@ def test_gather_neighbours():
     out = gather_neighbours(values, idx)
     assert out.shape == (2, 3, 1, 2)
     np.testing.assert_array_equal(out[1, 2, 0], values[1, 1])
+
+
+@pytest.mark.parametrize("method", METHODS)
+@given(
+    queries=hnp.arrays(np.float32, (12, 3), elements=st.floats(-10, 10, width=32)),
+    points=clouds,
+    valid=masks,
+)
+def test_knn_query_matches_brute_force(method, queries, points, valid):
+    idx = np.asarray(_knn_query[method](queries, points, K, valid))
+    assert idx.shape == (12, K)
+    m = min(K, int(valid.sum()))
+    q, p = queries.astype(np.float64), points.astype(np.float64)
+    d = np.linalg.norm(q[:, None] - p[None], axis=-1)
+    d[:, ~valid] = np.inf
+    truth = np.sort(d, axis=1)[:, :m]
+    got = np.linalg.norm(p[idx] - q[:, None], axis=-1)
+    np.testing.assert_allclose(got[:, :m], truth, rtol=1e-6, atol=1e-6)
+    assert np.all(valid[idx[:, :m]])
+    if m == 0:
+        assert np.all(idx == 0)
+    else:
+        assert np.all(idx[:, m:] == idx[:, :1])
+
+
+_knn_query = {
+    m: jax.jit(functools.partial(knn_query, method=m, block_size=8), static_argnums=2)
+    for m in METHODS
+}
+
+
+def test_knn_query_vmaps():
+    points = np.random.default_rng(0).normal(size=(2, 40, 3)).astype(np.float32)
+    queries = points[:, :5]
+    a = jax.vmap(lambda q, p: knn_query(q, p, 3, method="tree"))(queries, points)
+    b = jax.vmap(lambda q, p: knn_query(q, p, 3, method="blocked"))(queries, points)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a[:, :, 0], np.broadcast_to(np.arange(5), (2, 5)))
