@@ -15,7 +15,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["DEFAULT_BOX", "distance_sample", "farthest_point_sample", "range_filter"]
+__all__ = [
+    "DEFAULT_BOX",
+    "distance_sample",
+    "farthest_point_indices",
+    "farthest_point_sample",
+    "range_filter",
+]
 
 # ((x_min, x_max), (y_min, y_max), (z_min, z_max)) in metres, sensor frame.
 DEFAULT_BOX = ((-50.0, 50.0), (-50.0, 50.0), (-3.0, 3.0))
@@ -81,6 +87,37 @@ def distance_sample(
     return out_points, out_valid
 
 
+def farthest_point_indices(
+    points: jax.Array, valid: jax.Array, n: int, start: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Farthest point sampling from the point with index `start`.
+
+    Args:
+      points: float (N, 3); valid: bool (N,); n: picks (static); start: int index.
+
+    Returns:
+      ``(indices[n] int32, chosen[n] bool)`` in selection order; `chosen` is false for picks
+      made after every valid point was taken (their index is then meaningless).
+    """
+    # Unchosen valid points hold their squared distance to the chosen set (>= 0); chosen points
+    # hold -1 and invalid ones -inf, so argmax only returns a chosen or invalid point once every
+    # valid point has been taken. Duplicates (distance 0) are still taken, after the rest.
+    init = jnp.where(valid, jnp.inf, -jnp.inf)
+
+    def body(i, carry):
+        distance, chosen, chosen_ok, current = carry
+        chosen = chosen.at[i].set(current)
+        chosen_ok = chosen_ok.at[i].set(distance[current] >= 0)
+        d = jnp.sum(jnp.square(points - points[current][None, :]), axis=-1)
+        distance = jnp.where(distance >= 0, jnp.minimum(distance, d), distance)
+        distance = distance.at[current].set(jnp.where(valid[current], -1.0, -jnp.inf))
+        return distance, chosen, chosen_ok, jnp.argmax(distance).astype(jnp.int32)
+
+    carry = (init, jnp.zeros(n, jnp.int32), jnp.zeros(n, bool), jnp.asarray(start, jnp.int32))
+    _, chosen, chosen_ok, _ = jax.lax.fori_loop(0, n, body, carry)
+    return chosen, chosen_ok
+
+
 def farthest_point_sample(
     points: jax.Array, valid: jax.Array | None, n: int, key: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -101,22 +138,6 @@ def farthest_point_sample(
     points, valid = _pad_to(points, valid, n)
     # Start uniformly among valid points: random scores, invalid ones pushed below.
     scores = jnp.where(valid, jax.random.uniform(key, valid.shape), -1.0)
-    start = jnp.argmax(scores)
-    # Unchosen valid points hold their squared distance to the chosen set (>= 0); chosen points
-    # hold -1 and invalid ones -inf, so argmax only returns a chosen or invalid point once every
-    # valid point has been taken. Duplicates (distance 0) are still taken, after the rest.
-    init = jnp.where(valid, jnp.inf, -jnp.inf)
-
-    def body(i, carry):
-        distance, chosen, chosen_ok, current = carry
-        chosen = chosen.at[i].set(current)
-        chosen_ok = chosen_ok.at[i].set(distance[current] >= 0)
-        d = jnp.sum(jnp.square(points - points[current][None, :]), axis=-1)
-        distance = jnp.where(distance >= 0, jnp.minimum(distance, d), distance)
-        distance = distance.at[current].set(jnp.where(valid[current], -1.0, -jnp.inf))
-        return distance, chosen, chosen_ok, jnp.argmax(distance)
-
-    carry = (init, jnp.zeros(n, jnp.int32), jnp.zeros(n, bool), start.astype(jnp.int32))
-    _, chosen, chosen_ok, _ = jax.lax.fori_loop(0, n, body, carry)
+    chosen, chosen_ok = farthest_point_indices(points, valid, n, jnp.argmax(scores))
     out_points = jnp.where(chosen_ok[:, None], points[chosen], 0.0)
     return out_points, chosen_ok

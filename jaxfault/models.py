@@ -1,0 +1,317 @@
+"""The hybrid 3D-GCN + Transformer network and the Table I baselines, behind one interface.
+
+Every model is an ``nnx.Module`` called as ``model(points[B, N, 3], valid[B, N], *, key=None)``
+and returns logits ``[B, 4]`` over :data:`jaxfault.CLASSES`. A key means training behaviour
+(dropout, batch statistics, keyed random subsets); ``key=None`` is evaluation: deterministic,
+running statistics, and invariant to the order of the points. Padded points (``valid`` false)
+never contribute. :func:`create_model` builds any of them from a :class:`ModelConfig`;
+:func:`split_model` and :func:`make_predict` give the pure, jitted prediction function.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from jaxfault import CLASSES
+from jaxfault.graph import knn
+from jaxfault.nn.gcn import GraphConv, Pool, SurfaceConv
+from jaxfault.nn.sampling import select_subset
+from jaxfault.nn.setabstraction import InvResMLP, SetAbstraction, SharedMLP
+from jaxfault.nn.transformer import EncoderLayer
+
+__all__ = ["MODELS", "ModelConfig", "create_model", "make_predict", "param_count", "split_model"]
+
+MODELS = ("hybrid", "gcn3d", "pointnet2", "pointnext", "cnn")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """Architecture choices; the defaults are the paper configuration.
+
+    Attributes:
+      name: one of :data:`MODELS`.
+      k: neighbours of the kNN graph (paper: 16).
+      support_num: support directions per deformable kernel.
+      dim, num_heads, mlp_dim, num_layers: hybrid surface-conv width = Transformer width,
+        heads, MLP width, encoder layers (paper: 2). 256 / 8 / 512 give 1,115,396 parameters.
+      gcn_width, gcn_layers: hybrid graph-convolution width F and depth L (paper: 64, 4).
+      token_set: ``all`` (every point attends to every point, as in the paper) or ``pooled``
+        (keys/values restricted to 1 / token_stride of the points).
+      query_chunk: attention queries per chunk (bounds attention memory).
+      gcn3d_widths, gcn3d_pool: the 3D-GCN baseline's conv widths and pooling rate.
+      sa_npoints, sa_radii, sa_nsamples: PointNet++ SSG set abstraction (radii in metres).
+      next_width, next_channels, next_radii, next_blocks, next_expansion, next_head: PointNeXt
+        stem width, stage widths, radii (m), inverted-residual blocks per stage, their MLP
+        expansion, head widths; the defaults give 749,700 parameters (the paper lists 0.80 M).
+      cnn_image, cnn_channels: CNN range-image size (rows, columns) and stage widths.
+      dropout: head dropout of the baselines.
+    """
+
+    name: str = "hybrid"
+    num_classes: int = len(CLASSES)
+    k: int = 16
+    support_num: int = 1
+    dim: int = 256
+    num_heads: int = 8
+    mlp_dim: int = 512
+    num_layers: int = 2
+    gcn_width: int = 64
+    gcn_layers: int = 4
+    token_set: str = "all"
+    token_stride: int = 4
+    query_chunk: int = 2048
+    gcn3d_widths: tuple[int, ...] = (32, 64, 128, 256, 1024)
+    gcn3d_pool: int = 4
+    sa_npoints: tuple[int, int] = (512, 128)
+    sa_radii: tuple[float, float] = (1.0, 2.0)
+    sa_nsamples: tuple[int, int] = (32, 64)
+    next_width: int = 32
+    next_channels: tuple[int, ...] = (64, 128, 256, 512)
+    next_radii: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+    next_blocks: tuple[int, ...] = (1, 1, 1, 0)
+    next_expansion: int = 2
+    next_head: tuple[int, ...] = (256,)
+    cnn_image: tuple[int, int] = (32, 512)
+    cnn_channels: tuple[int, ...] = (64, 128, 256, 384)
+    dropout: float = 0.4
+
+    def __post_init__(self):
+        if self.name not in MODELS:
+            raise ValueError(f"model name must be one of {MODELS}, got {self.name!r}")
+        if self.token_set not in ("all", "pooled"):
+            raise ValueError(f"token_set must be all or pooled, got {self.token_set!r}")
+
+
+def _masked_max(features, valid):
+    """Global max over valid points (B, N, C) -> (B, C); 0 for a cloud with none."""
+    pooled = jnp.max(jnp.where(valid[..., None], features, -jnp.inf), axis=1)
+    return jnp.where(jnp.isfinite(pooled), pooled, 0.0)
+
+
+def _keys(key, n):
+    return [None] * n if key is None else list(jax.random.split(key, n))
+
+
+class Hybrid(nnx.Module):
+    """kNN -> surface conv -> Transformer -> h * h' -> L graph convs -> max -> linear."""
+
+    def __init__(self, c: ModelConfig, *, rngs: nnx.Rngs):
+        self.k, self.token_set, self.token_stride = c.k, c.token_set, c.token_stride
+        self.surface = SurfaceConv(c.dim, c.support_num, rngs=rngs)
+        self.position = nnx.Linear(3, c.dim, rngs=rngs)  # positions for the attention
+        self.encoder = nnx.List(
+            [
+                EncoderLayer(c.dim, c.num_heads, c.mlp_dim, query_chunk=c.query_chunk, rngs=rngs)
+                for _ in range(c.num_layers)
+            ]
+        )
+        self.norm = nnx.LayerNorm(c.dim, rngs=rngs)
+        widths = [c.dim] + [c.gcn_width] * c.gcn_layers
+        self.convs = nnx.List(
+            [
+                GraphConv(a, b, c.support_num, rngs=rngs)
+                for a, b in zip(widths[:-1], widths[1:], strict=True)
+            ]
+        )
+        self.head = nnx.Linear(c.gcn_width, c.num_classes, rngs=rngs)
+
+    def __call__(self, points, valid, *, key=None):
+        neighbours = knn(points, self.k, valid)
+        local = jax.nn.relu(self.surface(points, neighbours, valid))
+        x = local + self.position(points)
+        b, n, _ = points.shape
+        if self.token_set == "all":
+            tokens = jnp.broadcast_to(jnp.arange(n), (b, n))
+            token_valid = valid
+        else:
+            tokens, token_valid = select_subset(points, valid, max(1, n // self.token_stride), key)
+        for layer in self.encoder:
+            x = layer(x, tokens, token_valid)
+        features = local * self.norm(x)  # element-wise fusion, paper eq. 19
+        for conv in self.convs:
+            features = jax.nn.relu(conv(points, neighbours, valid, features))
+        return self.head(_masked_max(features, valid))
+
+
+class _Head(nnx.Module):
+    """Linear -> (Dropout) -> BatchNorm -> ReLU stages, then a linear classifier."""
+
+    def __init__(self, in_features, widths, num_classes, dropout, *, rngs: nnx.Rngs):
+        dims = (in_features, *widths)
+        self.linears = nnx.List(
+            [nnx.Linear(a, b, rngs=rngs) for a, b in zip(dims[:-1], dims[1:], strict=True)]
+        )
+        self.norms = nnx.List([nnx.BatchNorm(b, rngs=rngs) for b in widths])
+        self.dropout = nnx.Dropout(dropout, rngs=rngs)
+        self.out = nnx.Linear(dims[-1], num_classes, rngs=rngs)
+
+    def __call__(self, x, *, key=None):
+        for linear, norm, k in zip(
+            self.linears, self.norms, _keys(key, len(self.norms)), strict=True
+        ):
+            x = self.dropout(linear(x), deterministic=key is None, rngs=k)
+            x = jax.nn.relu(norm(x, use_running_average=key is None))
+        return self.out(x)
+
+
+class GCN3D(nnx.Module):
+    """The 3D-GCN classifier: surface conv 32, conv 64, pool, conv 128, 256, pool, conv 1024,
+    global max, Linear 256 -> Dropout 0.3 -> BatchNorm -> ReLU -> Linear."""
+
+    def __init__(self, c: ModelConfig, *, rngs: nnx.Rngs):
+        w, s = c.gcn3d_widths, c.support_num
+        self.k = c.k
+        self.conv0 = SurfaceConv(w[0], s, rngs=rngs)
+        self.conv1 = GraphConv(w[0], w[1], s, rngs=rngs)
+        self.pool1 = Pool(c.gcn3d_pool)
+        self.conv2 = GraphConv(w[1], w[2], s, rngs=rngs)
+        self.conv3 = GraphConv(w[2], w[3], s, rngs=rngs)
+        self.pool2 = Pool(c.gcn3d_pool)
+        self.conv4 = GraphConv(w[3], w[4], s, rngs=rngs)
+        self.head = _Head(w[4], (256,), c.num_classes, 0.3, rngs=rngs)
+
+    def __call__(self, points, valid, *, key=None):
+        k_pool1, k_pool2, k_head = _keys(key, 3)
+        nb = knn(points, self.k, valid)
+        f = jax.nn.relu(self.conv0(points, nb, valid))
+        f = jax.nn.relu(self.conv1(points, nb, valid, f))
+        points, valid, f = self.pool1(points, valid, f, key=k_pool1)
+        nb = knn(points, self.k, valid)
+        f = jax.nn.relu(self.conv2(points, nb, valid, f))
+        f = jax.nn.relu(self.conv3(points, nb, valid, f))
+        points, valid, f = self.pool2(points, valid, f, key=k_pool2)
+        nb = knn(points, self.k, valid)
+        f = self.conv4(points, nb, valid, f)
+        return self.head(_masked_max(f, valid), key=k_head)
+
+
+class PointNet2(nnx.Module):
+    """PointNet++ SSG classification: SA(512, 32: 64-64-128), SA(128, 64: 128-128-256),
+    SA(all: 256-512-1024), then 512 -> 256 -> classes with BatchNorm and dropout."""
+
+    def __init__(self, c: ModelConfig, *, rngs: nnx.Rngs):
+        self.sa1 = SetAbstraction(
+            c.sa_npoints[0], c.sa_radii[0], c.sa_nsamples[0], 0, (64, 64, 128), rngs=rngs
+        )
+        self.sa2 = SetAbstraction(
+            c.sa_npoints[1], c.sa_radii[1], c.sa_nsamples[1], 128, (128, 128, 256), rngs=rngs
+        )
+        self.sa3 = SetAbstraction(None, 0.0, 0, 256, (256, 512, 1024), rngs=rngs)
+        self.head = _Head(1024, (512, 256), c.num_classes, c.dropout, rngs=rngs)
+
+    def __call__(self, points, valid, *, key=None):
+        k1, k2, k3, k_head = _keys(key, 4)
+        p1, v1, f1 = self.sa1(points, valid, None, key=k1)
+        p2, v2, f2 = self.sa2(p1, v1, f1, key=k2)
+        return self.head(self.sa3(p2, v2, f2, key=k3), key=k_head)
+
+
+class PointNeXt(nnx.Module):
+    """PointNeXt-S style: stem MLP, then per stage a strided set abstraction (1/4 of the
+    points) followed by `next_blocks` inverted-residual MLP blocks, global max, MLP head."""
+
+    def __init__(self, c: ModelConfig, *, rngs: nnx.Rngs):
+        self.stem = SharedMLP(3, (c.next_width,), rngs=rngs)
+        widths = (c.next_width, *c.next_channels)
+        stages = zip(widths[:-1], widths[1:], c.next_radii, c.next_blocks, strict=True)
+        downs, blocks = [], []
+        for a, b, r, n in stages:
+            downs.append(SetAbstraction(None, r, 32, a, (b,), stride=4, rngs=rngs))
+            blocks.append(
+                nnx.List([InvResMLP(b, r, 32, c.next_expansion, rngs=rngs) for _ in range(n)])
+            )
+        self.downs, self.blocks = nnx.List(downs), nnx.List(blocks)
+        self.head = _Head(widths[-1], c.next_head, c.num_classes, c.dropout, rngs=rngs)
+
+    def __call__(self, points, valid, *, key=None):
+        keys = iter(_keys(key, len(self.downs) + sum(map(len, self.blocks)) + 1))
+        f = self.stem(points, valid, train=key is not None)
+        for down, blocks in zip(self.downs, self.blocks, strict=True):
+            points, valid, f = down(points, valid, f, key=next(keys))
+            for block in blocks:
+                f = block(points, valid, f, key=next(keys))
+        return self.head(_masked_max(f, valid), key=next(keys))
+
+
+def range_image(points, valid, shape: tuple[int, int]):
+    """Spherical projection (B, H, W, 3): occupancy, range / 50 m, (z + 3 m) / 6 m per pixel,
+    the maximum over the points falling in it (order independent). Rows span the HDL-32E's
+    elevations (-31.3 to +11.3 degrees), columns the full turn."""
+    h, w = shape
+    rng = jnp.linalg.norm(points, axis=-1)
+    elevation = jnp.degrees(jnp.arctan2(points[..., 2], jnp.hypot(points[..., 0], points[..., 1])))
+    azimuth = jnp.arctan2(points[..., 1], points[..., 0])
+    row = jnp.clip(((11.33 - elevation) / 42.66 * h).astype(jnp.int32), 0, h - 1)
+    col = jnp.clip(((azimuth + jnp.pi) / (2 * jnp.pi) * w).astype(jnp.int32), 0, w - 1)
+    values = jnp.stack([jnp.ones_like(rng), rng / 50.0, (points[..., 2] + 3.0) / 6.0], -1)
+    values = jnp.where(valid[..., None], jnp.clip(values, 0.0, None), 0.0)
+
+    def one(r, cl, v):
+        return jnp.zeros((h, w, 3)).at[r, cl].max(v)
+
+    return jax.vmap(one)(row, col, values)
+
+
+class CNN(nnx.Module):
+    """A 2-D CNN over the range image of the sampled points: per stage two 3x3 conv +
+    BatchNorm + ReLU, 2x2 max pooling between stages, global max, linear classifier."""
+
+    def __init__(self, c: ModelConfig, *, rngs: nnx.Rngs):
+        self.image = c.cnn_image
+        widths = (3, *c.cnn_channels)
+        convs, norms = [], []
+        for a, b in zip(widths[:-1], widths[1:], strict=True):
+            convs += [nnx.Conv(a, b, (3, 3), rngs=rngs), nnx.Conv(b, b, (3, 3), rngs=rngs)]
+            norms += [nnx.BatchNorm(b, rngs=rngs), nnx.BatchNorm(b, rngs=rngs)]
+        self.convs, self.norms = nnx.List(convs), nnx.List(norms)
+        self.dropout = nnx.Dropout(c.dropout, rngs=rngs)
+        self.out = nnx.Linear(widths[-1], c.num_classes, rngs=rngs)
+
+    def __call__(self, points, valid, *, key=None):
+        x = range_image(points, valid, self.image)
+        for i, (conv, norm) in enumerate(zip(self.convs, self.norms, strict=True)):
+            x = jax.nn.relu(norm(conv(x), use_running_average=key is None))
+            if i % 2 == 1 and i < len(self.convs) - 1:
+                x = nnx.max_pool(x, (2, 2), strides=(2, 2))
+        x = jnp.max(x, axis=(1, 2))
+        return self.out(self.dropout(x, deterministic=key is None, rngs=key))
+
+
+def create_model(config: ModelConfig, *, rngs: nnx.Rngs) -> nnx.Module:
+    """Builds the model named by ``config.name``."""
+    if config.name == "hybrid":
+        return Hybrid(config, rngs=rngs)
+    elif config.name == "gcn3d":
+        return GCN3D(config, rngs=rngs)
+    elif config.name == "pointnet2":
+        return PointNet2(config, rngs=rngs)
+    elif config.name == "pointnext":
+        return PointNeXt(config, rngs=rngs)
+    elif config.name == "cnn":
+        return CNN(config, rngs=rngs)
+    raise ValueError(f"model name must be one of {MODELS}, got {config.name!r}")
+
+
+def param_count(model: nnx.Module) -> int:
+    """Number of trainable parameters (batch statistics excluded)."""
+    return sum(x.size for x in jax.tree.leaves(nnx.state(model, nnx.Param)))
+
+
+def split_model(model: nnx.Module):
+    """``(graphdef, params, rest)``: the model as pure pytrees (rest holds batch statistics)."""
+    return nnx.split(model, nnx.Param, ...)
+
+
+def make_predict(graphdef):
+    """The pure evaluation function ``predict(params, rest, points, valid) -> logits``,
+    jitted: it compiles once per input shape."""
+
+    @jax.jit
+    def predict(params, rest, points, valid):
+        return nnx.merge(graphdef, params, rest)(points, valid)
+
+    return predict

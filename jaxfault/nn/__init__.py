@@ -1,0 +1,1 @@
+"""Network layers: deformable-kernel graph convolution, pooling, Transformer, set abstraction."""

@@ -1,0 +1,106 @@
+"""Deformable-kernel 3D graph convolution (Lin et al., CVPR 2020, "Convolution in the Cloud").
+
+Shapes: points (B, N, 3) metres, valid (B, N), neighbours (B, N, K) from
+:func:`jaxfault.graph.knn` (so a valid point's neighbours are valid), features (B, N, C).
+A kernel has S learnable support directions; the weight of neighbour j of point i for support s
+is theta = relu(<(p_j - p_i) / |p_j - p_i|, d_s / |d_s|>). Only offsets enter, so these layers
+are translation invariant. Outputs at padded points are zero.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from jaxfault.graph import gather_neighbours, knn
+from jaxfault.nn.sampling import select_subset
+
+__all__ = ["GraphConv", "Pool", "SurfaceConv", "neighbour_directions"]
+
+_EPS = 1e-12
+
+
+def _uniform(rngs: nnx.Rngs, shape, bound: float) -> nnx.Param:
+    return nnx.Param(jax.random.uniform(rngs.params(), shape, minval=-bound, maxval=bound))
+
+
+def neighbour_directions(points: jax.Array, neighbours: jax.Array) -> jax.Array:
+    """Unit offsets (B, N, K, 3) from each point to its neighbours (0 for a zero offset)."""
+    offsets = gather_neighbours(points, neighbours) - points[:, :, None, :]
+    norm = jnp.sqrt(jnp.sum(jnp.square(offsets), axis=-1, keepdims=True))
+    return offsets / jnp.maximum(norm, _EPS)
+
+
+def _theta(directions: jax.Array, support: jax.Array) -> jax.Array:
+    """relu(cos) between unit offsets (B, N, K, 3) and support directions (3, S*C)."""
+    support = support / jnp.maximum(jnp.linalg.norm(support, axis=0, keepdims=True), _EPS)
+    return jax.nn.relu(directions @ support)
+
+
+class SurfaceConv(nnx.Module):
+    """Surface convolution: per point, sum over supports of max over neighbours of theta.
+
+    Args:
+      kernel_num: output channels C.
+      support_num: support directions S per kernel.
+    """
+
+    def __init__(self, kernel_num: int, support_num: int, *, rngs: nnx.Rngs):
+        self.kernel_num = kernel_num
+        self.support_num = support_num
+        self.directions = _uniform(
+            rngs, (3, support_num * kernel_num), 1.0 / (support_num * kernel_num) ** 0.5
+        )
+
+    def __call__(self, points, neighbours, valid):
+        theta = _theta(neighbour_directions(points, neighbours), self.directions[...])
+        b, n, _, _ = theta.shape
+        out = jnp.max(theta, axis=2).reshape(b, n, self.support_num, self.kernel_num)
+        return jnp.where(valid[..., None], jnp.sum(out, axis=2), 0.0)
+
+
+class GraphConv(nnx.Module):
+    """Graph convolution: a centre part plus, per support, theta-weighted neighbour features
+    (max over neighbours), summed over supports.
+
+    Args:
+      in_features, out_features: channels C_in, C_out.
+      support_num: support directions S.
+    """
+
+    def __init__(self, in_features: int, out_features: int, support_num: int, *, rngs: nnx.Rngs):
+        self.out_features = out_features
+        self.support_num = support_num
+        bound = 1.0 / (out_features * (support_num + 1)) ** 0.5
+        self.weights = _uniform(rngs, (in_features, (support_num + 1) * out_features), bound)
+        self.bias = _uniform(rngs, ((support_num + 1) * out_features,), bound)
+        self.directions = _uniform(rngs, (3, support_num * out_features), bound)
+
+    def __call__(self, points, neighbours, valid, features):
+        c = self.out_features
+        fused = features @ self.weights[...] + self.bias[...]
+        centre, support = fused[..., :c], fused[..., c:]
+        theta = _theta(neighbour_directions(points, neighbours), self.directions[...])
+        activation = jnp.max(theta * gather_neighbours(support, neighbours), axis=2)
+        b, n, _ = activation.shape
+        activation = jnp.sum(activation.reshape(b, n, self.support_num, c), axis=2)
+        return jnp.where(valid[..., None], centre + activation, 0.0)
+
+
+class Pool(nnx.Module):
+    """Max over each point's `neighbour_num` nearest neighbours, then keep 1 / `rate` of the
+    points: keyed random subset in training, coordinate-hash subset at evaluation."""
+
+    def __init__(self, rate: int, neighbour_num: int = 4):
+        self.rate = rate
+        self.neighbour_num = neighbour_num
+
+    def __call__(self, points, valid, features, *, key=None):
+        neighbours = knn(points, self.neighbour_num, valid)
+        pooled = jnp.max(gather_neighbours(features, neighbours), axis=2)
+        m = max(1, points.shape[1] // self.rate)
+        idx, sub_valid = select_subset(points, valid, m, key)
+        take = jax.vmap(lambda a, i: a[i])
+        sub_points = jnp.where(sub_valid[..., None], take(points, idx), 0.0)
+        return sub_points, sub_valid, jnp.where(sub_valid[..., None], take(pooled, idx), 0.0)
