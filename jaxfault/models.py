@@ -128,7 +128,8 @@ class Hybrid(nnx.Module):
             tokens = jnp.broadcast_to(jnp.arange(n), (b, n))
             token_valid = valid
         else:
-            tokens, token_valid = select_subset(points, valid, max(1, n // self.token_stride), key)
+            m = max(1, n // self.token_stride)
+            tokens, token_valid = select_subset(points, valid, m, key, rate=self.token_stride)
         for layer in self.encoder:
             x = layer(x, tokens, token_valid)
         features = local * self.norm(x)  # element-wise fusion, paper eq. 19
@@ -146,7 +147,7 @@ class _Head(nnx.Module):
             [nnx.Linear(a, b, rngs=rngs) for a, b in zip(dims[:-1], dims[1:], strict=True)]
         )
         self.norms = nnx.List([nnx.BatchNorm(b, rngs=rngs) for b in widths])
-        self.dropout = nnx.Dropout(dropout, rngs=rngs)
+        self.dropout = nnx.Dropout(dropout)
         self.out = nnx.Linear(dims[-1], num_classes, rngs=rngs)
 
     def __call__(self, x, *, key=None):
@@ -268,7 +269,7 @@ class CNN(nnx.Module):
             convs += [nnx.Conv(a, b, (3, 3), rngs=rngs), nnx.Conv(b, b, (3, 3), rngs=rngs)]
             norms += [nnx.BatchNorm(b, rngs=rngs), nnx.BatchNorm(b, rngs=rngs)]
         self.convs, self.norms = nnx.List(convs), nnx.List(norms)
-        self.dropout = nnx.Dropout(c.dropout, rngs=rngs)
+        self.dropout = nnx.Dropout(c.dropout)
         self.out = nnx.Linear(widths[-1], c.num_classes, rngs=rngs)
 
     def __call__(self, points, valid, *, key=None):

@@ -79,7 +79,7 @@ class GraphConv(nnx.Module):
 
     def __call__(self, points, neighbours, valid, features):
         c = self.out_features
-        fused = features @ self.weights[...] + self.bias[...]
+        fused = features @ self.weights[...] + self.bias[...][None, None, :]
         centre, support = fused[..., :c], fused[..., c:]
         theta = _theta(neighbour_directions(points, neighbours), self.directions[...])
         activation = jnp.max(theta * gather_neighbours(support, neighbours), axis=2)
@@ -100,7 +100,7 @@ class Pool(nnx.Module):
         neighbours = knn(points, self.neighbour_num, valid)
         pooled = jnp.max(gather_neighbours(features, neighbours), axis=2)
         m = max(1, points.shape[1] // self.rate)
-        idx, sub_valid = select_subset(points, valid, m, key)
+        idx, sub_valid = select_subset(points, valid, m, key, rate=self.rate)
         take = jax.vmap(lambda a, i: a[i])
         sub_points = jnp.where(sub_valid[..., None], take(points, idx), 0.0)
         return sub_points, sub_valid, jnp.where(sub_valid[..., None], take(pooled, idx), 0.0)

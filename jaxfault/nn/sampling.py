@@ -32,7 +32,11 @@ def coordinate_hash(points: jax.Array) -> jax.Array:
 
 
 def select_subset(
-    points: jax.Array, valid: jax.Array, m: int, key: jax.Array | None = None
+    points: jax.Array,
+    valid: jax.Array,
+    m: int,
+    key: jax.Array | None = None,
+    rate: int | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Indices (B, m) of a subset of valid points and its validity mask (B, m).
 
@@ -40,8 +44,10 @@ def select_subset(
       points: (B, N, 3); valid: (B, N); m: subset size (static).
       key: PRNG key for a uniformly random subset (training); None for the deterministic,
         order-invariant coordinate-hash subset (evaluation).
+      rate: when given, only the first ceil(valid count / rate) picks are valid, so the subset
+        depends on the valid points alone, not on how much padding the cloud carries.
 
-    Valid points come first; when fewer than `m` are valid the tail is padding (invalid).
+    Valid points come first, by increasing score; the tail is padding (invalid).
     """
     # 31-bit integer scores: exact, so ties only between identical coordinates.
     bits = coordinate_hash(points) if key is None else jax.random.bits(key, valid.shape)
@@ -51,4 +57,8 @@ def select_subset(
     _, idx = jax.lax.top_k(-score, m_eff)
     if m_eff < m:
         idx = jnp.pad(idx, ((0, 0), (0, m - m_eff)))
-    return idx, jnp.take_along_axis(valid, idx, axis=1) & (jnp.arange(m) < m_eff)[None, :]
+    keep = jnp.take_along_axis(valid, idx, axis=1) & (jnp.arange(m) < m_eff)[None, :]
+    if rate is not None:
+        count = -(-jnp.sum(valid, axis=1) // rate)
+        keep = keep & (jnp.arange(m)[None, :] < count[:, None])
+    return idx, keep

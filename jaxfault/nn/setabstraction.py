@@ -89,6 +89,9 @@ class SetAbstraction(nnx.Module):
             pooled = jnp.max(jnp.where(valid[..., None], x, -jnp.inf), axis=1)
             return jnp.where(jnp.isfinite(pooled), pooled, 0.0)
         idx, c_valid = fps_centroids(points, valid, npoint, key)
+        if self.stride:  # as many centroids as the valid points call for, whatever the padding
+            count = -(-jnp.sum(valid, axis=1) // self.stride)
+            c_valid = c_valid & (jnp.arange(npoint)[None, :] < count[:, None])
         centroids = jnp.where(c_valid[..., None], _take(points, idx), 0.0)
         grouped = group(centroids, points, valid, features, self.radius, self.nsample)
         mask = jnp.broadcast_to(c_valid[..., None], grouped.shape[:-1])
