@@ -37,7 +37,8 @@ class ModelConfig:
       k: neighbours of the kNN graph (paper: 16).
       support_num: support directions per deformable kernel.
       dim, num_heads, mlp_dim, num_layers: hybrid surface-conv width = Transformer width,
-        heads, MLP width, encoder layers (paper: 2). 256 / 8 / 512 give 1,115,396 parameters.
+        heads, MLP width, encoder layers (paper: 2). 256 / 4 / 512 give 1,115,396 parameters
+        (heads do not change the count; fewer heads mean less softmax work per attention).
       gcn_width, gcn_layers: hybrid graph-convolution width F and depth L (paper: 64, 4).
       token_set: ``all`` (every point attends to every point, as in the paper) or ``pooled``
         (keys/values restricted to 1 / token_stride of the points).
@@ -56,7 +57,7 @@ class ModelConfig:
     k: int = 16
     support_num: int = 1
     dim: int = 256
-    num_heads: int = 8
+    num_heads: int = 4
     mlp_dim: int = 512
     num_layers: int = 2
     gcn_width: int = 64
