@@ -120,7 +120,7 @@ class PartialOcclusionConfig:
     n_sectors: tuple[int, int] = (1, 4)
     width_deg: tuple[float, float] = (25.0, 45.0)
     rho_mask: tuple[float, float] = (10.0, 50.0)
-    z_low: tuple[float, float] = (-3.0, -1.0)
+    z_low: tuple[float, float] = (-3.0, -2.0)
     z_high: tuple[float, float] = (0.5, 3.0)
     r_del: tuple[float, float] = (0.5, 1.0)
 

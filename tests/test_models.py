@@ -275,3 +275,27 @@ def test_tiny_model_overfits_tiny_batch(name):
     logits = make_predict(graphdef)(params, rest, points, valid)
     assert losses[-1] < 0.5 * losses[0]
     assert np.mean(np.asarray(jnp.argmax(logits, -1)) == np.asarray(labels)) == 1.0
+
+
+def test_weighted_neighbour_max_gradient_matches_autodiff():
+    from jaxfault.graph import gather_neighbours
+    from jaxfault.nn.gcn import weighted_neighbour_max
+
+    rng = np.random.default_rng(0)
+    values = jnp.asarray(rng.normal(size=(2, 30, 5)), jnp.float32)
+    neighbours = jnp.asarray(rng.integers(0, 30, (2, 30, 6)), jnp.int32)
+    weights = jnp.asarray(rng.random((2, 30, 6, 5)), jnp.float32)
+
+    def reference(v, w):
+        return jnp.sum(jnp.max(w * gather_neighbours(v, neighbours), axis=2) ** 2)
+
+    def custom(v, w):
+        return jnp.sum(weighted_neighbour_max(v, neighbours, w) ** 2)
+
+    np.testing.assert_allclose(custom(values, weights), reference(values, weights), rtol=1e-6)
+    for a, b in zip(
+        jax.grad(custom, (0, 1))(values, weights),
+        jax.grad(reference, (0, 1))(values, weights),
+        strict=True,
+    ):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)

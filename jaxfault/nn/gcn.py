@@ -38,6 +38,48 @@ def _theta(directions: jax.Array, support: jax.Array) -> jax.Array:
     return jax.nn.relu(directions @ support)
 
 
+@jax.custom_vjp
+def weighted_neighbour_max(values: jax.Array, neighbours: jax.Array, weights: jax.Array):
+    """max_k weights[b, i, k, c] * values[b, neighbours[b, i, k], c] -> (B, N, C).
+
+    Same value as ``jnp.max(weights * gather_neighbours(values, neighbours), axis=2)``, with a
+    custom gradient: only the winning neighbour of each (point, channel) receives one, so the
+    backward pass scatters B x N x C values instead of XLA's B x N x K x C (a scatter-add that
+    dominated training time on the CPU).
+    """
+    return _weighted_max_fwd(values, neighbours, weights)[0]
+
+
+def _weighted_max_fwd(values, neighbours, weights):
+    gathered = gather_neighbours(values, neighbours)
+    product = weights * gathered
+    arg = jnp.argmax(product, axis=2)[:, :, None, :]  # (B, N, 1, C)
+    out = jnp.take_along_axis(product, arg, axis=2)[:, :, 0, :]
+    return out, (
+        neighbours,
+        arg,
+        jnp.take_along_axis(weights, arg, axis=2)[:, :, 0, :],
+        jnp.take_along_axis(gathered, arg, axis=2)[:, :, 0, :],
+        values.shape[1],
+    )
+
+
+def _weighted_max_bwd(residuals, g):
+    neighbours, arg, w_sel, v_sel, n_values = residuals
+    b, n, k = neighbours.shape
+    c = g.shape[-1]
+    source = jnp.take_along_axis(neighbours[..., None], arg, axis=2)[:, :, 0, :]  # (B, N, C)
+    batch = jnp.broadcast_to(jnp.arange(b)[:, None, None], source.shape)
+    channel = jnp.broadcast_to(jnp.arange(c)[None, None, :], source.shape)
+    d_values = jnp.zeros((b, n_values, c), g.dtype).at[batch, source, channel].add(g * w_sel)
+    slots = jnp.arange(k)[None, None, :, None]
+    d_weights = jnp.where(slots == arg, (g * v_sel)[:, :, None, :], 0.0)
+    return d_values, None, d_weights
+
+
+weighted_neighbour_max.defvjp(_weighted_max_fwd, _weighted_max_bwd)
+
+
 class SurfaceConv(nnx.Module):
     """Surface convolution: per point, sum over supports of max over neighbours of theta.
 
@@ -82,7 +124,7 @@ class GraphConv(nnx.Module):
         fused = features @ self.weights[...] + self.bias[...][None, None, :]
         centre, support = fused[..., :c], fused[..., c:]
         theta = _theta(neighbour_directions(points, neighbours), self.directions[...])
-        activation = jnp.max(theta * gather_neighbours(support, neighbours), axis=2)
+        activation = weighted_neighbour_max(support, neighbours, theta)
         b, n, _ = activation.shape
         activation = jnp.sum(activation.reshape(b, n, self.support_num, c), axis=2)
         return jnp.where(valid[..., None], centre + activation, 0.0)

@@ -1,0 +1,458 @@
+"""Training: config, train state, the jitted steps, data parallelism, checkpoints, resumption.
+
+``train_and_evaluate(config, workdir)`` builds the dataset when the cache lacks it, trains with
+Adam on all local devices (batch sharded over a one-axis ``data`` mesh, state replicated),
+validates every epoch, keeps the latest and the best-by-validation-accuracy checkpoints with
+orbax, and writes ``metrics.jsonl`` and TensorBoard event files. A run killed at any moment
+restarts from its last checkpoint (end of an epoch) and reproduces the uninterrupted run's
+metrics: the epoch order comes from ``(seed, epoch)`` and every step key from
+``fold_in(key, step)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+import os
+import sys
+import time
+import typing
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import orbax.checkpoint as ocp
+from flax import nnx
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+from tqdm import tqdm
+
+import jaxfault
+from jaxfault.data import DataConfig, build_dataset, load_split
+from jaxfault.models import ModelConfig, create_model, param_count, split_model
+
+__all__ = ["AugmentConfig", "TrainConfig", "TrainState", "train_and_evaluate", "train_step"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class AugmentConfig:
+    """Online augmentation inside the jitted step (paper: rotations, translations, noise).
+
+    Attributes:
+      rotation_deg: rotation about z drawn from U[-rotation_deg, rotation_deg].
+      translation: per-cloud shift, Gaussian sigma in metres (x, y, z).
+      jitter: per-point Gaussian noise sigma, metres.
+    """
+
+    rotation_deg: float = 180.0
+    translation: tuple[float, float, float] = (0.2, 0.2, 0.05)
+    jitter: float = 0.01
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything a run needs.
+
+    Attributes:
+      data: dataset to build or reuse; model: architecture.
+      data_dir: dataset cache directory (default ``<workdir>/data``).
+      batch_size: global batch, divisible by the device count (paper: 16).
+      learning_rate: Adam step size (paper: 1e-3); epochs: passes over train (paper: 100).
+      max_steps: stop after this many steps (tests); None for all epochs.
+      eval_batch_size: batch for validation and test.
+      seed: model init, epoch order and every step key.
+      build_workers: dataset build processes (default: all CPUs).
+      distributed: call ``jax.distributed.initialize()`` first (multi-host).
+    """
+
+    data: DataConfig = DataConfig()
+    model: ModelConfig = ModelConfig()
+    augment: AugmentConfig = AugmentConfig()
+    data_dir: str | None = None
+    batch_size: int = 16
+    learning_rate: float = 1e-3
+    epochs: int = 100
+    max_steps: int | None = None
+    eval_batch_size: int = 32
+    seed: int = 0
+    build_workers: int | None = None
+    distributed: bool = False
+
+    def to_json(self) -> dict:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+
+# Fields that may change when a run is resumed (they do not change what was trained so far).
+_RESUMABLE_FIELDS = (
+    "epochs",
+    "max_steps",
+    "eval_batch_size",
+    "build_workers",
+    "data_dir",
+    "distributed",
+)
+
+
+class TrainState(NamedTuple):
+    params: typing.Any
+    rest: typing.Any
+    opt_state: typing.Any
+    step: jax.Array
+
+
+# --- config files and command-line overrides ------------------------------------------------
+
+
+def load_config(path: str | os.PathLike, overrides: list[str] = ()) -> TrainConfig:
+    """Runs ``get_config()`` of a config file, then applies ``key.sub=value`` overrides."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("jaxfault_config", path)
+    if spec is None or not Path(path).is_file():
+        raise FileNotFoundError(f"config file {path} not found")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    config = module.get_config()
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"override {item!r} is not of the form key=value")
+        config = _override(config, key.split("."), value)
+    return config
+
+
+def _override(obj, path: list[str], text: str):
+    if not dataclasses.is_dataclass(obj):
+        raise ValueError(f"cannot set {'.'.join(path)}: not a config section")
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    name = path[0]
+    if name not in fields:
+        raise ValueError(f"unknown config field {name!r}; known: {sorted(fields)}")
+    current = getattr(obj, name)
+    if len(path) > 1:
+        return dataclasses.replace(obj, **{name: _override(current, path[1:], text)})
+    return dataclasses.replace(obj, **{name: _parse_value(text, current, name)})
+
+
+def _parse_value(text: str, current, name: str):
+    if text in ("None", "none", "null"):
+        return None
+    if isinstance(current, bool):
+        if text.lower() not in ("true", "false", "1", "0"):
+            raise ValueError(f"{name} takes true or false, got {text!r}")
+        return text.lower() in ("true", "1")
+    if isinstance(current, tuple):
+        parts = [p for p in text.strip("()[] ").split(",") if p.strip()]
+        kind = type(current[0]) if current else float
+        return tuple(kind(p.strip()) for p in parts)
+    if isinstance(current, (int, float)):
+        try:
+            return type(current)(text)
+        except ValueError:
+            return float(text) if "." in text or "e" in text else int(text)
+    if current is None:  # untyped default: numbers when they parse, else text
+        for kind in (int, float):
+            try:
+                return kind(text)
+            except ValueError:
+                pass
+    return text
+
+
+# --- the jitted steps -----------------------------------------------------------------------
+
+
+def augment(points, valid, key, config: AugmentConfig):
+    """Random rotation about z, translation and jitter of a batch (B, N, 3); padding stays 0."""
+    b = points.shape[0]
+    k_rot, k_shift, k_jit = jax.random.split(key, 3)
+    angle = jnp.radians(config.rotation_deg) * jax.random.uniform(
+        k_rot, (b,), minval=-1.0, maxval=1.0
+    )
+    c, s = jnp.cos(angle)[:, None], jnp.sin(angle)[:, None]
+    x, y, z = points[..., 0], points[..., 1], points[..., 2]
+    rotated = jnp.stack([c * x - s * y, s * x + c * y, z], axis=-1)
+    shift = jax.random.normal(k_shift, (b, 1, 3)) * jnp.asarray(config.translation)[None, None]
+    noise = config.jitter * jax.random.normal(k_jit, points.shape)
+    return jnp.where(valid[..., None], rotated + shift + noise, 0.0)
+
+
+def train_step(
+    state: TrainState, batch: dict, key: jax.Array, *, graphdef, tx, augment_config: AugmentConfig
+):
+    """One Adam step on cross-entropy; returns the new state and flat scalar measurements."""
+    step_key = jax.random.fold_in(key, state.step)
+    k_aug, k_model = jax.random.split(step_key)
+    points = augment(batch["points"], batch["valid"], k_aug, augment_config)
+
+    def loss_fn(params, rest):
+        model = nnx.merge(graphdef, params, rest, copy=True)  # copy: BatchNorm under jax.grad
+        logits = model(points, batch["valid"], key=k_model)
+        loss = optax.softmax_cross_entropy_with_integer_labels(logits, batch["label"]).mean()
+        return loss, (logits, nnx.state(model, nnx.Not(nnx.Param)))
+
+    (loss, (logits, rest)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+        state.params, state.rest
+    )
+    updates, opt_state = tx.update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    accuracy = jnp.mean(jnp.argmax(logits, -1) == batch["label"])
+    measurements = {"loss": loss, "accuracy": accuracy, "grad_norm": optax.global_norm(grads)}
+    return TrainState(params, rest, opt_state, state.step + 1), measurements
+
+
+def eval_logits(params, rest, points, valid, *, graphdef):
+    return nnx.merge(graphdef, params, rest)(points, valid)
+
+
+# --- the loop -------------------------------------------------------------------------------
+
+
+def _mesh() -> Mesh:
+    return Mesh(np.array(jax.devices()), ("data",))
+
+
+def _batches(n: int, batch: int, rng: np.random.Generator | None):
+    order = np.arange(n) if rng is None else rng.permutation(n)
+    usable = n - n % batch if rng is not None else n  # training drops the ragged tail
+    for i in range(0, usable, batch):
+        yield order[i : i + batch]
+
+
+def predict_split(logits_fn, params, rest, data: dict, batch_size: int, sharding) -> np.ndarray:
+    """Logits (M, 4) of every example, padding the last batch with invalid clouds."""
+    n = len(data["label"])
+    out = []
+    for idx in _batches(n, batch_size, None):
+        points, valid = data["points"][idx], data["valid"][idx]
+        pad = batch_size - len(idx)
+        if pad:
+            points = np.concatenate([points, np.zeros((pad, *points.shape[1:]), np.float32)])
+            valid = np.concatenate([valid, np.zeros((pad, *valid.shape[1:]), bool)])
+        logits = logits_fn(
+            params, rest, jax.device_put(points, sharding), jax.device_put(valid, sharding)
+        )
+        out.append(np.asarray(logits)[: len(idx)])
+    return np.concatenate(out)
+
+
+def _check_workdir(workdir: Path, config: TrainConfig) -> None:
+    record = workdir / "config.json"
+    wanted = config.to_json()
+    if record.exists():
+        found = json.loads(record.read_text())
+        strip = lambda c: {k: v for k, v in c.items() if k not in _RESUMABLE_FIELDS}  # noqa: E731
+        if strip(found) != strip(wanted):
+            raise ValueError(
+                f"{workdir} holds a run with a different configuration; resume it with the same "
+                f"config (only {', '.join(_RESUMABLE_FIELDS)} may change) or use another "
+                f"--workdir"
+            )
+    workdir.mkdir(parents=True, exist_ok=True)
+    tmp = record.with_suffix(".tmp")
+    tmp.write_text(json.dumps(wanted, indent=2, sort_keys=True))
+    os.replace(tmp, record)
+
+
+def checkpoint_managers(workdir: Path):
+    options = ocp.CheckpointManagerOptions(max_to_keep=1, create=True)
+    best = ocp.CheckpointManagerOptions(
+        max_to_keep=1, create=True, best_fn=lambda m: m["val_accuracy"], best_mode="max"
+    )
+    root = workdir.resolve() / "checkpoints"
+    return (
+        ocp.CheckpointManager(root / "latest", options=options),
+        ocp.CheckpointManager(root / "best", options=best),
+    )
+
+
+def init_state(config: TrainConfig, tx):
+    model = create_model(config.model, rngs=nnx.Rngs(config.seed))
+    graphdef, params, rest = split_model(model)
+    state = TrainState(params, rest, tx.init(params), jnp.zeros((), jnp.int32))
+    return graphdef, state, param_count(model)
+
+
+def _read_metrics(path: Path, up_to_step: int) -> list[dict]:
+    if not path.exists():
+        return []
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return [r for r in rows if r["step"] <= up_to_step]
+
+
+def train_and_evaluate(
+    config: TrainConfig, workdir: str | os.PathLike, *, progress: bool = True
+) -> dict:
+    """Trains (or resumes) a run in `workdir`; returns the final validation metrics."""
+    if config.distributed:
+        jax.distributed.initialize()
+    workdir = Path(workdir)
+    _check_workdir(workdir, config)
+    data_dir = Path(config.data_dir) if config.data_dir else workdir / "data"
+    if not (data_dir / "manifest.json").exists():
+        logger.info("building the dataset in %s", data_dir)
+    build_dataset(data_dir, config.data, workers=config.build_workers, progress=progress)
+    train, val = load_split(data_dir, "train"), load_split(data_dir, "val")
+
+    mesh = _mesh()
+    n_dev = mesh.devices.size
+    for name, size in (
+        ("batch_size", config.batch_size),
+        ("eval_batch_size", config.eval_batch_size),
+    ):
+        if size % n_dev:
+            raise ValueError(f"{name} {size} is not divisible by the {n_dev} devices")
+    batch_sharding = NamedSharding(mesh, P("data"))
+    replicated = NamedSharding(mesh, P())
+
+    tx = optax.adam(config.learning_rate)
+    graphdef, state, n_params = init_state(config, tx)
+    state = jax.device_put(state, replicated)
+    latest, best = checkpoint_managers(workdir)
+    start_epoch = 0
+    if latest.latest_step() is not None:
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, state)
+        restored = latest.restore(
+            latest.latest_step(),
+            args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(dict(abstract._asdict())),
+                meta=ocp.args.JsonRestore(),
+            ),
+        )
+        state = jax.device_put(TrainState(**restored["state"]), replicated)
+        start_epoch = restored["meta"]["epoch"] + 1
+        logger.info("resumed from step %d (epoch %d)", int(state.step), start_epoch)
+
+    step_fn = jax.jit(
+        functools.partial(train_step, graphdef=graphdef, tx=tx, augment_config=config.augment),
+        in_shardings=(replicated, batch_sharding, replicated),
+        out_shardings=(replicated, replicated),
+        donate_argnums=(0,),
+    )
+    logits_fn = jax.jit(
+        functools.partial(eval_logits, graphdef=graphdef),
+        in_shardings=(replicated, replicated, batch_sharding, batch_sharding),
+        out_shardings=batch_sharding,
+    )
+    key = jax.random.key(config.seed)
+    metrics_path = workdir / "metrics.jsonl"
+    history = _read_metrics(metrics_path, int(state.step))
+    metrics_path.write_text("".join(json.dumps(r) + "\n" for r in history))
+    writer = _tensorboard(workdir)
+
+    steps_per_epoch = len(train["label"]) // config.batch_size
+    if steps_per_epoch == 0:
+        raise ValueError(
+            f"the train split has {len(train['label'])} examples, fewer than one "
+            f"batch of {config.batch_size}"
+        )
+    total = config.epochs * steps_per_epoch
+    if config.max_steps is not None:
+        total = min(total, config.max_steps)
+    bar = tqdm(
+        total=total,
+        initial=int(state.step),
+        unit="step",
+        desc="train",
+        disable=not progress,
+        file=sys.stderr,
+    )
+    result = history[-1] if history else {}
+    epoch = start_epoch
+    while epoch < config.epochs and int(state.step) < total:
+        rng = np.random.default_rng([config.seed, epoch])
+        sums, count, started = {}, 0, time.perf_counter()
+        for idx in _batches(len(train["label"]), config.batch_size, rng):
+            if int(state.step) >= total:
+                break
+            batch = {k: jax.device_put(train[k][idx], batch_sharding) for k in ("points", "valid")}
+            batch["label"] = jax.device_put(train["label"][idx].astype(np.int32), batch_sharding)
+            state, measured = step_fn(state, batch, key)
+            for k, v in measured.items():
+                sums[k] = sums.get(k, 0.0) + float(v)
+            count += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{float(measured['loss']):.3f}", epoch=epoch)
+        val_logits = predict_split(
+            logits_fn, state.params, state.rest, val, config.eval_batch_size, batch_sharding
+        )
+        val_acc = float(np.mean(np.argmax(val_logits, -1) == val["label"]))
+        result = {
+            "step": int(state.step),
+            "epoch": epoch,
+            **{f"train_{k}": v / max(count, 1) for k, v in sums.items()},
+            "val_accuracy": val_acc,
+            "epoch_seconds": time.perf_counter() - started,
+        }
+        with metrics_path.open("a") as f:
+            f.write(json.dumps(result) + "\n")
+        if writer is not None:
+            for k, v in result.items():
+                if k not in ("step", "epoch"):
+                    writer.add_scalar(k, v, result["step"])
+            writer.flush()
+        host = jax.device_get(state)
+        items = dict(
+            state=ocp.args.StandardSave(dict(host._asdict())),
+            meta=ocp.args.JsonSave(
+                {
+                    "epoch": epoch,
+                    "val_accuracy": val_acc,
+                    "params": n_params,
+                    "version": jaxfault.__version__,
+                }
+            ),
+        )
+        latest.save(int(state.step), args=ocp.args.Composite(**items))
+        best.save(
+            int(state.step), args=ocp.args.Composite(**items), metrics={"val_accuracy": val_acc}
+        )
+        latest.wait_until_finished()
+        best.wait_until_finished()
+        epoch += 1
+    bar.close()
+    if writer is not None:
+        writer.close()
+    latest.close()
+    best.close()
+    return result
+
+
+def _tensorboard(workdir: Path):
+    try:
+        from tensorboardX import SummaryWriter
+    except ImportError:  # optional: metrics.jsonl is always written
+        return None
+    return SummaryWriter(str(workdir / "tensorboard"))
+
+
+def restore_params(checkpoint_dir: str | os.PathLike, config: TrainConfig):
+    """Restores ``(graphdef, params, rest, meta)`` from a latest/ or best/ manager folder, or
+    a single step folder inside one."""
+    tx = optax.adam(config.learning_rate)
+    graphdef, state, _ = init_state(config, tx)
+    path = Path(checkpoint_dir).resolve()
+    if (path / "state").is_dir():
+        step_dir = path
+    else:
+        steps = sorted((p for p in path.iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
+        if not steps:
+            raise FileNotFoundError(f"no checkpoint in {path}")
+        step_dir = steps[-1]
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, dict(state._asdict()))
+    with ocp.Checkpointer(ocp.CompositeCheckpointHandler()) as ckpt:
+        restored = ckpt.restore(
+            step_dir,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()
+            ),
+        )
+    s = restored["state"]
+    return graphdef, s["params"], s["rest"], restored["meta"]

@@ -1,0 +1,37 @@
+"""Train a lidar fault detector.
+
+    python train.py --config configs/default.py --workdir runs/default [--config.batch_size=32]
+
+Builds the dataset when the cache lacks it, trains, validates every epoch and checkpoints; run
+the same command again to resume. Overrides name config fields with dots
+(``--config.model.name=gcn3d``, ``--config.data.n_input=2048``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+from jaxfault.training import load_config, train_and_evaluate
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description="Train a lidar fault detector.")
+    parser.add_argument("--config", required=True, help="config file with get_config()")
+    parser.add_argument("--workdir", required=True, help="run directory (resumed if present)")
+    parser.add_argument("--no-progress", action="store_true")
+    args, rest = parser.parse_known_args(argv)
+    overrides = []
+    for item in rest:
+        if not item.startswith("--config."):
+            parser.error(f"unrecognised argument {item!r}")
+        overrides.append(item[len("--config.") :])
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    config = load_config(args.config, overrides)
+    result = train_and_evaluate(config, args.workdir, progress=not args.no_progress)
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
