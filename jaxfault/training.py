@@ -204,7 +204,7 @@ def train_step(
     updates, opt_state = tx.update(grads, state.opt_state, state.params)
     params = optax.apply_updates(state.params, updates)
     accuracy = jnp.mean(jnp.argmax(logits, -1) == batch["label"])
-    measurements = {"loss": loss, "accuracy": accuracy, "grad_norm": optax.global_norm(grads)}
+    measurements = {"loss": loss, "accuracy": accuracy, "grad_norm": optax.tree.norm(grads)}
     return TrainState(params, rest, opt_state, state.step + 1), measurements
 
 
@@ -369,8 +369,10 @@ def train_and_evaluate(
     while epoch < config.epochs and int(state.step) < total:
         rng = np.random.default_rng([config.seed, epoch])
         sums, count, started = {}, 0, time.perf_counter()
+        interrupted = False
         for idx in _batches(len(train["label"]), config.batch_size, rng):
             if int(state.step) >= total:
+                interrupted = True
                 break
             batch = {k: jax.device_put(train[k][idx], batch_sharding) for k in ("points", "valid")}
             batch["label"] = jax.device_put(train["label"][idx].astype(np.int32), batch_sharding)
@@ -380,6 +382,8 @@ def train_and_evaluate(
             count += 1
             bar.update(1)
             bar.set_postfix(loss=f"{float(measured['loss']):.3f}", epoch=epoch)
+        if interrupted:  # max_steps ended the run inside an epoch: nothing to record
+            break
         val_logits = predict_split(
             logits_fn, state.params, state.rest, val, config.eval_batch_size, batch_sharding
         )

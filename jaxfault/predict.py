@@ -1,0 +1,121 @@
+"""Checkpoint -> jitted predictor.
+
+``load_predictor(path)`` accepts a run directory (``runs/default``: its best checkpoint), a
+checkpoint manager folder (``runs/default/checkpoints/best``), one step folder inside it, or a
+shipped model folder (``pretrained/default``: ``config.json`` and ``checkpoint/``). The
+returned :class:`Predictor` holds the weights and a ``predict(points, valid) -> probs[B, 4]``
+that is a pure, jitted function of its inputs (compiled once per input shape).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxfault import CLASSES
+from jaxfault.data import DataConfig
+from jaxfault.faults import (
+    ChannelFailureConfig,
+    FaultConfig,
+    GlobalOcclusionConfig,
+    PartialOcclusionConfig,
+)
+from jaxfault.io import PointCloud
+from jaxfault.models import ModelConfig, make_predict
+from jaxfault.preprocess import distance_sample, farthest_point_sample, range_filter
+from jaxfault.sources import SourceConfig
+from jaxfault.training import AugmentConfig, TrainConfig, restore_params
+
+__all__ = ["Predictor", "config_from_json", "load_predictor"]
+
+
+def _build(cls, data: dict):
+    """A frozen dataclass from its JSON dict; lists become tuples, sections recurse."""
+    kwargs = {}
+    for field in dataclasses.fields(cls):
+        if field.name not in data:
+            continue
+        value = data[field.name]
+        sub = _SECTIONS.get((cls, field.name))
+        if sub is not None:
+            value = _build(sub, value)
+        elif isinstance(value, list):
+            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        kwargs[field.name] = value
+    return cls(**kwargs)
+
+
+_SECTIONS = {
+    (TrainConfig, "data"): DataConfig,
+    (TrainConfig, "model"): ModelConfig,
+    (TrainConfig, "augment"): AugmentConfig,
+    (DataConfig, "source"): SourceConfig,
+    (DataConfig, "faults"): FaultConfig,
+    (FaultConfig, "channel_failure"): ChannelFailureConfig,
+    (FaultConfig, "global_occlusion"): GlobalOcclusionConfig,
+    (FaultConfig, "partial_occlusion"): PartialOcclusionConfig,
+}
+
+
+def config_from_json(data: dict) -> TrainConfig:
+    """Rebuilds the :class:`TrainConfig` saved as ``config.json`` by a run."""
+    return _build(TrainConfig, data)
+
+
+def _locate(path: Path) -> tuple[Path, Path]:
+    """(config.json, checkpoint folder) for any of the accepted layouts."""
+    if (path / "checkpoints" / "best").is_dir():
+        return path / "config.json", path / "checkpoints" / "best"
+    if (path / "checkpoint").is_dir():
+        return path / "config.json", path / "checkpoint"
+    for parent in (path, *path.parents[:3]):
+        if (parent / "config.json").is_file():
+            return parent / "config.json", path
+    raise FileNotFoundError(f"no config.json found for the checkpoint at {path}")
+
+
+@dataclasses.dataclass
+class Predictor:
+    """A restored model. ``predict(points[B, N, 3], valid[B, N]) -> probs[B, 4]`` is jitted."""
+
+    config: TrainConfig
+    params: object
+    rest: object
+    meta: dict
+    _logits: object = dataclasses.field(repr=False, default=None)
+
+    classes = CLASSES
+
+    def predict(self, points, valid) -> jax.Array:
+        return jax.nn.softmax(
+            self._logits(self.params, self.rest, jnp.asarray(points), jnp.asarray(valid)), axis=-1
+        )
+
+    def preprocess(self, cloud: PointCloud, key: jax.Array | None = None):
+        """Range filter and sample one sweep as the dataset builder does: ``(points[N, 3],
+        valid[N])`` with N = the config's n_input."""
+        data = self.config.data
+        keep = range_filter(cloud.xyz, None, data.box, data.min_range)
+        if data.sampling == "distance":
+            return distance_sample(cloud.xyz, keep, data.n_input)
+        key = jax.random.key(0) if key is None else key
+        return farthest_point_sample(cloud.xyz, keep, data.n_input, key)
+
+    def predict_cloud(self, cloud: PointCloud) -> np.ndarray:
+        """Class probabilities (4,) of one raw sweep."""
+        points, valid = self.preprocess(cloud)
+        return np.asarray(self.predict(points[None], valid[None])[0])
+
+
+def load_predictor(path: str | os.PathLike) -> Predictor:
+    """Restores a predictor from a run, checkpoint or shipped model folder."""
+    config_path, checkpoint = _locate(Path(path))
+    config = config_from_json(json.loads(config_path.read_text()))
+    graphdef, params, rest, meta = restore_params(checkpoint, config)
+    return Predictor(config, params, rest, meta, make_predict(graphdef))

@@ -1,0 +1,179 @@
+"""train.py / evaluate.py end to end on configs/test.py: train, checkpoint, resume, evaluate."""
+
+import dataclasses
+import functools
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+import optax
+import pytest
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from jaxfault.data import build_dataset, load_split
+from jaxfault.evaluation import evaluate_predictor
+from jaxfault.predict import load_predictor
+from jaxfault.training import (
+    AugmentConfig,
+    TrainConfig,
+    init_state,
+    load_config,
+    train_and_evaluate,
+    train_step,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+TEST_CONFIG = ROOT / "configs" / "test.py"
+
+
+def _without_timing(rows):
+    return [{k: v for k, v in r.items() if k != "epoch_seconds"} for r in rows]
+
+
+def _metrics(workdir):
+    return [json.loads(x) for x in (workdir / "metrics.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    config = load_config(TEST_CONFIG)
+    out = tmp_path_factory.mktemp("data") / "test"
+    build_dataset(out, config.data, workers=1, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, data_dir):
+    config = load_config(TEST_CONFIG, [f"data_dir={data_dir}"])
+    workdir = tmp_path_factory.mktemp("runs") / "full"
+    result = train_and_evaluate(config, workdir, progress=False)
+    return config, workdir, result
+
+
+def test_config_files_and_overrides():
+    config = load_config(
+        ROOT / "configs" / "default.py",
+        [
+            "batch_size=32",
+            "model.name=gcn3d",
+            "data.n_input=1024",
+            "augment.translation=(0.1, 0.1, 0.0)",
+            "max_steps=None",
+        ],
+    )
+    assert config.batch_size == 32 and config.model.name == "gcn3d"
+    assert config.data.n_input == 1024 and config.augment.translation == (0.1, 0.1, 0.0)
+    paper = load_config(ROOT / "configs" / "paper.py")
+    assert (
+        paper.data.num_scans,
+        paper.data.n_input,
+        paper.model.k,
+        paper.batch_size,
+        paper.epochs,
+        paper.model.num_layers,
+    ) == (7000, 12_000, 16, 16, 100, 2)
+    with pytest.raises(ValueError, match="unknown config field"):
+        load_config(TEST_CONFIG, ["batch_sise=3"])
+    with pytest.raises(ValueError, match="key=value"):
+        load_config(TEST_CONFIG, ["batch_size"])
+    with pytest.raises(ValueError, match="model name"):
+        load_config(TEST_CONFIG, ["model.name=resnet"])
+
+
+def test_train_writes_metrics_and_checkpoints(trained, data_dir):
+    config, workdir, result = trained
+    rows = _metrics(workdir)
+    assert [r["epoch"] for r in rows] == [0, 1]
+    steps_per_epoch = len(load_split(data_dir, "train")["label"]) // config.batch_size
+    assert rows[-1]["step"] == 2 * steps_per_epoch == result["step"]
+    assert 0.0 <= result["val_accuracy"] <= 1.0 and np.isfinite(result["train_loss"])
+    for kind in ("latest", "best"):
+        assert any((workdir / "checkpoints" / kind).iterdir())
+    assert list((workdir / "tensorboard").iterdir())
+
+
+def test_resume_after_kill_reproduces_metrics(trained, tmp_path):
+    config, workdir, _ = trained
+    resumed = tmp_path / "resumed"
+    # "Killed" 2 steps into the second epoch (6 steps each): only epoch 0 was checkpointed.
+    train_and_evaluate(dataclasses.replace(config, max_steps=8), resumed, progress=False)
+    assert [r["epoch"] for r in _metrics(resumed)] == [0]
+    train_and_evaluate(config, resumed, progress=False)
+    assert _without_timing(_metrics(resumed)) == _without_timing(_metrics(workdir))
+    a, b = load_predictor(workdir), load_predictor(resumed)
+    for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_incompatible_workdir_refused(trained):
+    config, workdir, _ = trained
+    other = dataclasses.replace(config, learning_rate=0.5)
+    with pytest.raises(ValueError, match="different configuration"):
+        train_and_evaluate(other, workdir, progress=False)
+
+
+def test_evaluate_and_predictor(trained, data_dir, tmp_path):
+    _, workdir, _ = trained
+    predictor = load_predictor(workdir)
+    test = load_split(data_dir, "test")
+    probs = np.asarray(predictor.predict(test["points"][:3], test["valid"][:3]))
+    assert probs.shape == (3, 4)
+    np.testing.assert_allclose(probs.sum(axis=1), 1.0, rtol=1e-5)
+    report = evaluate_predictor(predictor, data_dir, tmp_path, latency_samples=3)
+    counts = np.array(report["confusion_matrix"]["counts"])
+    assert counts.sum() == report["examples"] == len(test["label"])
+    assert report["accuracy"] == pytest.approx(np.trace(counts) / counts.sum())
+    assert set(report["per_class"]) == {
+        "normal",
+        "channel_failure",
+        "global_occlusion",
+        "partial_occlusion",
+    }
+    assert report["latency"]["p95_ms"] >= report["latency"]["mean_ms"] * 0.5 > 0
+    assert (tmp_path / "confusion.png").stat().st_size > 1000
+    assert json.loads((tmp_path / "report.json").read_text())["accuracy"] == report["accuracy"]
+    for other in (workdir / "checkpoints" / "best", workdir / "checkpoints" / "latest"):
+        np.testing.assert_allclose(
+            load_predictor(other).predict(test["points"][:3], test["valid"][:3]),
+            probs,
+            rtol=1e-5,
+            atol=1e-6,
+        )
+
+
+def test_two_devices_same_loss_as_one(data_dir):
+    assert jax.device_count() == 2
+    config = load_config(TEST_CONFIG)
+    train = load_split(data_dir, "train")
+    batch = {
+        "points": train["points"][:4],
+        "valid": train["valid"][:4],
+        "label": train["label"][:4].astype(np.int32),
+    }
+    tx = optax.adam(config.learning_rate)
+    results = []
+    for devices in (jax.devices()[:1], jax.devices()[:2]):
+        mesh = Mesh(np.array(devices), ("data",))
+        shard, rep = NamedSharding(mesh, P("data")), NamedSharding(mesh, P())
+        graphdef, state, _ = init_state(config, tx)
+        step = jax.jit(
+            functools.partial(train_step, graphdef=graphdef, tx=tx, augment_config=AugmentConfig()),
+            in_shardings=(rep, shard, rep),
+            out_shardings=(rep, rep),
+        )
+        state = jax.device_put(state, rep)
+        for _ in range(2):
+            state, measured = step(state, jax.device_put(batch, shard), jax.random.key(0))
+        results.append((float(measured["loss"]), jax.device_get(state.params)))
+    assert results[0][0] == pytest.approx(results[1][0], rel=1e-5)
+    for x, y in zip(jax.tree.leaves(results[0][1]), jax.tree.leaves(results[1][1]), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=5e-5)  # reduction order
+
+
+def test_batch_must_divide_devices(data_dir, tmp_path):
+    config = load_config(TEST_CONFIG, [f"data_dir={data_dir}", "batch_size=3"])
+    with pytest.raises(ValueError, match="divisible"):
+        train_and_evaluate(config, tmp_path / "odd", progress=False)
+    assert isinstance(config, TrainConfig)
