@@ -2,6 +2,8 @@
 
     python evaluate.py --workdir runs/default
     python evaluate.py --checkpoint pretrained/default [--data runs/default/data] [--out DIR]
+    python evaluate.py --table1 --config configs/default.py --workdir runs/table1 \
+        [--models hybrid,gcn3d] [--samplings distance,fps] [--config.epochs=10]
 
 Writes report.json (accuracy, per-class precision/recall/F1, confusion matrix, parameter count,
 latency per scan) and confusion.png, and prints the report. The test split is rebuilt from the
@@ -18,18 +20,42 @@ from pathlib import Path
 from jaxfault.data import build_dataset
 from jaxfault.evaluation import evaluate_predictor
 from jaxfault.predict import load_predictor
+from jaxfault.table1 import run_table1
+from jaxfault.training import load_config
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description="Evaluate a lidar fault detector.")
-    where = parser.add_mutually_exclusive_group(required=True)
-    where.add_argument("--workdir", help="a run directory from train.py (its best checkpoint)")
-    where.add_argument("--checkpoint", help="a checkpoint or shipped model folder")
+    parser.add_argument(
+        "--workdir",
+        help="a run directory (its best checkpoint); with --table1, the grid's directory",
+    )
+    parser.add_argument("--checkpoint", help="a checkpoint or shipped model folder")
     parser.add_argument("--data", help="dataset directory (default: the run's data)")
     parser.add_argument("--out", help="where to write the report (default: workdir or ./eval)")
     parser.add_argument("--split", default="test", choices=("train", "val", "test"))
-    args = parser.parse_args(argv)
+    parser.add_argument("--table1", action="store_true", help="train and evaluate the grid")
+    parser.add_argument("--config", help="base config for --table1")
+    parser.add_argument("--models", default="hybrid,gcn3d,pointnet2,pointnext,cnn")
+    parser.add_argument("--samplings", default="distance,fps")
+    args, rest = parser.parse_known_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.table1:
+        if not (args.config and args.workdir):
+            parser.error("--table1 needs --config and --workdir")
+        overrides = [r[len("--config.") :] for r in rest if r.startswith("--config.")]
+        rows = run_table1(
+            load_config(args.config, overrides),
+            args.workdir,
+            tuple(args.models.split(",")),
+            tuple(args.samplings.split(",")),
+        )
+        print((Path(args.workdir) / "table1.md").read_text())
+        return rows
+    if rest:
+        parser.error(f"unrecognised arguments {rest}")
+    if bool(args.workdir) == bool(args.checkpoint):
+        parser.error("give exactly one of --workdir and --checkpoint")
     source = Path(args.workdir or args.checkpoint)
     predictor = load_predictor(source)
     config = predictor.config

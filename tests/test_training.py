@@ -177,3 +177,16 @@ def test_batch_must_divide_devices(data_dir, tmp_path):
     with pytest.raises(ValueError, match="divisible"):
         train_and_evaluate(config, tmp_path / "odd", progress=False)
     assert isinstance(config, TrainConfig)
+
+
+def test_table1_grid_tiny(data_dir, tmp_path):
+    from jaxfault.table1 import run_table1, table1_markdown
+
+    config = load_config(TEST_CONFIG, ["epochs=1"])
+    rows = run_table1(config, tmp_path, models=("gcn3d",), samplings=("distance",), progress=False)
+    assert [(r["model"], r["sampling"]) for r in rows] == [("gcn3d", "distance")]
+    text = (tmp_path / "table1.md").read_text()
+    assert "| gcn3d | distance |" in text and "94.45 %" in text
+    assert "—" in table1_markdown(
+        [{"model": "hybrid", "sampling": "fps", "accuracy": 0.5, "params": 10}]
+    )
