@@ -1,9 +1,11 @@
 """The CPU configuration: build the data, train and evaluate on a 2-core machine in 30 min.
 
-Choices (see README for the measured result): 400 simulated source scans (1,600 examples),
-the 512 points nearest the sensor per example (the paper's distance sampling; they cover the
-ground rings within about 4 m, where all three faults show), a narrow hybrid (width 32,
-2 heads, attention over all 512 points, 4 graph convolutions of width 32), batch 16.
+Choices (see README for the measured result): 400 simulated source scans (1,600 examples);
+the paper's window of the 12,288 points nearest the sensor, kept at 1/12 density (1,024
+points, ``stride=12``): the nearest few thousand points alone are the partial rings beside the
+car that the body does not hide, where a sector fault or a thinned cloud barely shows; a
+narrow hybrid (width 32, 2 heads, keys/values on 1/8 of the points, 4 graph convolutions of
+width 32), batch 16, 20 epochs.
 """
 
 from jaxfault.data import DataConfig
@@ -13,7 +15,7 @@ from jaxfault.training import TrainConfig
 
 def get_config() -> TrainConfig:
     return TrainConfig(
-        data=DataConfig(num_scans=400, n_input=512),
+        data=DataConfig(num_scans=400, n_input=1024, stride=12),
         model=ModelConfig(
             name="hybrid",
             k=16,
@@ -21,9 +23,10 @@ def get_config() -> TrainConfig:
             num_heads=2,
             mlp_dim=64,
             gcn_width=32,
-            token_set="all",
+            token_set="pooled",
+            token_stride=8,
         ),
         batch_size=16,
         learning_rate=1e-3,
-        epochs=30,
+        epochs=20,
     )

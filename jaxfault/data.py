@@ -66,6 +66,8 @@ class DataConfig:
       num_scans: source scans to use (the simulator needs it; a directory uses all when None).
       n_input: points per example after sampling (paper: 12,000).
       sampling: ``distance`` (the paper's: closest points) or ``fps``.
+      stride: distance sampling keeps every stride-th of the ``n_input * stride`` closest
+        points (1 = the paper's; see :func:`jaxfault.preprocess.distance_sample`).
       box: range-filter box, metres; min_range: minimum range, metres.
       faults: fault parameter ranges.
       split: train/val/test fractions of the source scans.
@@ -77,6 +79,7 @@ class DataConfig:
     num_scans: int | None = 400
     n_input: int = 2048
     sampling: str = "distance"
+    stride: int = 1
     box: tuple = DEFAULT_BOX
     min_range: float = 1.0
     faults: FaultConfig = FaultConfig()
@@ -125,9 +128,9 @@ def _filter(points, valid, box, min_range):
     return range_filter(points, valid, box, min_range)
 
 
-@functools.partial(jax.jit, static_argnames="n")
-def _distance(points, valid, n):
-    return distance_sample(points, valid, n)
+@functools.partial(jax.jit, static_argnames=("n", "stride"))
+def _distance(points, valid, n, stride):
+    return distance_sample(points, valid, n, stride)
 
 
 @functools.partial(jax.jit, static_argnames="n")
@@ -151,7 +154,7 @@ def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
         faulted, info = apply_fault(class_id, boxed, key, config.faults)
         padded, pvalid = _pad(faulted.xyz)
         if config.sampling == "distance":
-            out, out_valid = _distance(padded, pvalid, n=config.n_input)
+            out, out_valid = _distance(padded, pvalid, n=config.n_input, stride=config.stride)
         else:
             out, out_valid = _fps(padded, pvalid, config.n_input, jax.random.fold_in(key, 99))
         examples.append(

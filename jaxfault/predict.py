@@ -103,7 +103,7 @@ class Predictor:
         data = self.config.data
         keep = range_filter(cloud.xyz, None, data.box, data.min_range)
         if data.sampling == "distance":
-            return distance_sample(cloud.xyz, keep, data.n_input)
+            return distance_sample(cloud.xyz, keep, data.n_input, data.stride)
         key = jax.random.key(0) if key is None else key
         return farthest_point_sample(cloud.xyz, keep, data.n_input, key)
 

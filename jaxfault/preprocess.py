@@ -64,7 +64,7 @@ def _pad_to(points: jax.Array, valid: jax.Array, n: int) -> tuple[jax.Array, jax
 
 
 def distance_sample(
-    points: jax.Array, valid: jax.Array | None, n: int
+    points: jax.Array, valid: jax.Array | None, n: int, stride: int = 1
 ) -> tuple[jax.Array, jax.Array]:
     """Keeps the `n` valid points closest to the sensor (the paper's distance-based sampling).
 
@@ -72,6 +72,9 @@ def distance_sample(
       points: float (N, 3), metres.
       valid: bool (N,), or None for all valid.
       n: number of output points (static).
+      stride: keep every `stride`-th of the ``n * stride`` closest points instead: the same
+        window around the sensor as ``n * stride`` points, at 1 / stride of the density (a
+        cheaper view for small models; 1 is the paper's sampling).
 
     Returns:
       ``(points[n, 3], valid[n])`` ordered by increasing range; ties in range are broken by
@@ -79,9 +82,9 @@ def distance_sample(
     """
     points = jnp.asarray(points, jnp.float32)
     valid = jnp.ones(points.shape[0], bool) if valid is None else jnp.asarray(valid, bool)
-    points, valid = _pad_to(points, valid, n)
+    points, valid = _pad_to(points, valid, n * stride)
     range_sq = jnp.where(valid, jnp.sum(jnp.square(points), axis=-1), jnp.inf)
-    order = jnp.argsort(range_sq, stable=True)[:n]
+    order = jnp.argsort(range_sq, stable=True)[: n * stride : stride]
     out_valid = valid[order]
     out_points = jnp.where(out_valid[:, None], points[order], 0.0)
     return out_points, out_valid

@@ -126,3 +126,13 @@ def test_samplers_vmap(fn):
         keys = jax.random.split(jax.random.key(0), 3)
         out, ov = jax.vmap(lambda p, v, k: farthest_point_sample(p, v, 20, k))(points, valid, keys)
     assert out.shape == (3, 20, 3) and ov.all()
+
+
+def test_distance_sample_stride_keeps_the_same_window_thinner():
+    points = jax.random.normal(jax.random.key(3), (300, 3)) * 10
+    full, _ = distance_sample(points, None, 120)
+    thin, valid = distance_sample(points, None, 40, stride=3)
+    np.testing.assert_array_equal(thin, full[::3])
+    assert valid.all()
+    short, short_valid = distance_sample(points[:50], None, 40, stride=3)  # 50 < 120
+    assert int(short_valid.sum()) == 17 and not np.asarray(short[17:]).any()
