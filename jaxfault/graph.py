@@ -60,6 +60,17 @@ def knn(
       int32 (N, k) or (B, N, k) neighbour indices, nearest first, filled as the module
       docstring says.
     """
+    method, points, valid = _checked(method, k, points, valid)
+    single = (
+        _knn_tree if method == "tree" else functools.partial(_knn_blocked, block_size=block_size)
+    )
+    if points.ndim == 3:
+        return jax.vmap(lambda p, v: single(p, v, k))(points, valid)
+    return single(points, valid, k)
+
+
+def _checked(method: str, k: int, points, valid):
+    """Validated (method with "auto" resolved, float32 points, bool valid)."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if k < 1:
@@ -67,19 +78,12 @@ def knn(
     points = jnp.asarray(points, jnp.float32)
     if points.ndim not in (2, 3) or points.shape[-1] != 3:
         raise ValueError(f"points must have shape (N, 3) or (B, N, 3), got {points.shape}")
-    if valid is None:
-        valid = jnp.ones(points.shape[:-1], bool)
-    valid = jnp.asarray(valid, bool)
+    valid = jnp.ones(points.shape[:-1], bool) if valid is None else jnp.asarray(valid, bool)
     if valid.shape != points.shape[:-1]:
         raise ValueError(f"valid must have shape {points.shape[:-1]}, got {valid.shape}")
     if method == "auto":
         method = "tree" if jax.default_backend() == "cpu" else "blocked"
-    single = (
-        _knn_tree if method == "tree" else functools.partial(_knn_blocked, block_size=block_size)
-    )
-    if points.ndim == 3:
-        return jax.vmap(lambda p, v: single(p, v, k))(points, valid)
-    return single(points, valid, k)
+    return method, points, valid
 
 
 def _fill(idx: jax.Array, found: jax.Array, valid: jax.Array) -> jax.Array:
@@ -112,17 +116,10 @@ def knn_query(
       int32 (Q, k) or (B, Q, k) indices into `points`, nearest first. With m < k valid points,
       slots m..k-1 repeat the nearest one; with none, all are 0.
     """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    method, points, valid = _checked(method, k, points, valid)
     queries = jnp.asarray(queries, jnp.float32)
-    points = jnp.asarray(points, jnp.float32)
-    valid = jnp.ones(points.shape[:-1], bool) if valid is None else jnp.asarray(valid, bool)
-    if queries.ndim != points.ndim or valid.shape != points.shape[:-1]:
-        raise ValueError(
-            f"queries {queries.shape}, points {points.shape} and valid {valid.shape} disagree"
-        )
-    if method == "auto":
-        method = "tree" if jax.default_backend() == "cpu" else "blocked"
+    if queries.shape[:-2] != points.shape[:-2] or queries.shape[-1] != 3:
+        raise ValueError(f"queries {queries.shape} do not match points {points.shape}")
 
     def single(q, p, v):
         if method == "tree":
