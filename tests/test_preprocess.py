@@ -9,7 +9,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from jaxfault.io import read_points
-from jaxfault.preprocess import DEFAULT_BOX, distance_sample, farthest_point_sample, range_filter
+from jaxfault.preprocess import (
+    DEFAULT_BOX,
+    distance_sample,
+    farthest_point_indices,
+    farthest_point_sample,
+    range_filter,
+)
 
 N = 64
 coords = hnp.arrays(np.float32, (N, 3), elements=st.floats(-80, 80, width=32))
@@ -93,18 +99,37 @@ def _fps_reference(points, valid, start, n):
     return np.array(chosen)
 
 
-@given(coords, masks, st.integers(0, 2**31 - 1))
-def test_fps_matches_reference(points, valid, seed):
+_fps_indices = jax.jit(farthest_point_indices, static_argnums=2)
+
+
+@given(coords, masks, st.integers(0, N - 1))
+def test_fps_matches_reference(points, valid, start):
     n = 16
-    out, out_valid = (np.asarray(a) for a in _fps(points, valid, n, jax.random.key(seed)))
+    if not valid[start]:
+        return
+    idx, chosen = (np.asarray(a) for a in _fps_indices(points, valid, n, start))
     count = min(n, valid.sum())
+    assert chosen.sum() == count and chosen[:count].all()
+    expected = _fps_reference(points, valid, start, count)
+    np.testing.assert_array_equal(idx[:count], expected)
+    assert len(set(expected.tolist())) == count  # never the same input point twice
+
+
+@given(coords, masks, st.integers(0, 2**31 - 1))
+def test_fps_sample_is_fps_from_a_valid_start(points, valid, seed):
+    out, out_valid = (np.asarray(a) for a in _fps(points, valid, 16, jax.random.key(seed)))
+    count = min(16, valid.sum())
     assert out_valid.sum() == count
     if count == 0:
         return
-    start = int(np.flatnonzero(np.all(points == out[0], axis=1) & valid)[0])
-    expected = _fps_reference(points, valid, start, count)
-    np.testing.assert_array_equal(out[:count], points[expected])
-    assert len(set(expected.tolist())) == count  # never the same input point twice
+    # The start is some valid point and the rest is the FPS sequence from it. With duplicate
+    # coordinates the start index is ambiguous, so one of the duplicates must reproduce it.
+    starts = np.flatnonzero(np.all(points == out[0], axis=1) & valid)
+    assert starts.size
+    assert any(
+        np.array_equal(out[:count], points[_fps_reference(points, valid, int(s), count)])
+        for s in starts
+    )
 
 
 def test_fps_keyed_start_and_determinism():
