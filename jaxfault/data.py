@@ -46,7 +46,13 @@ from jaxfault.faults import (
     PartialOcclusionConfig,
     apply_fault,
 )
-from jaxfault.preprocess import DEFAULT_BOX, distance_sample, farthest_point_sample, range_filter
+from jaxfault.preprocess import (
+    DEFAULT_BOX,
+    distance_sample,
+    farthest_point_sample,
+    pad_to_bucket,
+    range_filter,
+)
 from jaxfault.sources import SkippedScan, SourceConfig, iter_scans, list_scans, scan_seed
 
 __all__ = ["SPLITS", "DataConfig", "build_dataset", "load_split", "main"]
@@ -54,7 +60,6 @@ __all__ = ["SPLITS", "DataConfig", "build_dataset", "load_split", "main"]
 logger = logging.getLogger(__name__)
 
 SPLITS = ("train", "val", "test")
-_BUCKET = 4096
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,14 +120,6 @@ def assign_splits(scan_ids: list[str], config: DataConfig) -> dict[str, list[str
     return {name: sorted(part) for name, part in zip(SPLITS, parts, strict=True)}
 
 
-def _pad(xyz: np.ndarray):
-    n = len(xyz)
-    size = max(_BUCKET, -(-n // _BUCKET) * _BUCKET)
-    points = np.zeros((size, 3), np.float32)
-    points[:n] = xyz
-    return points, np.arange(size) < n
-
-
 @functools.partial(jax.jit, static_argnames=("box", "min_range"))
 def _filter(points, valid, box, min_range):
     return range_filter(points, valid, box, min_range)
@@ -145,14 +142,14 @@ def _example_key(config: DataConfig, scan_id: str, class_id: int) -> jax.Array:
 
 def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
     """The four examples (normal + each fault) of one source scan, preprocessed."""
-    points, valid = _pad(cloud.xyz)
+    points, valid = pad_to_bucket(cloud.xyz)
     keep = np.asarray(_filter(points, valid, tuple(map(tuple, config.box)), config.min_range))
     boxed = cloud.select(keep[: len(cloud)])
     examples = []
     for class_id in range(len(CLASSES)):
         key = _example_key(config, scan_id, class_id)
         faulted, info = apply_fault(class_id, boxed, key, config.faults)
-        padded, pvalid = _pad(faulted.xyz)
+        padded, pvalid = pad_to_bucket(faulted.xyz)
         if config.sampling == "distance":
             out, out_valid = _distance(padded, pvalid, n=config.n_input, stride=config.stride)
         else:

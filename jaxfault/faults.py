@@ -25,6 +25,7 @@ from sklearn.cluster import DBSCAN, KMeans
 
 from jaxfault import CLASSES
 from jaxfault.io import PointCloud
+from jaxfault.preprocess import pad_to_bucket
 from jaxfault.sim.sensor import LASER_ELEVATIONS_DEG
 
 __all__ = [
@@ -42,8 +43,6 @@ __all__ = [
     "ring_failure_mask",
     "rings_from_elevation",
 ]
-
-_BUCKET = 4096  # clouds are padded to a multiple of this before the jitted masks (few compiles)
 
 
 def _check_range(name, value, low=-np.inf, high=np.inf):
@@ -260,16 +259,11 @@ def rings_from_elevation(xyz: np.ndarray) -> np.ndarray:
 
 
 def _padded(cloud: PointCloud, ring: np.ndarray | None = None):
-    n = len(cloud)
-    size = max(_BUCKET, -(-n // _BUCKET) * _BUCKET)
-    points = np.zeros((size, 3), np.float32)
-    points[:n] = cloud.xyz
-    valid = np.zeros(size, bool)
-    valid[:n] = True
+    points, valid = pad_to_bucket(cloud.xyz)
     ring_p = None
     if ring is not None:
-        ring_p = np.zeros(size, np.int32)
-        ring_p[:n] = ring
+        ring_p = np.zeros(len(valid), np.int32)
+        ring_p[: len(cloud)] = ring
     return points, valid, ring_p
 
 

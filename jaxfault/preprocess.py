@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = [
     "DEFAULT_BOX",
     "distance_sample",
     "farthest_point_indices",
     "farthest_point_sample",
+    "pad_to_bucket",
     "range_filter",
 ]
 
@@ -51,6 +53,16 @@ def range_filter(
         keep = keep & (points[..., axis] >= low) & (points[..., axis] <= high)
     range_sq = jnp.sum(jnp.square(points), axis=-1)
     return keep & (range_sq >= min_range * min_range)
+
+
+def pad_to_bucket(xyz: np.ndarray, bucket: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+    """Host-side padding of a variable-size cloud (N, 3) to the next multiple of `bucket`, so
+    jitted functions compile for a few shapes only. Returns ``(points[M, 3], valid[M])``."""
+    n = len(xyz)
+    size = max(bucket, -(-n // bucket) * bucket)
+    points = np.zeros((size, 3), np.float32)
+    points[:n] = xyz
+    return points, np.arange(size) < n
 
 
 def _pad_to(points: jax.Array, valid: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
