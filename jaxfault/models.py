@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from jaxfault import CLASSES
-from jaxfault.graph import knn
+from jaxfault.graph import gather_neighbours, knn
 from jaxfault.nn.gcn import GraphConv, Pool, SurfaceConv
 from jaxfault.nn.sampling import select_subset
 from jaxfault.nn.setabstraction import InvResMLP, SetAbstraction, SharedMLP
@@ -50,6 +50,13 @@ class ModelConfig:
         expansion, head widths; the defaults give 749,700 parameters (the paper lists 0.80 M).
       cnn_image, cnn_channels: CNN range-image size (rows, columns) and stage widths.
       dropout: head dropout of the baselines.
+      point_features: hybrid only; adds a learned embedding of each point's scale-carrying
+        features (range, height, log mean neighbour spacing) to the surface-conv output. The
+        paper's layers see only unit offset directions, so they are blind to point density and
+        extent, the very things global occlusion and channel failure change (not in the
+        paper; off in its configuration).
+      pool: hybrid only; ``max`` (paper) or ``maxmean`` (max and mean over the points
+        concatenated before the classifier).
     """
 
     name: str = "hybrid"
@@ -79,18 +86,44 @@ class ModelConfig:
     cnn_image: tuple[int, int] = (32, 512)
     cnn_channels: tuple[int, ...] = (64, 128, 256, 384)
     dropout: float = 0.4
+    point_features: bool = False
+    pool: str = "max"
 
     def __post_init__(self):
         if self.name not in MODELS:
             raise ValueError(f"model name must be one of {MODELS}, got {self.name!r}")
         if self.token_set not in ("all", "pooled"):
             raise ValueError(f"token_set must be all or pooled, got {self.token_set!r}")
+        if self.pool not in ("max", "maxmean"):
+            raise ValueError(f"pool must be max or maxmean, got {self.pool!r}")
 
 
 def _masked_max(features, valid):
     """Global max over valid points (B, N, C) -> (B, C); 0 for a cloud with none."""
     pooled = jnp.max(jnp.where(valid[..., None], features, -jnp.inf), axis=1)
     return jnp.where(jnp.isfinite(pooled), pooled, 0.0)
+
+
+def _masked_mean(features, valid):
+    """Mean over valid points (B, N, C) -> (B, C); 0 for a cloud with none."""
+    count = jnp.maximum(jnp.sum(valid, axis=1, keepdims=True), 1)
+    return jnp.sum(jnp.where(valid[..., None], features, 0.0), axis=1) / count
+
+
+def point_scale_features(points, neighbours, valid):
+    """(B, N, 3): range / 50 m, z / 3 m and log10 of the mean distance to the neighbours;
+    zero at padded points."""
+    offsets = gather_neighbours(points, neighbours) - points[:, :, None, :]
+    spacing = jnp.mean(jnp.sqrt(jnp.sum(jnp.square(offsets), axis=-1) + 1e-12), axis=-1)
+    feats = jnp.stack(
+        [
+            jnp.linalg.norm(points, axis=-1) / 50.0,
+            points[..., 2] / 3.0,
+            jnp.log10(jnp.maximum(spacing, 1e-3)),
+        ],
+        axis=-1,
+    )
+    return jnp.where(valid[..., None], feats, 0.0)
 
 
 def _keys(key, n):
@@ -103,6 +136,8 @@ class Hybrid(nnx.Module):
     def __init__(self, c: ModelConfig, *, rngs: nnx.Rngs):
         self.k, self.token_set, self.token_stride = c.k, c.token_set, c.token_stride
         self.surface = SurfaceConv(c.dim, c.support_num, rngs=rngs)
+        self.pool = c.pool
+        self.embed = nnx.Linear(3, c.dim, rngs=rngs) if c.point_features else None
         self.position = nnx.Linear(3, c.dim, rngs=rngs)  # positions for the attention
         self.encoder = nnx.List(
             [
@@ -118,11 +153,15 @@ class Hybrid(nnx.Module):
                 for a, b in zip(widths[:-1], widths[1:], strict=True)
             ]
         )
-        self.head = nnx.Linear(c.gcn_width, c.num_classes, rngs=rngs)
+        pooled = c.gcn_width * (2 if c.pool == "maxmean" else 1)
+        self.head = nnx.Linear(pooled, c.num_classes, rngs=rngs)
 
     def __call__(self, points, valid, *, key=None):
         neighbours = knn(points, self.k, valid)
-        local = jax.nn.relu(self.surface(points, neighbours, valid))
+        local = self.surface(points, neighbours, valid)
+        if self.embed is not None:
+            local = local + self.embed(point_scale_features(points, neighbours, valid))
+        local = jax.nn.relu(local)
         x = local + self.position(points)
         b, n, _ = points.shape
         if self.token_set == "all":
@@ -136,7 +175,10 @@ class Hybrid(nnx.Module):
         features = local * self.norm(x)  # element-wise fusion, paper eq. 19
         for conv in self.convs:
             features = jax.nn.relu(conv(points, neighbours, valid, features))
-        return self.head(_masked_max(features, valid))
+        pooled = _masked_max(features, valid)
+        if self.pool == "maxmean":
+            pooled = jnp.concatenate([pooled, _masked_mean(features, valid)], axis=-1)
+        return self.head(pooled)
 
 
 class _Head(nnx.Module):

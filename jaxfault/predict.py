@@ -10,6 +10,7 @@ that is a pure, jitted function of its inputs (compiled once per input shape).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 from pathlib import Path
@@ -28,11 +29,16 @@ from jaxfault.faults import (
 )
 from jaxfault.io import PointCloud
 from jaxfault.models import ModelConfig, make_predict
-from jaxfault.preprocess import distance_sample, farthest_point_sample, range_filter
+from jaxfault.preprocess import (
+    distance_sample,
+    farthest_point_sample,
+    pad_to_bucket,
+    range_filter,
+)
 from jaxfault.sources import SourceConfig
 from jaxfault.training import AugmentConfig, TrainConfig, restore_params
 
-__all__ = ["Predictor", "config_from_json", "load_predictor"]
+__all__ = ["Predictor", "config_from_json", "check_sweep", "load_predictor", "prepare"]
 
 
 def _build(cls, data: dict):
@@ -97,6 +103,11 @@ class Predictor:
             self._logits(self.params, self.rest, jnp.asarray(points), jnp.asarray(valid)), axis=-1
         )
 
+    def prepare(self, xyz) -> tuple[jax.Array, jax.Array, int]:
+        """One raw sweep (N, 3) -> ``(points[n_input, 3], valid[n_input], points in range)``,
+        compiled for a few padded sizes only (see :func:`prepare`)."""
+        return prepare(xyz, self.config.data)
+
     def preprocess(self, cloud: PointCloud, key: jax.Array | None = None):
         """Range filter and sample one sweep as the dataset builder does: ``(points[N, 3],
         valid[N])`` with N = the config's n_input."""
@@ -111,6 +122,39 @@ class Predictor:
         """Class probabilities (4,) of one raw sweep."""
         points, valid = self.preprocess(cloud)
         return np.asarray(self.predict(points[None], valid[None])[0])
+
+
+@functools.partial(jax.jit, static_argnums=(2,))
+def _prepare_padded(xyz, valid, data: DataConfig):
+    keep = range_filter(xyz, valid, data.box, data.min_range)
+    points, sampled = distance_sample(xyz, keep, data.n_input, data.stride)
+    return points, sampled, jnp.sum(keep)
+
+
+def check_sweep(xyz) -> np.ndarray:
+    """`xyz` as an array, or ValueError unless it is a numeric (N, 3) array."""
+    xyz = np.asarray(xyz)
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or not np.issubdtype(xyz.dtype, np.number):
+        raise ValueError(f"a sweep must be a numeric (N, 3) array, got {xyz.dtype} {xyz.shape}")
+    return xyz
+
+
+def prepare(xyz, data: DataConfig) -> tuple[jax.Array, jax.Array, int]:
+    """Range filter and distance-sample one raw sweep (N, 3) the way the dataset builder does,
+    after padding it on the host to a power of two (at least 4,096 points) so that a stream of
+    sweeps of varying size compiles only a few times. Returns ``(points[n_input, 3], valid[n_input],
+    the number of points in range)``.
+
+    Raises:
+      ValueError: `xyz` is not a float array of shape (N, 3).
+    """
+    xyz = check_sweep(xyz)
+    if data.sampling != "distance":
+        raise ValueError("prepare supports distance sampling only (the deployed model's)")
+    bucket = max(4096, 1 << (len(xyz) - 1).bit_length())  # powers of two: few compilations
+    padded, valid = pad_to_bucket(xyz.astype(np.float32), bucket)
+    points, sampled, count = _prepare_padded(padded, valid, data)
+    return points, sampled, int(count)
 
 
 def load_predictor(path: str | os.PathLike) -> Predictor:

@@ -1,0 +1,490 @@
+"""Stream sources and the streaming detector CLI.
+
+    python -m jaxfault.stream --source sim --frames 200 --fault partial_occlusion@50:120
+    python -m jaxfault.stream --source directory --path scans/ [--rate 10 | --timestamps t.txt]
+    python -m jaxfault.stream --source rosbag --path drive.bag [--topic /velodyne_points]
+    python -m jaxfault.stream --source pcap --path drive.pcap
+
+Every source yields :class:`StreamFrame` objects. A frame that cannot be read (a file that
+fails to parse, a PointCloud2 with bad fields, a sweep with truncated packets, an empty sweep)
+comes through with ``error`` set, and the stream goes on. The CLI runs each frame through the
+:class:`jaxfault.verifier.Verifier` and prints one JSON line per frame, then a summary line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from jaxfault import CLASSES
+from jaxfault.io import PointCloudError, read_points
+from jaxfault.sources import SourceConfig, list_scans
+
+__all__ = [
+    "StreamFrame",
+    "directory_frames",
+    "pcap_frames",
+    "pointcloud2_xyz",
+    "rosbag_frames",
+    "run_stream",
+    "sim_frames",
+]
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "pretrained" / "default"
+
+
+@dataclasses.dataclass(frozen=True)
+class StreamFrame:
+    """One frame of a stream.
+
+    Attributes:
+      index: position in the stream.
+      timestamp: acquisition time, seconds.
+      xyz: float32 (N, 3) sweep, or None when the frame could not be read at all.
+      duration: acquisition duration, seconds (None when the source cannot tell).
+      error: what is wrong with the frame, None for a good one.
+      label: the true class of a simulated frame (None elsewhere).
+      origin: where it came from (file name, topic, packet range).
+    """
+
+    index: int
+    timestamp: float
+    xyz: np.ndarray | None
+    duration: float | None = None
+    error: str | None = None
+    label: str | None = None
+    origin: str = ""
+
+
+def _duration(time_column) -> float | None:
+    if time_column is None or len(time_column) == 0:
+        return None
+    t = np.asarray(time_column, dtype=np.float64)
+    t = t[np.isfinite(t)]
+    return float(t.max() - t.min()) if len(t) else None
+
+
+def _empty_error(xyz) -> str | None:
+    return "empty sweep (no points)" if xyz is not None and len(xyz) == 0 else None
+
+
+# --- directory --------------------------------------------------------------------------
+
+
+def _read_timestamps(path: Path, count: int) -> list[tuple[float, float | None]]:
+    rows = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        try:
+            values = [float(v) for v in line.replace(",", " ").split()]
+        except ValueError:
+            values = []
+        if len(values) not in (1, 2):
+            raise ValueError(f"{path}:{number}: expected 'timestamp [duration]', got {line!r}")
+        rows.append((values[0], values[1] if len(values) == 2 else None))
+    if len(rows) != count:
+        raise ValueError(f"{path} holds {len(rows)} timestamps for {count} scans")
+    return rows
+
+
+def directory_frames(
+    path: str, *, rate: float = 10.0, timestamps: str | None = None
+) -> Iterator[StreamFrame]:
+    """The scans of a directory in sorted order (any format :mod:`jaxfault.io` reads).
+
+    Timestamps come from `timestamps` (one ``timestamp [duration]`` line per scan, in sorted
+    order; KITTI's ``times.txt`` has this form), else from ``times.txt`` or ``timestamps.txt``
+    in the directory, else from the frame `rate` (Hz). The duration is the span of the
+    sweep's per-point time field when the file has one.
+    """
+    ids = list_scans(SourceConfig(kind="directory", path=str(path)))
+    side = Path(timestamps) if timestamps else None
+    if side is None:
+        found = [Path(path) / n for n in ("times.txt", "timestamps.txt")]
+        side = next((p for p in found if p.is_file()), None)
+    times = (
+        _read_timestamps(side, len(ids)) if side else [(i / rate, None) for i in range(len(ids))]
+    )
+    for index, (scan_id, (stamp, duration)) in enumerate(zip(ids, times, strict=True)):
+        try:
+            cloud = read_points(Path(path) / scan_id)
+        except PointCloudError as exc:
+            yield StreamFrame(index, stamp, None, duration, exc.reason, origin=scan_id)
+            continue
+        if duration is None:
+            duration = _duration(cloud.time)
+        yield StreamFrame(
+            index, stamp, cloud.xyz, duration, _empty_error(cloud.xyz), origin=scan_id
+        )
+
+
+# --- ROS bags ---------------------------------------------------------------------------
+
+_PF_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+_TIME_FIELDS = (("time", 1.0), ("timestamp", 1.0), ("time_stamp", 1.0), ("t", 1e-9))
+
+
+def pointcloud2_xyz(msg) -> tuple[np.ndarray, float | None]:
+    """``(xyz float32 (N, 3), duration s or None)`` from a ``sensor_msgs/PointCloud2``.
+
+    The duration is the span of a per-point time field (``time`` or ``timestamp`` in seconds,
+    or ``t`` in nanoseconds) when present.
+
+    Raises:
+      PointCloudError: missing or non-float x/y/z fields, an unknown datatype, a point step or
+        data buffer too small for the declared fields and size.
+    """
+    fields = {}
+    for f in msg.fields:
+        if f.datatype not in _PF_DTYPES:
+            raise PointCloudError(None, f"field {f.name!r} has unknown datatype {f.datatype}")
+        fields[f.name] = (np.dtype(_PF_DTYPES[f.datatype]), int(f.offset), max(int(f.count), 1))
+    missing = [n for n in "xyz" if n not in fields]
+    if missing:
+        raise PointCloudError(None, f"PointCloud2 lacks field(s) {', '.join(missing)}")
+    order = ">" if msg.is_bigendian else "<"
+    step, n = int(msg.point_step), int(msg.width) * int(msg.height)
+    for name, (dtype, offset, count) in fields.items():
+        if offset + dtype.itemsize * count > step:
+            raise PointCloudError(None, f"field {name!r} ends beyond point_step {step}")
+    for name in "xyz":
+        if fields[name][0].kind != "f":
+            raise PointCloudError(None, f"field {name!r} is {fields[name][0]}, not a float")
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if n and int(msg.row_step) * int(msg.height) > len(data) or step * n > len(data):
+        raise PointCloudError(
+            None, f"PointCloud2 data holds {len(data)} bytes, needs {step * n} ({n} points)"
+        )
+    rows = np.frombuffer(data.tobytes(), np.uint8)
+    if msg.height > 1:
+        rows = rows.reshape(msg.height, -1)[:, : step * msg.width].reshape(-1)
+    records = rows[: step * n].reshape(n, step) if n else np.zeros((0, step), np.uint8)
+
+    def column(name):
+        dtype, offset, _ = fields[name]
+        raw = np.ascontiguousarray(records[:, offset : offset + dtype.itemsize])
+        return raw.view(dtype.newbyteorder(order)).reshape(-1)
+
+    xyz = np.stack([column(a) for a in "xyz"], axis=-1).astype(np.float32)
+    xyz = xyz[np.all(np.isfinite(xyz), axis=-1)]  # dense=False clouds hold NaN placeholders
+    duration = None
+    for name, scale in _TIME_FIELDS:
+        if name in fields:
+            span = _duration(column(name))
+            duration = None if span is None else span * scale
+            break
+    return xyz, duration
+
+
+def rosbag_frames(path: str, *, topic: str | None = None) -> Iterator[StreamFrame]:
+    """The ``sensor_msgs/PointCloud2`` messages of a ROS1 ``.bag`` or a ROS2 bag folder, read
+    with the ``rosbags`` library; timestamps from the message header.
+
+    Raises:
+      ValueError: the bag holds no PointCloud2 topic (or not `topic`), or several and no
+        `topic` was given.
+    """
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_HUMBLE)
+    with AnyReader([Path(path)], default_typestore=typestore) as reader:
+        clouds = [c for c in reader.connections if c.msgtype == "sensor_msgs/msg/PointCloud2"]
+        topics = sorted({c.topic for c in clouds})
+        if topic is not None:
+            clouds = [c for c in clouds if c.topic == topic]
+            if not clouds:
+                raise ValueError(f"{path}: no PointCloud2 topic {topic!r}; it has {topics}")
+        elif len(topics) > 1:
+            raise ValueError(f"{path}: several PointCloud2 topics {topics}; choose with --topic")
+        if not clouds:
+            raise ValueError(f"{path}: holds no sensor_msgs/PointCloud2 messages")
+        for index, (conn, bag_time, raw) in enumerate(reader.messages(connections=clouds)):
+            stamp = bag_time * 1e-9
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+                stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 or stamp
+                xyz, duration = pointcloud2_xyz(msg)
+            except PointCloudError as exc:
+                yield StreamFrame(index, stamp, None, None, exc.reason, origin=conn.topic)
+                continue
+            except Exception as exc:  # a message the deserializer cannot parse
+                why = f"message cannot be decoded: {type(exc).__name__}: {exc}"
+                yield StreamFrame(index, stamp, None, None, why, origin=conn.topic)
+                continue
+            yield StreamFrame(index, stamp, xyz, duration, _empty_error(xyz), origin=conn.topic)
+
+
+# --- Velodyne pcap ----------------------------------------------------------------------
+
+
+def pcap_frames(path: str, *, port: int = 2368) -> Iterator[StreamFrame]:
+    """HDL-32E sweeps from a pcap, decoded with ``velodyne-decoder``. The timestamp is the
+    sweep's (its last firing's) and the duration is the span of its packets' timestamps.
+    Data packets on `port` that are not 1,206 bytes long are counted as truncated and named in
+    the error of the sweep they fall in."""
+    import dpkt
+    import velodyne_decoder as vd
+
+    decoder = vd.StreamDecoder(vd.Config(model=vd.Model.HDL32E))
+    index, bad, stamps = 0, 0, []
+
+    def frame(result):
+        nonlocal index, bad, stamps
+        pair, points = result
+        xyz = np.ascontiguousarray(points[:, :3], dtype=np.float32)
+        errors = [f"{bad} truncated data packet(s)"] if bad else []
+        if len(xyz) == 0:
+            errors.append("empty sweep (no points)")
+        duration = _duration(points[:, 4]) if len(points) else None
+        out = StreamFrame(
+            index, float(pair.host), xyz, duration, "; ".join(errors) or None,
+            origin=f"packets at {stamps[0]:.6f}..{stamps[-1]:.6f} s" if stamps else "",
+        )  # fmt: skip
+        index, bad, stamps = index + 1, 0, []
+        return out
+
+    with open(path, "rb") as fh:
+        try:
+            reader = dpkt.pcap.Reader(fh)
+        except (ValueError, dpkt.dpkt.Error) as exc:
+            raise ValueError(f"{path}: not a pcap file ({exc})") from exc
+        for stamp, buf in reader:
+            try:
+                udp = dpkt.ethernet.Ethernet(buf).data.data
+            except (dpkt.dpkt.UnpackError, AttributeError):
+                continue
+            if not isinstance(udp, dpkt.udp.UDP) or udp.dport != port:
+                continue
+            stamps.append(stamp)
+            if len(udp.data) != vd.PACKET_SIZE:
+                bad += 1
+                continue
+            result = decoder.decode(stamp, bytes(udp.data))
+            if result is not None:
+                yield frame(result)
+    result = decoder.finish()
+    if result is not None:
+        yield frame(result)
+
+
+# --- simulated drive --------------------------------------------------------------------
+
+
+def parse_fault(spec: str) -> tuple[str, int, int | None]:
+    """``class@start[:stop]`` -> (class, first frame, stop frame or None)."""
+    try:
+        name, frames = spec.split("@")
+        start, _, stop = frames.partition(":")
+        parsed = (name, int(start), int(stop) if stop else None)
+    except ValueError:
+        raise ValueError(f"fault spec must be class@start[:stop], got {spec!r}") from None
+    if name not in CLASSES[1:]:
+        raise ValueError(f"unknown fault class {name!r}; one of {CLASSES[1:]}")
+    return parsed
+
+
+def sim_frames(
+    num_frames: int,
+    *,
+    faults: tuple[tuple[str, int, int | None], ...] = (),
+    seed: int = 0,
+    scene: str = "urban",
+    rotation_hz: float = 10.0,
+    segment: int = 100,
+) -> Iterator[StreamFrame]:
+    """A simulated drive of `num_frames` sweeps: a new scene every `segment` frames (seeds
+    ``seed``, ``seed + 1``, ...), with each fault ``(class, start, stop)`` applied from frame
+    start up to (not including) stop. One key per fault fixes its parameters, so a blocked
+    sector or a dead set of channels stays the same while the fault lasts."""
+    from jaxfault.faults import apply_fault
+    from jaxfault.sim import simulate_sequence
+    from jaxfault.sim.sensor import sensor_preset
+
+    sensor = sensor_preset(rotation_hz)
+    for first in range(0, num_frames, segment):
+        count = min(segment, num_frames - first)
+        drive = simulate_sequence(
+            seed + first // segment, count, scene, sensor=sensor, start_time=first / rotation_hz
+        )
+        for sim_frame in drive:
+            index = first + sim_frame.index
+            cloud, label = sim_frame.cloud, "normal"
+            for number, (name, start, stop) in enumerate(faults):
+                if index >= start and (stop is None or index < stop):
+                    class_id = CLASSES.index(name)
+                    cloud, _ = apply_fault(class_id, cloud, (seed * 1009 + number) % 2**31)
+                    label = name
+                    break
+            yield StreamFrame(
+                index, sim_frame.timestamp, cloud.xyz, _duration(cloud.time), label=label,
+                origin=f"sim/{scene}/{seed + first // segment}",
+            )  # fmt: skip
+
+
+# --- the detector loop and CLI ----------------------------------------------------------
+
+
+def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
+    """Runs every frame through `verifier`, writing one JSON line per frame to `out` (a text
+    file; None writes nothing), and returns the summary. A STALE line comes first when a
+    frame arrives more than the verifier's ``stale_timeout`` after the previous one."""
+    from jaxfault.verifier import Level, dumps
+
+    latencies, levels, faults, malformed = [], dict.fromkeys(lv.name for lv in Level), [], 0
+    levels = dict.fromkeys(levels, 0)
+    onsets, previous_label, alarms_on_normal = [], "normal", 0
+    last_stamp = None
+
+    def emit(line: str):
+        if out is not None:
+            out.write(line + "\n")
+
+    for frame in frames:
+        if last_stamp is not None and np.isfinite(frame.timestamp):
+            stale = verifier.tick(frame.timestamp)
+            if stale is not None:
+                levels["STALE"] += 1
+                emit(
+                    json.dumps(stale.to_diagnostic(verifier.config)) if diagnostic else dumps(stale)
+                )
+        start = time.perf_counter()
+        verdict = verifier.observe(
+            frame.xyz, frame.timestamp, duration=frame.duration, error=frame.error
+        )
+        latency = (time.perf_counter() - start) * 1e3
+        latencies.append(latency)
+        levels[verdict.level.name] += 1
+        malformed += verdict.error is not None
+        last_stamp = frame.timestamp
+        for fault in verdict.new_faults:
+            faults.append(fault.to_dict())
+            if frame.label == "normal":
+                alarms_on_normal += 1
+        if frame.label is not None:
+            if frame.label != previous_label and frame.label != "normal":
+                onsets.append({"class": frame.label, "onset": frame.index, "alarm": None})
+            if onsets and onsets[-1]["alarm"] is None and frame.label == onsets[-1]["class"]:
+                if any(f.kind == "lidar_fault" for f in verdict.faults):
+                    onsets[-1]["alarm"] = frame.index
+            previous_label = frame.label
+        if diagnostic:
+            emit(json.dumps(verdict.to_diagnostic(verifier.config)))
+        else:
+            emit(
+                dumps(
+                    verdict,
+                    latency_ms=round(latency, 3),
+                    duration=frame.duration,
+                    origin=frame.origin,
+                    **({"label": frame.label} if frame.label is not None else {}),
+                )
+            )
+    lat = np.asarray(latencies) if latencies else np.zeros(1)
+    summary = {
+        "frames": len(latencies),
+        "levels": levels,
+        "malformed_frames": int(malformed),
+        "faults": faults,
+        "latency_ms": {
+            "median": float(np.median(lat)),
+            "p95": float(np.percentile(lat, 95)),
+            "max": float(lat.max()),
+        },
+    }
+    if onsets or previous_label != "normal" or alarms_on_normal:
+        for onset in onsets:
+            alarm = onset["alarm"]
+            onset["frames_to_alarm"] = None if alarm is None else alarm - onset["onset"] + 1
+        summary["onsets"] = onsets
+        summary["alarms_on_normal_frames"] = alarms_on_normal
+    return summary
+
+
+def _frames_from_args(args) -> Iterator[StreamFrame]:
+    if args.source == "sim":
+        faults = tuple(parse_fault(s) for s in args.fault)
+        return sim_frames(
+            args.frames, faults=faults, seed=args.seed, scene=args.scene,
+            rotation_hz=args.rotation_hz,
+        )  # fmt: skip
+    if args.path is None:
+        raise ValueError(f"--source {args.source} needs --path")
+    if args.source == "directory":
+        return directory_frames(args.path, rate=args.rate, timestamps=args.timestamps)
+    if args.source == "rosbag":
+        return rosbag_frames(args.path, topic=args.topic)
+    return pcap_frames(args.path)
+
+
+def main(argv=None) -> int:
+    from jaxfault.verifier import Verifier, VerifierConfig
+
+    parser = argparse.ArgumentParser(
+        prog="python -m jaxfault.stream",
+        description="Run the stepwise lidar fault verifier on a stream; one JSON line a frame.",
+    )
+    parser.add_argument("--source", required=True, choices=("directory", "rosbag", "pcap", "sim"))
+    parser.add_argument("--path", help="scan directory, bag (file or ROS2 folder) or pcap")
+    parser.add_argument("--topic", help="PointCloud2 topic of a bag (needed if it has several)")
+    parser.add_argument("--rate", type=float, default=10.0, help="directory frame rate, Hz")
+    parser.add_argument("--timestamps", help="directory side file: 'timestamp [duration]' lines")
+    parser.add_argument("--frames", type=int, default=100, help="sim: frames to simulate")
+    parser.add_argument(
+        "--fault", action="append", default=[], metavar="CLASS@START[:STOP]",
+        help="sim: inject a fault from frame START (to STOP); repeatable",
+    )  # fmt: skip
+    parser.add_argument("--seed", type=int, default=0, help="sim: scene seed")
+    parser.add_argument("--scene", default="urban", help="sim: scene family")
+    parser.add_argument("--rotation-hz", type=float, default=10.0, help="sim: 10 or 20")
+    parser.add_argument(
+        "--model", default=str(DEFAULT_MODEL),
+        help="model folder (default: the shipped pretrained/default); 'none' skips the model",
+    )  # fmt: skip
+    parser.add_argument("--diagnostic", action="store_true", help="print DiagnosticStatus dicts")
+    parser.add_argument("--output", help="write the JSON lines here instead of stdout")
+    for field in dataclasses.fields(VerifierConfig):
+        parser.add_argument(
+            f"--{field.name.replace('_', '-')}", type=type(field.default), default=field.default,
+            help=f"verifier {field.name} (default {field.default})",
+        )  # fmt: skip
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        names = [f.name for f in dataclasses.fields(VerifierConfig)]
+        config = VerifierConfig(**{name: getattr(args, name) for name in names})
+        predictor = None
+        if args.model.lower() != "none":
+            from jaxfault.predict import load_predictor
+
+            predictor = load_predictor(args.model)
+        frames = _frames_from_args(args)
+        out = open(args.output, "w") if args.output else sys.stdout  # noqa: SIM115
+        try:
+            summary = run_stream(
+                frames, Verifier(predictor, config), out=out, diagnostic=args.diagnostic
+            )
+            out.write(json.dumps({"summary": summary}) + "\n")
+        finally:
+            if out is not sys.stdout:
+                out.close()
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

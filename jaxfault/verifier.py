@@ -1,0 +1,512 @@
+"""The stepwise verifier: point count -> acquisition timer -> model confidence, per frame.
+
+The core is pure: :func:`init` gives a small immutable :class:`VerifierState`, and
+:func:`update` ``(state, FrameObservation) -> (state, Verdict)`` applies the paper's stages in
+its order. :func:`tick` reports STALE when frames stop arriving. :class:`Verifier` wraps the
+core for a stream: it preprocesses a sweep, calls the predictor (only when the count check
+passes) and delivers concluded faults to callbacks.
+
+Stages and counters (``c`` is a :class:`VerifierConfig`):
+
+1. Point count. ``n_points < c.n_thresh`` (an empty sweep included) fails the frame: a fault is
+   suspected, the model is not run on so sparse a cloud, and the frame counts as a lidar-fault
+   flag. Otherwise the frame goes on.
+2. Acquisition time. ``duration >= c.t_thresh`` sets a timer flag; a malformed frame (bad
+   fields, truncated packets) also sets it, since its data did not arrive whole. More than
+   ``c.t_counter_thresh`` consecutive timer flags conclude a data acquisition error. A frame
+   without a known duration neither sets nor clears the flag.
+3. Model confidence. ``c_model = 1 - p(normal)``; ``c_model >= c.c_thresh`` sets a lidar-fault
+   flag. More than ``c.l_counter_thresh`` consecutive flags (stage 1 or 3) conclude a lidar
+   fault, named by the most likely fault class over the flagged run.
+
+A frame without a flag resets the counter it would have raised. A concluded fault stays latched
+(level ERROR) until ``c.clear_frames`` consecutive frames pass every stage; then it clears and
+the ``on_clear`` callback runs. Levels follow ``diagnostic_msgs/DiagnosticStatus``: OK (no
+flag), WARN (a flag, nothing concluded), ERROR (a fault latched), STALE (no frame yet, or none
+within ``c.stale_timeout`` seconds).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from jaxfault import CLASSES
+from jaxfault.data import DataConfig
+from jaxfault.predict import check_sweep, prepare
+
+__all__ = [
+    "ConcludedFault",
+    "FrameObservation",
+    "Level",
+    "Verdict",
+    "Verifier",
+    "VerifierConfig",
+    "VerifierState",
+    "init",
+    "tick",
+    "update",
+]
+
+FAULT_CLASSES = CLASSES[1:]
+
+
+class Level(enum.IntEnum):
+    """``diagnostic_msgs/DiagnosticStatus`` levels."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+    STALE = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class VerifierConfig:
+    """Thresholds of the stepwise verifier (README: how the defaults were measured).
+
+    Attributes:
+      n_thresh: minimum points in range per sweep. Normal simulated HDL-32E sweeps hold
+        about 27,000 at 20 Hz (1,084 firings per ring); 5,000 flags a sensor that lost most of
+        its returns and stays far below any normal sweep at 10 or 20 Hz.
+      t_thresh: acquisition duration (seconds) that sets a timer flag: 1.5 periods at 10 Hz.
+      t_counter_thresh: more consecutive timer flags than this conclude an acquisition error.
+      c_thresh: model confidence ``1 - p(normal)`` that sets a lidar-fault flag.
+      l_counter_thresh: more consecutive lidar-fault flags than this conclude a lidar fault.
+      clear_frames: consecutive clean frames that clear a latched fault.
+      stale_timeout: seconds without a frame before the level turns STALE.
+      name, hardware_id: the diagnostic's name and hardware id.
+    """
+
+    n_thresh: int = 5000
+    t_thresh: float = 0.15
+    t_counter_thresh: int = 2
+    c_thresh: float = 0.5
+    l_counter_thresh: int = 2
+    clear_frames: int = 10
+    stale_timeout: float = 0.5
+    name: str = "jaxfault: lidar fault detector"
+    hardware_id: str = "lidar"
+
+    def __post_init__(self):
+        for name in ("n_thresh", "t_counter_thresh", "l_counter_thresh", "clear_frames"):
+            if getattr(self, name) < 0 or getattr(self, name) != int(getattr(self, name)):
+                raise ValueError(
+                    f"{name} must be a non-negative integer, got {getattr(self, name)}"
+                )
+        if not 0.0 <= self.c_thresh <= 1.0:
+            raise ValueError(f"c_thresh must lie in [0, 1], got {self.c_thresh}")
+        if self.t_thresh <= 0 or self.stale_timeout <= 0:
+            raise ValueError("t_thresh and stale_timeout must be positive")
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameObservation:
+    """What the verifier sees of one frame.
+
+    Attributes:
+      timestamp: acquisition time, seconds.
+      n_points: points in range (after the range filter).
+      duration: acquisition duration of the sweep in seconds, None when unknown.
+      probabilities: model class probabilities in :data:`jaxfault.CLASSES` order, None when the
+        model was not run.
+      error: why the frame is malformed, None for a well-formed frame.
+    """
+
+    timestamp: float
+    n_points: int
+    duration: float | None = None
+    probabilities: tuple[float, ...] | None = None
+    error: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class ConcludedFault:
+    """A concluded fault: ``kind`` is ``lidar_fault`` or ``acquisition_error``; ``fault_class``
+    names the most likely fault class (lidar faults) or None; frame and time of conclusion."""
+
+    kind: str
+    fault_class: str | None
+    frame: int
+    timestamp: float | None
+    message: str
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class VerifierState:
+    """The verifier's whole memory between frames."""
+
+    frame: int = -1
+    last_timestamp: float | None = None
+    timer_counter: int = 0
+    lidar_counter: int = 0
+    clean_counter: int = 0
+    class_votes: tuple[float, ...] = (0.0,) * len(FAULT_CLASSES)
+    latched: tuple[ConcludedFault, ...] = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class Verdict:
+    """The verifier's answer for one frame (or for a STALE tick).
+
+    ``stages`` maps ``point_count``, ``acquisition_time`` and ``model_confidence`` to a dict
+    with ``flag`` (True, False, or None when the stage did not run), the value and the
+    threshold. ``new_faults`` are the faults concluded at this frame, ``faults`` all latched.
+    """
+
+    frame: int
+    timestamp: float | None
+    level: Level
+    message: str
+    n_points: int | None
+    stages: dict
+    probabilities: dict | None
+    counters: dict
+    faults: tuple[ConcludedFault, ...]
+    new_faults: tuple[ConcludedFault, ...] = ()
+    cleared: tuple[ConcludedFault, ...] = ()
+    error: str | None = None
+
+    def to_dict(self) -> dict:
+        return {
+            "frame": self.frame,
+            "timestamp": self.timestamp,
+            "level": self.level.name,
+            "message": self.message,
+            "n_points": self.n_points,
+            "stages": self.stages,
+            "probabilities": self.probabilities,
+            "counters": self.counters,
+            "error": self.error,
+            "fault": self.faults[0].to_dict() if self.faults else None,
+            "new_faults": [f.to_dict() for f in self.new_faults],
+            "cleared": [f.to_dict() for f in self.cleared],
+        }
+
+    def to_diagnostic(self, config: VerifierConfig = VerifierConfig()) -> dict:
+        """The verdict as a ``diagnostic_msgs/DiagnosticStatus`` (values are strings)."""
+        values = {"frame": self.frame, "timestamp": self.timestamp, "n_points": self.n_points}
+        for stage, result in self.stages.items():
+            values[f"{stage}.flag"] = result["flag"]
+            values[f"{stage}.value"] = result["value"]
+        values.update({f"p.{k}": v for k, v in (self.probabilities or {}).items()})
+        values.update({f"counter.{k}": v for k, v in self.counters.items()})
+        if self.faults:
+            values["fault.kind"] = self.faults[0].kind
+            values["fault.class"] = self.faults[0].fault_class
+        if self.error:
+            values["error"] = self.error
+        return {
+            "level": int(self.level),
+            "name": config.name,
+            "message": self.message,
+            "hardware_id": config.hardware_id,
+            "values": [{"key": k, "value": _str(v)} for k, v in values.items()],
+        }
+
+
+def _str(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return "" if value is None else str(value)
+
+
+def init(config: VerifierConfig = VerifierConfig()) -> VerifierState:
+    """The state before the first frame (its level is STALE)."""
+    del config  # the state does not depend on it; kept for the (init, update) pairing
+    return VerifierState()
+
+
+def _counters(state: VerifierState) -> dict:
+    return {
+        "timer": state.timer_counter,
+        "lidar": state.lidar_counter,
+        "clean": state.clean_counter,
+    }
+
+
+def _checked_probabilities(probabilities) -> tuple[np.ndarray | None, str | None]:
+    if probabilities is None:
+        return None, None
+    p = np.asarray(probabilities, dtype=np.float64)
+    if p.shape != (len(CLASSES),):
+        return None, f"model probabilities have shape {p.shape}, expected ({len(CLASSES)},)"
+    if not np.all(np.isfinite(p)):
+        return None, "model probabilities are not finite"
+    return p, None
+
+
+def update(
+    state: VerifierState, obs: FrameObservation, config: VerifierConfig = VerifierConfig()
+) -> tuple[VerifierState, Verdict]:
+    """Applies the three stages to one frame; returns the new state and the frame's verdict."""
+    frame = state.frame + 1
+    notes = []
+    error = obs.error
+    timestamp = obs.timestamp if _finite(obs.timestamp) else None
+    if timestamp is None:
+        error = error or f"frame timestamp is not a finite number ({obs.timestamp!r})"
+    if (
+        state.last_timestamp is not None
+        and timestamp is not None
+        and timestamp - state.last_timestamp > config.stale_timeout
+    ):
+        notes.append(f"{timestamp - state.last_timestamp:.3f} s since the previous frame")
+
+    # 1. Point count.
+    count_flag = obs.n_points < config.n_thresh
+    stages = {
+        "point_count": {"flag": count_flag, "value": obs.n_points, "threshold": config.n_thresh}
+    }
+    # 2. Acquisition time (a malformed frame counts as a timer flag).
+    duration = obs.duration if obs.duration is not None and _finite(obs.duration) else None
+    if error is not None:
+        timer_flag = True
+    elif duration is None:
+        timer_flag = None
+    else:
+        timer_flag = duration >= config.t_thresh
+    stages["acquisition_time"] = {
+        "flag": timer_flag,
+        "value": duration,
+        "threshold": config.t_thresh,
+    }
+    timer_counter = state.timer_counter + 1 if timer_flag else 0
+    if timer_flag is None:
+        timer_counter = state.timer_counter
+    # 3. Model confidence (skipped when the count check failed).
+    p, p_error = _checked_probabilities(None if count_flag else obs.probabilities)
+    if p_error is not None:
+        error = error or p_error
+    if p is None:
+        c_model, model_flag = None, None
+    else:
+        c_model = float(1.0 - p[0])
+        model_flag = c_model >= config.c_thresh
+    stages["model_confidence"] = {
+        "flag": model_flag,
+        "value": c_model,
+        "threshold": config.c_thresh,
+    }
+    lidar_flag = bool(count_flag or model_flag)
+    if lidar_flag:
+        lidar_counter = state.lidar_counter + 1
+        votes = np.asarray(state.class_votes) if state.lidar_counter else np.zeros(3)
+        if p is not None:
+            votes = votes + p[1:]
+    else:
+        lidar_counter, votes = 0, np.zeros(len(FAULT_CLASSES))
+
+    # Conclusions and latching.
+    latched = list(state.latched)
+    kinds = {f.kind for f in latched}
+    new = []
+    ts = timestamp
+    if timer_counter > config.t_counter_thresh and "acquisition_error" not in kinds:
+        why = error or f"acquisition took >= {config.t_thresh} s"
+        new.append(
+            ConcludedFault(
+                "acquisition_error",
+                None,
+                frame,
+                ts,
+                f"data acquisition error: {timer_counter} consecutive timer flags ({why})",
+            )
+        )
+    if lidar_counter > config.l_counter_thresh and "lidar_fault" not in kinds:
+        fault_class = FAULT_CLASSES[int(np.argmax(votes))] if np.any(votes > 0) else None
+        named = fault_class or "too few points"
+        new.append(
+            ConcludedFault(
+                "lidar_fault",
+                fault_class,
+                frame,
+                ts,
+                f"lidar fault ({named}): {lidar_counter} consecutive flagged frames",
+            )
+        )
+    latched += new
+    clean = not (lidar_flag or timer_flag or error)
+    clean_counter = state.clean_counter + 1 if clean else 0
+    cleared = ()
+    if latched and clean_counter >= config.clear_frames:
+        cleared, latched = tuple(latched), []
+
+    new_state = VerifierState(
+        frame=frame,
+        last_timestamp=timestamp if timestamp is not None else state.last_timestamp,
+        timer_counter=timer_counter,
+        lidar_counter=lidar_counter,
+        clean_counter=clean_counter,
+        class_votes=tuple(float(v) for v in votes),
+        latched=tuple(latched),
+    )
+    if latched:
+        level, message = Level.ERROR, latched[0].message
+        if len(latched) > 1:
+            message += "; " + "; ".join(f.message for f in latched[1:])
+    elif not clean:
+        level = Level.WARN
+        message = _warn_message(stages, error)
+    else:
+        level, message = Level.OK, "ok"
+        if cleared:
+            message = f"ok: cleared after {clean_counter} clean frames"
+    if notes:
+        message += f" ({'; '.join(notes)})"
+    probabilities = None if p is None else dict(zip(CLASSES, map(float, p), strict=True))
+    return new_state, Verdict(
+        frame=frame,
+        timestamp=timestamp,
+        level=level,
+        message=message,
+        n_points=int(obs.n_points),
+        stages=stages,
+        probabilities=probabilities,
+        counters=_counters(new_state),
+        faults=new_state.latched,
+        new_faults=tuple(new),
+        cleared=cleared,
+        error=error,
+    )
+
+
+def _warn_message(stages: dict, error: str | None) -> str:
+    parts = [f"malformed frame: {error}"] if error else []
+    if stages["point_count"]["flag"]:
+        parts.append(
+            f"too few points ({stages['point_count']['value']} < "
+            f"{stages['point_count']['threshold']})"
+        )
+    if stages["acquisition_time"]["flag"] and stages["acquisition_time"]["value"] is not None:
+        parts.append(f"slow acquisition ({stages['acquisition_time']['value']:.3f} s)")
+    if stages["model_confidence"]["flag"]:
+        parts.append(f"model confidence {stages['model_confidence']['value']:.3f}")
+    return "suspected fault: " + "; ".join(parts)
+
+
+def tick(
+    state: VerifierState, now: float, config: VerifierConfig = VerifierConfig()
+) -> Verdict | None:
+    """A STALE verdict when no frame has arrived yet or none within ``stale_timeout`` of `now`;
+    None while frames are arriving."""
+    if state.last_timestamp is not None and now - state.last_timestamp <= config.stale_timeout:
+        return None
+    message = (
+        "no frame received yet"
+        if state.last_timestamp is None
+        else f"no frame for {now - state.last_timestamp:.3f} s"
+    )
+    return Verdict(
+        frame=state.frame,
+        timestamp=now,
+        level=Level.STALE,
+        message=message,
+        n_points=None,
+        stages={},
+        probabilities=None,
+        counters=_counters(state),
+        faults=state.latched,
+    )
+
+
+def _finite(x) -> bool:
+    try:
+        return math.isfinite(float(x))
+    except (TypeError, ValueError):
+        return False
+
+
+FaultCallback = Callable[[ConcludedFault, Verdict], None]
+
+
+class Verifier:
+    """The stepwise verifier for a stream of sweeps.
+
+    Args:
+      predictor: a :class:`jaxfault.predict.Predictor` (or anything with ``preprocess`` and
+        ``predict``); None runs stages 1 and 2 only.
+      config: thresholds.
+      on_fault: called as ``on_fault(fault, verdict)`` once per concluded fault.
+      on_clear: called as ``on_clear(fault, verdict)`` when a latched fault clears.
+    """
+
+    def __init__(
+        self,
+        predictor=None,
+        config: VerifierConfig = VerifierConfig(),
+        *,
+        on_fault: FaultCallback | None = None,
+        on_clear: FaultCallback | None = None,
+    ):
+        self.predictor = predictor
+        self.config = config
+        self.on_fault = on_fault
+        self.on_clear = on_clear
+        self.state = init(config)
+
+    @property
+    def level(self) -> Level:
+        if self.state.frame < 0:
+            return Level.STALE
+        return Level.ERROR if self.state.latched else Level.OK
+
+    def observe(
+        self,
+        xyz: np.ndarray | None,
+        timestamp: float,
+        *,
+        duration: float | None = None,
+        error: str | None = None,
+    ) -> Verdict:
+        """Runs one sweep (``xyz`` (N, 3), or None for a frame that could not be read)."""
+        n_points, probabilities = 0, None
+        if xyz is not None and error is None:
+            try:
+                n_points, probabilities = self._model(xyz)
+            except ValueError as exc:
+                error = str(exc)
+        obs = FrameObservation(timestamp, n_points, duration, probabilities, error)
+        return self.push(obs)
+
+    def push(self, obs: FrameObservation) -> Verdict:
+        """Feeds a ready observation through the core and the callbacks."""
+        self.state, verdict = update(self.state, obs, self.config)
+        for fault in verdict.new_faults:
+            if self.on_fault is not None:
+                self.on_fault(fault, verdict)
+        for fault in verdict.cleared:
+            if self.on_clear is not None:
+                self.on_clear(fault, verdict)
+        return verdict
+
+    def tick(self, now: float) -> Verdict | None:
+        return tick(self.state, now, self.config)
+
+    def _model(self, xyz):
+        xyz = check_sweep(xyz)
+        if self.predictor is None:
+            return prepare(xyz, DataConfig())[2], None
+        points, valid, n_points = self.predictor.prepare(xyz)
+        if n_points < self.config.n_thresh:
+            return n_points, None
+        probs = np.asarray(self.predictor.predict(points[None], valid[None])[0])
+        return n_points, tuple(float(v) for v in probs)
+
+
+def dumps(verdict: Verdict, **extra) -> str:
+    """One JSON line for a verdict (NaN becomes null)."""
+    return json.dumps({**verdict.to_dict(), **extra}, default=_json_default, allow_nan=False)
+
+
+def _json_default(value):
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")

@@ -1,0 +1,196 @@
+"""The stepwise verifier's pure core, its levels, latching and callbacks."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxfault import verifier as v
+
+CONFIG = v.VerifierConfig(
+    n_thresh=100, t_thresh=0.15, t_counter_thresh=2, c_thresh=0.5, l_counter_thresh=2,
+    clear_frames=3, stale_timeout=0.5,
+)  # fmt: skip
+NORMAL = (0.9, 0.05, 0.03, 0.02)
+PARTIAL = (0.1, 0.1, 0.2, 0.6)
+
+
+def run(observations, config=CONFIG):
+    state = v.init(config)
+    verdicts = []
+    for obs in observations:
+        state, verdict = v.update(state, obs, config)
+        verdicts.append(verdict)
+    return state, verdicts
+
+
+def frames(probs, *, n_points=1000, duration=0.1, start=0.0, dt=0.1):
+    return [v.FrameObservation(start + i * dt, n_points, duration, p) for i, p in enumerate(probs)]
+
+
+def test_stale_before_first_frame_and_after_timeout():
+    state = v.init(CONFIG)
+    assert v.tick(state, 0.0, CONFIG).level is v.Level.STALE
+    state, verdicts = run(frames([NORMAL]))
+    assert verdicts[0].level is v.Level.OK
+    assert v.tick(state, 0.3, CONFIG) is None
+    stale = v.tick(state, 0.7, CONFIG)
+    assert stale.level is v.Level.STALE and "0.700 s" in stale.message
+    assert v.Verifier(config=CONFIG).level is v.Level.STALE
+
+
+def test_model_fault_concluded_after_more_than_l_counter_flags():
+    _, verdicts = run(frames([NORMAL, PARTIAL, PARTIAL, PARTIAL, PARTIAL]))
+    levels = [d.level for d in verdicts]
+    assert levels == [v.Level.OK, v.Level.WARN, v.Level.WARN, v.Level.ERROR, v.Level.ERROR]
+    assert [d.counters["lidar"] for d in verdicts] == [0, 1, 2, 3, 4]
+    (fault,) = verdicts[3].new_faults
+    assert fault.kind == "lidar_fault" and fault.fault_class == "partial_occlusion"
+    assert fault.frame == 3 and verdicts[4].new_faults == ()  # concluded once
+    assert verdicts[1].stages["model_confidence"] == {"flag": True, "value": 0.9, "threshold": 0.5}
+
+
+def test_clean_frame_resets_counter():
+    _, verdicts = run(frames([PARTIAL, PARTIAL, NORMAL, PARTIAL, PARTIAL, NORMAL]))
+    assert all(d.level is not v.Level.ERROR for d in verdicts)
+    assert [d.counters["lidar"] for d in verdicts] == [1, 2, 0, 1, 2, 0]
+
+
+def test_latched_until_clear_frames_clean_frames():
+    _, verdicts = run(frames([PARTIAL] * 3 + [NORMAL, NORMAL, PARTIAL] + [NORMAL] * 3))
+    levels = [d.level.name for d in verdicts]
+    assert levels == ["WARN", "WARN", "ERROR", "ERROR", "ERROR", "ERROR", "ERROR", "ERROR", "OK"]
+    assert len(verdicts[8].cleared) == 1 and verdicts[8].faults == ()
+    assert "cleared" in verdicts[8].message
+
+
+def test_point_count_stage_skips_model_and_counts_as_flag():
+    obs = frames([PARTIAL] * 3, n_points=10)
+    _, verdicts = run(obs)
+    assert verdicts[0].stages["point_count"]["flag"] is True
+    assert verdicts[0].stages["model_confidence"]["flag"] is None
+    assert verdicts[0].probabilities is None
+    assert "too few points (10 < 100)" in verdicts[0].message
+    (fault,) = verdicts[2].new_faults
+    assert fault.kind == "lidar_fault" and fault.fault_class is None
+
+
+def test_fault_class_is_most_likely_over_the_flagged_run():
+    channel = (0.2, 0.7, 0.1, 0.0)
+    glob = (0.2, 0.0, 0.5, 0.3)
+    _, verdicts = run(frames([channel, glob, channel]))
+    assert verdicts[2].new_faults[0].fault_class == "channel_failure"
+
+
+def test_acquisition_error_from_timer_counter():
+    obs = frames([NORMAL] * 4, duration=0.2)
+    _, verdicts = run(obs)
+    assert [d.counters["timer"] for d in verdicts] == [1, 2, 3, 4]
+    assert verdicts[1].level is v.Level.WARN and "slow acquisition" in verdicts[1].message
+    (fault,) = verdicts[2].new_faults
+    assert fault.kind == "acquisition_error" and verdicts[2].level is v.Level.ERROR
+
+
+def test_unknown_duration_neither_sets_nor_clears_timer():
+    obs = frames([NORMAL] * 2, duration=0.2) + frames([NORMAL], duration=None, start=0.2)
+    _, verdicts = run(obs)
+    assert verdicts[2].stages["acquisition_time"]["flag"] is None
+    assert verdicts[2].counters["timer"] == 2
+
+
+def test_malformed_frames_warn_and_conclude_acquisition_error():
+    bad = v.FrameObservation(0.0, 0, None, None, error="truncated packet (100 of 1206 bytes)")
+    _, verdicts = run([bad, bad, bad])
+    assert verdicts[0].level is v.Level.WARN
+    assert "malformed frame: truncated packet" in verdicts[0].message
+    assert verdicts[0].error.startswith("truncated packet")
+    kinds = {f.kind for f in verdicts[2].new_faults}
+    assert kinds == {"acquisition_error", "lidar_fault"}  # 0 points also fails stage 1
+
+
+@pytest.mark.parametrize(
+    "probs, message",
+    [((0.5, 0.5), "shape (2,)"), ((np.nan, 0.2, 0.3, 0.5), "not finite")],
+)
+def test_bad_probabilities_are_reported(probs, message):
+    _, (verdict,) = run([v.FrameObservation(0.0, 1000, 0.1, probs)])
+    assert message in verdict.error and verdict.level is v.Level.WARN
+
+
+def test_nonfinite_timestamp_is_reported():
+    _, (verdict,) = run([v.FrameObservation(float("nan"), 1000, 0.1, NORMAL)])
+    assert verdict.timestamp is None and "timestamp" in verdict.error
+    json.loads(v.dumps(verdict))
+
+
+def test_gap_noted_in_message():
+    obs = frames([NORMAL]) + frames([NORMAL], start=2.0)
+    _, verdicts = run(obs)
+    assert "2.000 s since the previous frame" in verdicts[1].message
+
+
+def test_diagnostic_status_shape_and_json():
+    _, verdicts = run(frames([PARTIAL] * 3))
+    diag = verdicts[2].to_diagnostic(CONFIG)
+    assert set(diag) == {"level", "name", "message", "hardware_id", "values"}
+    assert diag["level"] == 2 and diag["hardware_id"] == "lidar"
+    values = {kv["key"]: kv["value"] for kv in diag["values"]}
+    assert values["fault.class"] == "partial_occlusion" and values["counter.lidar"] == "3"
+    assert all(isinstance(kv["value"], str) for kv in diag["values"])
+    line = json.loads(v.dumps(verdicts[2], latency_ms=1.5))
+    assert line["level"] == "ERROR" and line["fault"]["fault_class"] == "partial_occlusion"
+    assert line["latency_ms"] == 1.5
+
+
+def test_state_is_immutable_and_update_is_pure():
+    state = v.init(CONFIG)
+    obs = frames([PARTIAL])[0]
+    s1, d1 = v.update(state, obs, CONFIG)
+    s2, d2 = v.update(state, obs, CONFIG)
+    assert s1 == s2 and d1 == d2 and state == v.init(CONFIG)
+    with pytest.raises(AttributeError):
+        s1.frame = 5
+
+
+class FakePredictor:
+    def __init__(self, probs):
+        self.probs = probs
+
+    def prepare(self, xyz):
+        n = len(xyz)
+        return np.zeros((8, 3)), np.ones(8, bool), n
+
+    def predict(self, points, valid):
+        return np.asarray([self.probs])
+
+
+def test_verifier_class_callbacks():
+    got, cleared = [], []
+    ver = v.Verifier(
+        FakePredictor(PARTIAL),
+        CONFIG,
+        on_fault=lambda f, d: got.append((f, d)),
+        on_clear=lambda f, d: cleared.append(f),
+    )
+    xyz = np.ones((500, 3), np.float32)
+    for i in range(4):
+        verdict = ver.observe(xyz, 0.1 * i, duration=0.1)
+    assert len(got) == 1 and got[0][0].fault_class == "partial_occlusion"
+    assert verdict.level is v.Level.ERROR and ver.level is v.Level.ERROR
+    ver.predictor = FakePredictor(NORMAL)
+    for i in range(4, 7):
+        ver.observe(xyz, 0.1 * i, duration=0.1)
+    assert len(cleared) == 1 and ver.level is v.Level.OK
+
+
+def test_verifier_reports_bad_array_shape():
+    ver = v.Verifier(FakePredictor(NORMAL), CONFIG)
+    verdict = ver.observe(np.ones((10, 4)), 0.0)
+    assert verdict.level is v.Level.WARN and "(N, 3)" in verdict.error
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="c_thresh"):
+        v.VerifierConfig(c_thresh=1.5)
+    with pytest.raises(ValueError, match="l_counter_thresh"):
+        v.VerifierConfig(l_counter_thresh=-1)
