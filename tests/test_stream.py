@@ -1,0 +1,321 @@
+"""Stream sources (directory, ROS1/ROS2 bags, HDL-32E pcap, simulated drive) and the CLI.
+
+The bags and the pcap are built here from simulated sweeps: bags with the ``rosbags`` writers,
+the pcap with :mod:`jaxfault.sim.pcap`, so no external data is needed.
+"""
+
+import io
+import json
+import types
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from jaxfault import stream
+from jaxfault.io import PointCloud, write_points
+from jaxfault.sim import simulate_scan, simulate_sequence
+from jaxfault.sim.pcap import write_pcap
+from jaxfault.sim.sensor import HDL32E_20HZ
+from jaxfault.verifier import Verifier, VerifierConfig
+
+SMALL = VerifierConfig(n_thresh=100, l_counter_thresh=1, t_counter_thresh=1, clear_frames=2)
+
+
+def small_cloud(seed, n=300):
+    rng = np.random.default_rng(seed)
+    xyz = rng.uniform(-20, 20, (n, 3)).astype(np.float32)
+    xyz[:, 2] = rng.uniform(-2, 2, n)
+    return xyz
+
+
+def small_file(path, seed, n=300):
+    write_points(path, PointCloud(small_cloud(seed, n)))
+
+
+# --- directory ----------------------------------------------------------------------------
+
+
+def test_directory_frames_with_side_file_and_a_broken_file(tmp_path):
+    for i in range(3):
+        small_file(tmp_path / f"{i:03d}.bin", i)
+    (tmp_path / "003.bin").write_bytes(b"\x00" * 10)  # not a whole number of records
+    (tmp_path / "004.npy").write_bytes(b"")
+    (tmp_path / "times.txt").write_text("# stamp duration\n0.0 0.1\n0.1\n0.2 0.3\n0.3\n0.4\n")
+    frames = list(stream.directory_frames(str(tmp_path)))
+    assert [f.index for f in frames] == [0, 1, 2, 3, 4]
+    assert [f.timestamp for f in frames] == [0.0, 0.1, 0.2, 0.3, 0.4]
+    assert frames[0].duration == 0.1 and frames[1].duration is None
+    np.testing.assert_array_equal(frames[1].xyz, small_cloud(1))
+    assert frames[3].xyz is None and "003.bin" in frames[3].origin and frames[3].error
+    assert frames[4].xyz is None and frames[4].error
+
+
+def test_directory_frames_rate_and_bad_side_file(tmp_path):
+    for i in range(2):
+        small_file(tmp_path / f"{i}.bin", i)
+    frames = list(stream.directory_frames(str(tmp_path), rate=20.0))
+    assert [f.timestamp for f in frames] == [0.0, 0.05]
+    (tmp_path / "t.txt").write_text("0.0\n")
+    with pytest.raises(ValueError, match="1 timestamps for 2 scans"):
+        list(stream.directory_frames(str(tmp_path), timestamps=str(tmp_path / "t.txt")))
+    (tmp_path / "t.txt").write_text("0.0\nabc\n")
+    with pytest.raises(ValueError, match="t.txt:2"):
+        list(stream.directory_frames(str(tmp_path), timestamps=str(tmp_path / "t.txt")))
+
+
+# --- ROS bags ----------------------------------------------------------------------------
+
+
+def _typestore(ros1):
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+
+
+def _cloud_msg(ts, xyz, stamp, *, fields=("x", "y", "z", "time"), step=16, data=None):
+    PointField = ts.types["sensor_msgs/msg/PointField"]
+    Header = ts.types["std_msgs/msg/Header"]
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    Cloud = ts.types["sensor_msgs/msg/PointCloud2"]
+    n = len(xyz)
+    if data is None:
+        records = np.zeros((n, 4), np.float32)
+        records[:, :3] = xyz
+        records[:, 3] = np.linspace(0.0, 0.05, n) if n else []
+        data = records.view(np.uint8).reshape(-1)
+    time = Time(sec=int(stamp), nanosec=int(round(stamp % 1 * 1e9)))
+    extra = {"seq": 0} if "seq" in Header.__dataclass_fields__ else {}
+    header = Header(stamp=time, frame_id="velodyne", **extra)
+    pf = [PointField(name=nm, offset=4 * i, datatype=7, count=1) for i, nm in enumerate(fields)]
+    return Cloud(
+        header=header, height=1, width=n, fields=pf, is_bigendian=False, point_step=step,
+        row_step=step * n, data=data, is_dense=True,
+    )  # fmt: skip
+
+
+def _write_bag(path, ros1, messages, topic="/velodyne_points"):
+    ts = _typestore(ros1)
+    msgtype = "sensor_msgs/msg/PointCloud2"
+    if ros1:
+        from rosbags.rosbag1 import Writer
+
+        writer = Writer(path)
+    else:
+        from rosbags.rosbag2 import Writer
+
+        writer = Writer(path, version=8)
+    with writer:
+        conn = writer.add_connection(topic, msgtype, typestore=ts)
+        for i, msg in enumerate(messages):
+            raw = ts.serialize_ros1(msg, msgtype) if ros1 else ts.serialize_cdr(msg, msgtype)
+            writer.write(conn, int((100 + i) * 1e9), raw)
+
+
+@pytest.mark.parametrize("ros1", [True, False], ids=["ros1", "ros2"])
+def test_rosbag_frames(tmp_path, ros1):
+    ts = _typestore(ros1)
+    good = [small_cloud(i) for i in range(2)]
+    messages = [
+        _cloud_msg(ts, good[0], 5.25),
+        _cloud_msg(ts, good[1], 5.35),
+        _cloud_msg(ts, good[1], 5.45, fields=("x", "y", "intensity", "time")),  # no z
+        _cloud_msg(ts, good[1], 5.55, data=np.zeros(40, np.uint8)),  # truncated data
+        _cloud_msg(ts, good[1][:0], 5.65),  # empty sweep
+        _cloud_msg(ts, good[0], 5.75),
+    ]
+    path = tmp_path / ("drive.bag" if ros1 else "drive")
+    _write_bag(path, ros1, messages)
+    frames = list(stream.rosbag_frames(str(path)))
+    assert len(frames) == 6
+    np.testing.assert_allclose([f.timestamp for f in frames], [5.25, 5.35, 5.45, 5.55, 5.65, 5.75])
+    np.testing.assert_array_equal(frames[0].xyz, good[0])
+    assert frames[0].duration == pytest.approx(0.05)
+    assert frames[2].xyz is None and "lacks field(s) z" in frames[2].error
+    assert frames[3].xyz is None and "needs 4800" in frames[3].error
+    assert frames[4].error == "empty sweep (no points)" and len(frames[4].xyz) == 0
+    assert frames[5].error is None
+    with pytest.raises(ValueError, match="no PointCloud2 topic '/other'"):
+        list(stream.rosbag_frames(str(path), topic="/other"))
+
+
+def _fields(*specs):
+    return [types.SimpleNamespace(name=n, offset=o, datatype=d, count=1) for n, o, d in specs]
+
+
+def _msg(fields, n=2, step=12, data=None, height=1):
+    data = np.zeros(step * n, np.uint8) if data is None else data
+    return types.SimpleNamespace(
+        fields=fields, width=n // height, height=height, point_step=step,
+        row_step=step * n // height, data=data, is_bigendian=False,
+    )  # fmt: skip
+
+
+def test_pointcloud2_errors_and_layouts():
+    xyz_f = _fields(("x", 0, 7), ("y", 4, 7), ("z", 8, 7))
+    with pytest.raises(stream.PointCloudError, match="unknown datatype 9"):
+        stream.pointcloud2_xyz(_msg(_fields(("x", 0, 9), ("y", 4, 7), ("z", 8, 7))))
+    with pytest.raises(stream.PointCloudError, match="ends beyond point_step 8"):
+        stream.pointcloud2_xyz(_msg(xyz_f, step=8))
+    with pytest.raises(stream.PointCloudError, match="not a float"):
+        stream.pointcloud2_xyz(_msg(_fields(("x", 0, 7), ("y", 4, 7), ("z", 8, 5))))
+    # Big-endian float64 organised cloud (2 rows) with NaN placeholders and a ns time field.
+    rec = np.dtype([("x", ">f8"), ("y", ">f8"), ("z", ">f8"), ("t", ">u4")])
+    values = np.zeros(4, rec)
+    values["x"] = [1, 2, np.nan, 4]
+    values["z"] = [0.5, 0.5, 0.5, -1]
+    values["t"] = [0, 1_000, 2_000, 40_000_000]
+    fields = _fields(("x", 0, 8), ("y", 8, 8), ("z", 16, 8), ("t", 24, 6))
+    msg = _msg(fields, n=4, step=28, data=values.view(np.uint8).reshape(-1), height=2)
+    msg.is_bigendian = True
+    xyz, duration = stream.pointcloud2_xyz(msg)
+    np.testing.assert_array_equal(xyz[:, 0], [1, 2, 4])
+    assert duration == pytest.approx(0.04)
+
+
+# --- pcap ---------------------------------------------------------------------------------
+
+
+def test_pcap_frames_roundtrip_and_truncated_packet(tmp_path):
+    frames = simulate_sequence(3, 3, "urban", sensor=HDL32E_20HZ, returns_only=False)
+    path = tmp_path / "drive.pcap"
+    packets = write_pcap(path, frames, HDL32E_20HZ, epoch=1_700_000_000.0)
+    assert packets == 3 * 1084 // 12
+    decoded = list(stream.pcap_frames(str(path)))
+    assert len(decoded) >= 2
+    first = decoded[0]
+    assert first.error is None
+    assert first.duration == pytest.approx(0.05, abs=0.002)
+    assert first.timestamp == pytest.approx(1_700_000_000.05, abs=0.002)
+    original = frames[0].cloud.xyz[np.linalg.norm(frames[0].cloud.xyz, axis=1) > 0]
+    distance, _ = cKDTree(original).query(first.xyz)
+    assert np.median(distance) < 0.03  # same geometry, up to 2 mm quantisation and calibration
+    assert abs(len(first.xyz) - len(original)) < 0.02 * len(original)
+
+    # Truncate one data packet of the second sweep: that sweep says so, the stream goes on.
+    import dpkt
+
+    with open(path, "rb") as fh:
+        records = list(dpkt.pcap.Reader(fh))
+    broken = tmp_path / "broken.pcap"
+    with open(broken, "wb") as fh:
+        writer = dpkt.pcap.Writer(fh)
+        for i, (stamp, buf) in enumerate(records):
+            if i == 120:
+                eth = dpkt.ethernet.Ethernet(buf)
+                eth.data.data.data = eth.data.data.data[:600]
+                buf = bytes(eth)
+            writer.writepkt(buf, ts=stamp)
+    again = list(stream.pcap_frames(str(broken)))
+    assert len(again) == len(decoded)
+    assert again[0].error is None and "1 truncated data packet(s)" in again[1].error
+    assert len(again[1].xyz) < len(decoded[1].xyz)
+
+
+def test_pcap_not_a_pcap(tmp_path):
+    path = tmp_path / "x.pcap"
+    path.write_bytes(b"not a pcap at all")
+    with pytest.raises(ValueError, match="not a pcap"):
+        list(stream.pcap_frames(str(path)))
+
+
+# --- simulated drive ----------------------------------------------------------------------
+
+
+def test_sim_frames_faults_and_determinism():
+    faults = (stream.parse_fault("global_occlusion@2:4"),)
+    a = list(stream.sim_frames(5, faults=faults, seed=3, rotation_hz=20.0, segment=3))
+    b = list(stream.sim_frames(5, faults=faults, seed=3, rotation_hz=20.0, segment=3))
+    assert [f.label for f in a] == ["normal", "normal"] + ["global_occlusion"] * 2 + ["normal"]
+    assert [f.index for f in a] == list(range(5))
+    np.testing.assert_allclose([f.timestamp for f in a], np.arange(5) * 0.05)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x.xyz, y.xyz)
+    assert len(a[2].xyz) < 0.75 * len(a[1].xyz)
+    assert a[0].origin == "sim/urban/3" and a[3].origin == "sim/urban/4"
+
+
+@pytest.mark.parametrize("spec", ["partial@3", "global_occlusion", "global_occlusion@x"])
+def test_parse_fault_errors(spec):
+    with pytest.raises(ValueError):
+        stream.parse_fault(spec)
+
+
+# --- detector loop and CLI -----------------------------------------------------------------
+
+
+def test_run_stream_counts_onsets_and_stale(tmp_path):
+    class Fixed:
+        def __init__(self):
+            self.probs = np.array([[0.9, 0.05, 0.03, 0.02]])
+
+        def prepare(self, xyz):
+            return np.zeros((4, 3)), np.ones(4, bool), len(xyz)
+
+        def predict(self, points, valid):
+            return self.probs
+
+    predictor = Fixed()
+    xyz = small_cloud(0)
+
+    def frames():
+        for i in range(8):
+            label = "partial_occlusion" if 3 <= i < 6 else "normal"
+            fault = [0.1, 0.1, 0.1, 0.7]
+            predictor.probs = np.array([fault if label != "normal" else [0.9, 0.05, 0.03, 0.02]])
+            stamp = 0.1 * i + (1.0 if i == 7 else 0.0)  # a gap before the last frame
+            yield stream.StreamFrame(i, stamp, xyz, 0.1, label=label)
+
+    out = io.StringIO()
+    summary = stream.run_stream(frames(), Verifier(predictor, SMALL), out=out)
+    lines = [json.loads(line) for line in out.getvalue().splitlines()]
+    assert summary["frames"] == 8 and summary["levels"]["STALE"] == 1
+    assert [line["level"] for line in lines].count("STALE") == 1
+    assert summary["onsets"] == [
+        {"class": "partial_occlusion", "onset": 3, "alarm": 4, "frames_to_alarm": 2}
+    ]
+    assert summary["alarms_on_normal_frames"] == 0
+    assert all("latency_ms" in line for line in lines if line["level"] != "STALE")
+
+
+def test_cli_directory_without_model(tmp_path, capsys):
+    for i in range(3):
+        small_file(tmp_path / f"{i}.bin", i, n=50 if i == 2 else 300)
+    code = stream.main(
+        ["--source", "directory", "--path", str(tmp_path), "--model", "none", "--n-thresh", "100"]
+    )
+    assert code == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [line.get("level") for line in lines[:3]] == ["OK", "OK", "WARN"]
+    assert "too few points (50 < 100)" in lines[2]["message"]
+    assert lines[-1]["summary"]["frames"] == 3
+
+
+def test_cli_reports_bad_arguments(tmp_path, capsys):
+    assert stream.main(["--source", "pcap", "--model", "none"]) == 2
+    assert "needs --path" in capsys.readouterr().err
+    assert stream.main(["--source", "sim", "--model", "none", "--c-thresh", "2"]) == 2
+    assert "c_thresh" in capsys.readouterr().err
+
+
+def test_cli_sim_with_shipped_model_diagnostics(capsys):
+    code = stream.main(
+        ["--source", "sim", "--frames", "3", "--rotation-hz", "20", "--diagnostic", "--seed", "1"]
+    )
+    assert code == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(lines) == 4
+    for diag in lines[:3]:
+        assert set(diag) == {"level", "name", "message", "hardware_id", "values"}
+        keys = {kv["key"] for kv in diag["values"]}
+        assert {"p.normal", "model_confidence.value", "counter.lidar"} <= keys
+    assert lines[-1]["summary"]["frames"] == 3
+
+
+def test_simulated_sweep_passes_default_count_threshold():
+    from jaxfault.data import DataConfig
+    from jaxfault.predict import prepare
+
+    for hz, sensor in ((20, HDL32E_20HZ),):
+        cloud = simulate_scan(0, "highway", sensor=sensor)
+        assert prepare(cloud.xyz, DataConfig())[2] > VerifierConfig().n_thresh, hz
