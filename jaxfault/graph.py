@@ -11,7 +11,9 @@ Euclidean distance, nearest first. Two algorithms compute the same answer:
   O(N^2) time, O(N * block_size) peak extra memory, never an N x N matrix. This is the path on
   accelerators, where the callback would cost a host round trip.
 
-``method="auto"`` picks ``tree`` when the default backend is the CPU and ``blocked`` otherwise.
+``method="auto"`` picks ``tree`` when the default backend is the CPU and ``blocked`` otherwise;
+inside ``with auto_method("blocked"):`` it picks the given method while functions are traced
+(the exporter uses this: a serialized artifact cannot hold a host callback).
 
 Conventions, the same for both methods:
 
@@ -27,6 +29,7 @@ Conventions, the same for both methods:
 
 from __future__ import annotations
 
+import contextlib
 import functools
 
 import jax
@@ -34,9 +37,22 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["gather_neighbours", "knn", "knn_query"]
+__all__ = ["auto_method", "gather_neighbours", "knn", "knn_query"]
 
 METHODS = ("auto", "tree", "blocked")
+_AUTO: list[str] = []  # a stack of methods that "auto" resolves to while set
+
+
+@contextlib.contextmanager
+def auto_method(method: str):
+    """Makes ``method="auto"`` resolve to `method` (``tree`` or ``blocked``) while tracing."""
+    if method not in METHODS[1:]:
+        raise ValueError(f"method must be tree or blocked, got {method!r}")
+    _AUTO.append(method)
+    try:
+        yield
+    finally:
+        _AUTO.pop()
 
 
 def knn(
@@ -81,7 +97,9 @@ def _checked(method: str, k: int, points, valid):
     valid = jnp.ones(points.shape[:-1], bool) if valid is None else jnp.asarray(valid, bool)
     if valid.shape != points.shape[:-1]:
         raise ValueError(f"valid must have shape {points.shape[:-1]}, got {valid.shape}")
-    if method == "auto":
+    if method == "auto" and _AUTO:
+        method = _AUTO[-1]
+    elif method == "auto":
         method = "tree" if jax.default_backend() == "cpu" else "blocked"
     return method, points, valid
 

@@ -55,8 +55,12 @@ class ModelConfig:
         paper's layers see only unit offset directions, so they are blind to point density and
         extent, the very things global occlusion and channel failure change (not in the
         paper; off in its configuration).
-      pool: hybrid only; ``max`` (paper) or ``maxmean`` (max and mean over the points
-        concatenated before the classifier).
+      pool: hybrid only; ``max`` (paper), ``maxmean`` (max and mean over the points
+        concatenated before the classifier) or ``sectors`` (the global max plus a max per
+        azimuth sector, sorted per channel across sectors so that a rotation of the cloud
+        changes nothing but the sector boundaries: the head sees the weakest sectors, where a
+        blocked sector shows).
+      sectors: azimuth sectors of ``pool="sectors"``.
     """
 
     name: str = "hybrid"
@@ -88,14 +92,15 @@ class ModelConfig:
     dropout: float = 0.4
     point_features: bool = False
     pool: str = "max"
+    sectors: int = 12
 
     def __post_init__(self):
         if self.name not in MODELS:
             raise ValueError(f"model name must be one of {MODELS}, got {self.name!r}")
         if self.token_set not in ("all", "pooled"):
             raise ValueError(f"token_set must be all or pooled, got {self.token_set!r}")
-        if self.pool not in ("max", "maxmean"):
-            raise ValueError(f"pool must be max or maxmean, got {self.pool!r}")
+        if self.pool not in ("max", "maxmean", "sectors"):
+            raise ValueError(f"pool must be max, maxmean or sectors, got {self.pool!r}")
 
 
 def _masked_max(features, valid):
@@ -108,6 +113,20 @@ def _masked_mean(features, valid):
     """Mean over valid points (B, N, C) -> (B, C); 0 for a cloud with none."""
     count = jnp.maximum(jnp.sum(valid, axis=1, keepdims=True), 1)
     return jnp.sum(jnp.where(valid[..., None], features, 0.0), axis=1) / count
+
+
+def sorted_sector_max(points, features, valid, sectors: int):
+    """(B, sectors * C): the max of the features of each azimuth sector (0 for an empty one),
+    sorted ascending per channel across the sectors."""
+    azimuth = jnp.arctan2(points[..., 1], points[..., 0])
+    index = jnp.clip(
+        ((azimuth + jnp.pi) / (2 * jnp.pi) * sectors).astype(jnp.int32), 0, sectors - 1
+    )
+    member = (index[..., None] == jnp.arange(sectors)) & valid[..., None]  # (B, N, S)
+    masked = jnp.where(member[..., None], features[:, :, None, :], -jnp.inf)  # (B, N, S, C)
+    per_sector = jnp.max(masked, axis=1)
+    per_sector = jnp.where(jnp.isfinite(per_sector), per_sector, 0.0)
+    return jnp.sort(per_sector, axis=1).reshape(points.shape[0], -1)
 
 
 def point_scale_features(points, neighbours, valid):
@@ -153,7 +172,8 @@ class Hybrid(nnx.Module):
                 for a, b in zip(widths[:-1], widths[1:], strict=True)
             ]
         )
-        pooled = c.gcn_width * (2 if c.pool == "maxmean" else 1)
+        self.sectors = c.sectors
+        pooled = c.gcn_width * {"max": 1, "maxmean": 2, "sectors": 1 + c.sectors}[c.pool]
         self.head = nnx.Linear(pooled, c.num_classes, rngs=rngs)
 
     def __call__(self, points, valid, *, key=None):
@@ -178,6 +198,9 @@ class Hybrid(nnx.Module):
         pooled = _masked_max(features, valid)
         if self.pool == "maxmean":
             pooled = jnp.concatenate([pooled, _masked_mean(features, valid)], axis=-1)
+        elif self.pool == "sectors":
+            sector = sorted_sector_max(points, features, valid, self.sectors)
+            pooled = jnp.concatenate([pooled, sector], axis=-1)
         return self.head(pooled)
 
 

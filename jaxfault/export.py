@@ -1,0 +1,119 @@
+"""Export the predictor as a serialized ``jax.export`` artifact (StableHLO).
+
+    python -m jaxfault.export [--model pretrained/default] [--out exported/default]
+
+writes ``detector.jaxexport`` and ``detector.json`` into the output folder. The artifact is
+``detect(xyz float32[N, 3], valid bool[N]) -> probabilities float32[4]`` for one raw sweep,
+with the range filter, distance sampling and the network inside and the weights baked in; N
+is symbolic (any N >= n_input * stride: pad a smaller sweep with rows marked invalid). It
+needs only ``jax`` to run, not this package::
+
+    import jax, numpy as np
+    detect = jax.export.deserialize(open("detector.jaxexport", "rb").read())
+    probs = detect.call(xyz.astype(np.float32), np.ones(len(xyz), bool))
+
+The kNN graph is computed in XLA (the blocked method) because a serialized artifact cannot call
+back into Python; its answers equal the CPU KD-tree's, up to the order of tied neighbours.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from jaxfault import CLASSES, __version__
+from jaxfault.graph import auto_method
+from jaxfault.preprocess import distance_sample, range_filter
+
+__all__ = ["export_predictor", "min_points"]
+
+ARTIFACT = "detector.jaxexport"
+METADATA = "detector.json"
+
+
+def min_points(predictor) -> int:
+    """The smallest raw sweep length the artifact accepts."""
+    data = predictor.config.data
+    return data.n_input * data.stride
+
+
+def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
+    """Serializes `predictor` (a :class:`jaxfault.predict.Predictor`) into folder `out`; returns
+    the artifact's path.
+
+    Raises:
+      ValueError: the predictor does not use distance sampling.
+    """
+    data = predictor.config.data
+    if data.sampling != "distance":
+        raise ValueError("only distance-sampling models can be exported")
+
+    def detect(xyz, valid):
+        keep = range_filter(xyz, valid, data.box, data.min_range)
+        points, sampled = distance_sample(xyz, keep, data.n_input, data.stride)
+        return predictor.predict(points[None], sampled[None])[0]
+
+    (n,) = jax.export.symbolic_shape("n", constraints=(f"n >= {min_points(predictor)}",))
+    args = (jax.ShapeDtypeStruct((n, 3), jnp.float32), jax.ShapeDtypeStruct((n,), jnp.bool_))
+    with auto_method("blocked"):
+        exported = jax.export.export(jax.jit(detect), platforms=tuple(platforms))(*args)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    artifact = out / ARTIFACT
+    artifact.write_bytes(exported.serialize())
+    meta = {
+        "artifact": ARTIFACT,
+        "function": "detect(xyz, valid) -> probabilities",
+        "inputs": {
+            "xyz": {"shape": ["N", 3], "dtype": "float32", "unit": "m, sensor frame"},
+            "valid": {"shape": ["N"], "dtype": "bool"},
+            "min_points": min_points(predictor),
+        },
+        "output": {"shape": [len(CLASSES)], "dtype": "float32", "classes": list(CLASSES)},
+        "preprocessing": {
+            "box": data.box,
+            "min_range": data.min_range,
+            "n_input": data.n_input,
+            "stride": data.stride,
+        },
+        "platforms": list(exported.platforms),
+        "calling_convention_version": exported.calling_convention_version,
+        "jax_version": jax.__version__,
+        "jaxfault_version": __version__,
+        "model": predictor.config.model.name,
+        "usage": "jax.export.deserialize(open(artifact, 'rb').read()).call(xyz, valid)",
+    }
+    (out / METADATA).write_text(json.dumps(meta, indent=2) + "\n")
+    return artifact
+
+
+def main(argv=None) -> int:
+    from jaxfault.predict import load_predictor
+    from jaxfault.stream import DEFAULT_MODEL
+
+    parser = argparse.ArgumentParser(
+        prog="python -m jaxfault.export", description="Export the predictor with jax.export."
+    )
+    parser.add_argument("--model", default=str(DEFAULT_MODEL), help="model or run folder")
+    parser.add_argument("--out", default="exported/default", help="output folder")
+    parser.add_argument(
+        "--platforms", default="cpu,cuda", help="comma-separated lowering platforms"
+    )
+    args = parser.parse_args(argv)
+    try:
+        predictor = load_predictor(args.model)
+        path = export_predictor(predictor, args.out, platforms=args.platforms.split(","))
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {path} ({path.stat().st_size / 1e3:.0f} kB) and {path.with_suffix('.json')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,90 @@
+"""The jax.export artifact runs without the jaxfault package and gives the predictor's output."""
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+from jaxfault import CLASSES
+from jaxfault import export as jexport
+from jaxfault.io import PointCloud
+from jaxfault.predict import load_predictor
+from jaxfault.sim import simulate_scan
+from jaxfault.stream import DEFAULT_MODEL
+
+LOADER = textwrap.dedent(
+    """
+    import importlib.abc, sys
+
+    class NoJaxfault(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name == "jaxfault" or name.startswith("jaxfault."):
+                raise ImportError("jaxfault is blocked in this process")
+            return None
+
+    sys.meta_path.insert(0, NoJaxfault())
+    try:
+        import jaxfault  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        raise SystemExit("jaxfault was importable")
+
+    import jax, numpy as np
+    detect = jax.export.deserialize(open(sys.argv[1], "rb").read())
+    xyz = np.load(sys.argv[2])
+    out = detect.call(xyz, np.ones(len(xyz), bool))
+    np.save(sys.argv[3], np.asarray(out))
+    print("loaded without jaxfault", sorted(m for m in sys.modules if m.startswith("jaxfault")))
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    out = tmp_path_factory.mktemp("exported")
+    predictor = load_predictor(DEFAULT_MODEL)
+    return predictor, jexport.export_predictor(predictor, out, platforms=("cpu",)), out
+
+
+def test_artifact_runs_without_jaxfault_and_matches(exported, tmp_path):
+    predictor, artifact, out = exported
+    xyz = simulate_scan(5, "rural").xyz
+    np.save(tmp_path / "xyz.npy", xyz)
+    script = tmp_path / "load.py"
+    script.write_text(LOADER)
+    argv = [sys.executable, str(script), str(artifact), str(tmp_path / "xyz.npy")]
+    result = subprocess.run(
+        [*argv, str(tmp_path / "p.npy")], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 0, result.stderr
+    assert "loaded without jaxfault []" in result.stdout
+    outside = np.load(tmp_path / "p.npy")
+    detect = jax.export.deserialize(artifact.read_bytes())
+    inside = np.asarray(detect.call(xyz, np.ones(len(xyz), bool)))
+    np.testing.assert_array_equal(outside, inside)
+    reference = predictor.predict_cloud(PointCloud(xyz))
+    np.testing.assert_allclose(outside, reference, atol=1e-5)
+    meta = json.loads((out / jexport.METADATA).read_text())
+    assert meta["output"]["classes"] == list(CLASSES)
+    assert meta["inputs"]["min_points"] == jexport.min_points(predictor)
+    assert meta["platforms"] == ["cpu"]
+
+
+def test_artifact_rejects_too_small_sweep(exported):
+    predictor, artifact, _ = exported
+    detect = jax.export.deserialize(artifact.read_bytes())
+    n = jexport.min_points(predictor) - 1
+    with pytest.raises(Exception, match="shape"):  # the constraint n >= min_points fails
+        detect.call(np.zeros((n, 3), np.float32), np.ones(n, bool))
+
+
+def test_cli_writes_artifact(tmp_path, capsys):
+    assert jexport.main(["--out", str(tmp_path), "--platforms", "cpu"]) == 0
+    assert (tmp_path / jexport.ARTIFACT).stat().st_size > 10_000
+    assert "wrote" in capsys.readouterr().out
+    assert jexport.main(["--model", str(tmp_path / "missing"), "--out", str(tmp_path)]) == 2
