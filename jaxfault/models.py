@@ -61,6 +61,8 @@ class ModelConfig:
         changes nothing but the sector boundaries: the head sees the weakest sectors, where a
         blocked sector shows).
       sectors: azimuth sectors of ``pool="sectors"``.
+      gcn_norm: hybrid only; a LayerNorm on every point's features after the surface conv and
+        after each graph convolution, before the ReLU (not in the paper; it speeds training).
     """
 
     name: str = "hybrid"
@@ -93,6 +95,7 @@ class ModelConfig:
     point_features: bool = False
     pool: str = "max"
     sectors: int = 12
+    gcn_norm: bool = False
 
     def __post_init__(self):
         if self.name not in MODELS:
@@ -175,13 +178,20 @@ class Hybrid(nnx.Module):
         self.sectors = c.sectors
         pooled = c.gcn_width * {"max": 1, "maxmean": 2, "sectors": 1 + c.sectors}[c.pool]
         self.head = nnx.Linear(pooled, c.num_classes, rngs=rngs)
+        if c.gcn_norm:
+            self.norms = nnx.List([nnx.LayerNorm(w, rngs=rngs) for w in widths])
+        else:
+            self.norms = None
+
+    def _norm(self, i, x):
+        return x if self.norms is None else self.norms[i](x)
 
     def __call__(self, points, valid, *, key=None):
         neighbours = knn(points, self.k, valid)
         local = self.surface(points, neighbours, valid)
         if self.embed is not None:
             local = local + self.embed(point_scale_features(points, neighbours, valid))
-        local = jax.nn.relu(local)
+        local = jax.nn.relu(self._norm(0, local))
         x = local + self.position(points)
         b, n, _ = points.shape
         if self.token_set == "all":
@@ -193,8 +203,8 @@ class Hybrid(nnx.Module):
         for layer in self.encoder:
             x = layer(x, tokens, token_valid)
         features = local * self.norm(x)  # element-wise fusion, paper eq. 19
-        for conv in self.convs:
-            features = jax.nn.relu(conv(points, neighbours, valid, features))
+        for i, conv in enumerate(self.convs, 1):
+            features = jax.nn.relu(self._norm(i, conv(points, neighbours, valid, features)))
         pooled = _masked_max(features, valid)
         if self.pool == "maxmean":
             pooled = jnp.concatenate([pooled, _masked_mean(features, valid)], axis=-1)

@@ -10,7 +10,6 @@ that is a pure, jitted function of its inputs (compiled once per input shape).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import os
 from pathlib import Path
@@ -32,7 +31,6 @@ from jaxfault.models import ModelConfig, make_predict
 from jaxfault.preprocess import (
     distance_sample,
     farthest_point_sample,
-    pad_to_bucket,
     range_filter,
 )
 from jaxfault.sources import SourceConfig
@@ -103,9 +101,9 @@ class Predictor:
             self._logits(self.params, self.rest, jnp.asarray(points), jnp.asarray(valid)), axis=-1
         )
 
-    def prepare(self, xyz) -> tuple[jax.Array, jax.Array, int]:
-        """One raw sweep (N, 3) -> ``(points[n_input, 3], valid[n_input], points in range)``,
-        compiled for a few padded sizes only (see :func:`prepare`)."""
+    def prepare(self, xyz) -> tuple[np.ndarray, np.ndarray, int]:
+        """One raw sweep (N, 3) -> ``(points[n_input, 3], valid[n_input], points in range)``
+        on the host (see :func:`prepare`)."""
         return prepare(xyz, self.config.data)
 
     def preprocess(self, cloud: PointCloud, key: jax.Array | None = None):
@@ -120,15 +118,11 @@ class Predictor:
 
     def predict_cloud(self, cloud: PointCloud) -> np.ndarray:
         """Class probabilities (4,) of one raw sweep."""
-        points, valid = self.preprocess(cloud)
+        if self.config.data.sampling == "distance":
+            points, valid, _ = self.prepare(cloud.xyz)
+        else:
+            points, valid = self.preprocess(cloud)
         return np.asarray(self.predict(points[None], valid[None])[0])
-
-
-@functools.partial(jax.jit, static_argnums=(2,))
-def _prepare_padded(xyz, valid, data: DataConfig):
-    keep = range_filter(xyz, valid, data.box, data.min_range)
-    points, sampled = distance_sample(xyz, keep, data.n_input, data.stride)
-    return points, sampled, jnp.sum(keep)
 
 
 def check_sweep(xyz) -> np.ndarray:
@@ -139,22 +133,33 @@ def check_sweep(xyz) -> np.ndarray:
     return xyz
 
 
-def prepare(xyz, data: DataConfig) -> tuple[jax.Array, jax.Array, int]:
-    """Range filter and distance-sample one raw sweep (N, 3) the way the dataset builder does,
-    after padding it on the host to a power of two (at least 4,096 points) so that a stream of
-    sweeps of varying size compiles only a few times. Returns ``(points[n_input, 3], valid[n_input],
-    the number of points in range)``.
+def prepare(xyz, data: DataConfig) -> tuple[np.ndarray, np.ndarray, int]:
+    """Range filter and distance-sample one raw sweep (N, 3) on the host, exactly as the
+    dataset builder's :func:`jaxfault.preprocess.distance_sample` does (nearest first, ties
+    by index), in NumPy: a stream of sweeps of varying size then compiles nothing. Returns
+    ``(points[n_input, 3], valid[n_input], the number of points in range)``.
 
     Raises:
-      ValueError: `xyz` is not a float array of shape (N, 3).
+      ValueError: `xyz` is not a numeric (N, 3) array, or the config does not use distance
+        sampling.
     """
-    xyz = check_sweep(xyz)
+    xyz = check_sweep(xyz).astype(np.float32, copy=False)
     if data.sampling != "distance":
         raise ValueError("prepare supports distance sampling only (the deployed model's)")
-    bucket = max(4096, 1 << (len(xyz) - 1).bit_length())  # powers of two: few compilations
-    padded, valid = pad_to_bucket(xyz.astype(np.float32), bucket)
-    points, sampled, count = _prepare_padded(padded, valid, data)
-    return points, sampled, int(count)
+    keep = range_filter(xyz, None, data.box, data.min_range)
+    index = np.flatnonzero(keep)
+    window = data.n_input * data.stride
+    range_sq = np.sum(np.square(xyz[index]), axis=-1)
+    if len(index) > window:  # keep all candidates up to the window's range, ties included
+        kth = np.partition(range_sq, window - 1)[window - 1]
+        near = range_sq <= kth
+        index, range_sq = index[near], range_sq[near]
+    order = np.lexsort((index, range_sq))[:window:data.stride]
+    points = np.zeros((data.n_input, 3), np.float32)
+    valid = np.zeros(data.n_input, bool)
+    points[: len(order)] = xyz[index[order]]
+    valid[: len(order)] = True
+    return points, valid, int(np.count_nonzero(keep))
 
 
 def load_predictor(path: str | os.PathLike) -> Predictor:

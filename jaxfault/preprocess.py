@@ -43,16 +43,20 @@ def range_filter(
       box: ((x_min, x_max), (y_min, y_max), (z_min, z_max)), metres, bounds inclusive.
       min_range: minimum Euclidean distance from the sensor origin, metres.
 
-    Points with a non-finite coordinate are never kept.
+    Points with a non-finite coordinate are never kept. NumPy inputs give a NumPy mask computed
+    on the host (no compilation per cloud size); anything else goes through ``jax.numpy``.
     """
-    points = jnp.asarray(points)
-    keep = jnp.all(jnp.isfinite(points), axis=-1)
-    if valid is not None:
-        keep = keep & jnp.asarray(valid, dtype=bool)
-    for axis, (low, high) in enumerate(box):
-        keep = keep & (points[..., axis] >= low) & (points[..., axis] <= high)
-    range_sq = jnp.sum(jnp.square(points), axis=-1)
-    return keep & (range_sq >= min_range * min_range)
+    host = isinstance(points, np.ndarray) and (valid is None or isinstance(valid, np.ndarray))
+    xp = np if host else jnp
+    points = xp.asarray(points)
+    with np.errstate(invalid="ignore", over="ignore"):
+        keep = xp.all(xp.isfinite(points), axis=-1)
+        if valid is not None:
+            keep = keep & xp.asarray(valid, dtype=bool)
+        for axis, (low, high) in enumerate(box):
+            keep = keep & (points[..., axis] >= low) & (points[..., axis] <= high)
+        range_sq = xp.sum(xp.square(points), axis=-1)
+        return keep & (range_sq >= min_range * min_range)
 
 
 def pad_to_bucket(xyz: np.ndarray, bucket: int = 4096) -> tuple[np.ndarray, np.ndarray]:

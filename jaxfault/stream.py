@@ -301,23 +301,26 @@ def sim_frames(
     *,
     faults: tuple[tuple[str, int, int | None], ...] = (),
     seed: int = 0,
-    scene: str = "urban",
+    scene: str | tuple[str, ...] = "urban",
     rotation_hz: float = 10.0,
     segment: int = 100,
 ) -> Iterator[StreamFrame]:
     """A simulated drive of `num_frames` sweeps: a new scene every `segment` frames (seeds
-    ``seed``, ``seed + 1``, ...), with each fault ``(class, start, stop)`` applied from frame
-    start up to (not including) stop. One key per fault fixes its parameters, so a blocked
-    sector or a dead set of channels stays the same while the fault lasts."""
+    ``seed``, ``seed + 1``, ...; families taken in turn from `scene`), with each fault
+    ``(class, start, stop)`` applied from frame start up to (not including) stop. One key per
+    fault fixes its parameters, so a blocked sector or a dead set of channels stays the same
+    while the fault lasts."""
     from jaxfault.faults import apply_fault
     from jaxfault.sim import simulate_sequence
     from jaxfault.sim.sensor import sensor_preset
 
     sensor = sensor_preset(rotation_hz)
+    scenes = (scene,) if isinstance(scene, str) else tuple(scene)
     for first in range(0, num_frames, segment):
         count = min(segment, num_frames - first)
+        family = scenes[first // segment % len(scenes)]
         drive = simulate_sequence(
-            seed + first // segment, count, scene, sensor=sensor, start_time=first / rotation_hz
+            seed + first // segment, count, family, sensor=sensor, start_time=first / rotation_hz
         )
         for sim_frame in drive:
             index = first + sim_frame.index
@@ -330,7 +333,7 @@ def sim_frames(
                     break
             yield StreamFrame(
                 index, sim_frame.timestamp, cloud.xyz, _duration(cloud.time), label=label,
-                origin=f"sim/{scene}/{seed + first // segment}",
+                origin=f"sim/{family}/{seed + first // segment}",
             )  # fmt: skip
 
 
@@ -417,7 +420,7 @@ def _frames_from_args(args) -> Iterator[StreamFrame]:
     if args.source == "sim":
         faults = tuple(parse_fault(s) for s in args.fault)
         return sim_frames(
-            args.frames, faults=faults, seed=args.seed, scene=args.scene,
+            args.frames, faults=faults, seed=args.seed, scene=tuple(args.scene.split(",")),
             rotation_hz=args.rotation_hz,
         )  # fmt: skip
     if args.path is None:
@@ -447,7 +450,9 @@ def main(argv=None) -> int:
         help="sim: inject a fault from frame START (to STOP); repeatable",
     )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="sim: scene seed")
-    parser.add_argument("--scene", default="urban", help="sim: scene family")
+    parser.add_argument(
+        "--scene", default="urban", help="sim: scene families, comma-separated, one per 100 frames"
+    )
     parser.add_argument("--rotation-hz", type=float, default=10.0, help="sim: 10 or 20")
     parser.add_argument(
         "--model", default=str(DEFAULT_MODEL),

@@ -67,7 +67,8 @@ def test_artifact_runs_without_jaxfault_and_matches(exported, tmp_path):
     detect = jax.export.deserialize(artifact.read_bytes())
     inside = np.asarray(detect.call(xyz, np.ones(len(xyz), bool)))
     np.testing.assert_array_equal(outside, inside)
-    reference = predictor.predict_cloud(PointCloud(xyz))
+    points, valid = predictor.preprocess(PointCloud(xyz))  # the same in-graph preprocessing
+    reference = np.asarray(predictor.predict(points[None], valid[None])[0])
     np.testing.assert_allclose(outside, reference, atol=1e-5)
     meta = json.loads((out / jexport.METADATA).read_text())
     assert meta["output"]["classes"] == list(CLASSES)

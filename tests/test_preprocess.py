@@ -161,3 +161,27 @@ def test_distance_sample_stride_keeps_the_same_window_thinner():
     assert valid.all()
     short, short_valid = distance_sample(points[:50], None, 40, stride=3)  # 50 < 120
     assert int(short_valid.sum()) == 17 and not np.asarray(short[17:]).any()
+
+
+@pytest.mark.parametrize("stride", [1, 12])
+def test_host_prepare_equals_distance_sample(stride):
+    from jaxfault.data import DataConfig
+    from jaxfault.predict import prepare
+    from jaxfault.sim import simulate_scan
+
+    xyz = simulate_scan(2, "urban").xyz
+    xyz = np.concatenate([xyz, xyz[:500], np.full((3, 3), np.nan, np.float32)])  # ties, NaN
+    data = DataConfig(n_input=1024, stride=stride)
+    points, valid, count = prepare(xyz, data)
+    keep = range_filter(jnp.asarray(xyz), None, data.box, data.min_range)
+    ref_points, ref_valid = distance_sample(jnp.asarray(xyz), keep, 1024, stride)
+    # XLA may fuse x*x + y*y + z*z differently from NumPy, so points at equal range (ranges
+    # are quantised to 2 mm) can swap places: the range at every position agrees.
+    np.testing.assert_array_equal(valid, np.asarray(ref_valid))
+    np.testing.assert_allclose(
+        np.linalg.norm(points, axis=1), np.linalg.norm(np.asarray(ref_points), axis=1), rtol=1e-5
+    )
+    assert count == int(np.sum(keep))
+    np.testing.assert_array_equal(range_filter(xyz), np.asarray(range_filter(jnp.asarray(xyz))))
+    small, small_valid, n = prepare(xyz[:200], data)  # fewer than n_input: zero tail
+    assert small_valid.sum() == -(-n // stride) and n <= 200 and not small[~small_valid].any()
