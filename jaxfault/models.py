@@ -125,7 +125,7 @@ def sorted_sector_max(points, features, valid, sectors: int):
     index = jnp.clip(
         ((azimuth + jnp.pi) / (2 * jnp.pi) * sectors).astype(jnp.int32), 0, sectors - 1
     )
-    member = (index[..., None] == jnp.arange(sectors)) & valid[..., None]  # (B, N, S)
+    member = (index[..., None] == jnp.arange(sectors)[None, None, :]) & valid[..., None]
     masked = jnp.where(member[..., None], features[:, :, None, :], -jnp.inf)  # (B, N, S, C)
     per_sector = jnp.max(masked, axis=1)
     per_sector = jnp.where(jnp.isfinite(per_sector), per_sector, 0.0)

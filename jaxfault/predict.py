@@ -154,7 +154,7 @@ def prepare(xyz, data: DataConfig) -> tuple[np.ndarray, np.ndarray, int]:
         kth = np.partition(range_sq, window - 1)[window - 1]
         near = range_sq <= kth
         index, range_sq = index[near], range_sq[near]
-    order = np.lexsort((index, range_sq))[:window:data.stride]
+    order = np.lexsort((index, range_sq))[: window : data.stride]
     points = np.zeros((data.n_input, 3), np.float32)
     valid = np.zeros(data.n_input, bool)
     points[: len(order)] = xyz[index[order]]

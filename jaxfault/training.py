@@ -65,6 +65,9 @@ class TrainConfig:
       data_dir: dataset cache directory (default ``<workdir>/data``).
       batch_size: global batch, divisible by the device count (paper: 16).
       learning_rate: Adam step size (paper: 1e-3); epochs: passes over train (paper: 100).
+      lr_schedule, warmup_epochs: ``constant`` (paper) or ``cosine`` (see
+        :func:`make_optimizer`); a cosine run resumed with other ``epochs`` follows the new
+        schedule from where it stands.
       max_steps: stop after this many steps (tests); None for all epochs.
       eval_batch_size: batch for validation and test.
       seed: model init, epoch order and every step key.
@@ -78,6 +81,8 @@ class TrainConfig:
     data_dir: str | None = None
     batch_size: int = 16
     learning_rate: float = 1e-3
+    lr_schedule: str = "constant"
+    warmup_epochs: float = 0.0
     epochs: int = 100
     max_steps: int | None = None
     eval_batch_size: int = 32
@@ -312,7 +317,7 @@ def train_and_evaluate(
     batch_sharding = NamedSharding(mesh, P("data"))
     replicated = NamedSharding(mesh, P())
 
-    tx = optax.adam(config.learning_rate)
+    tx = make_optimizer(config, -(-len(train["label"]) // config.batch_size))
     graphdef, state, n_params = init_state(config, tx)
     state = jax.device_put(state, replicated)
     latest, best = checkpoint_managers(workdir)
@@ -437,10 +442,29 @@ def _tensorboard(workdir: Path):
     return SummaryWriter(str(workdir / "tensorboard"))
 
 
+def make_optimizer(config: TrainConfig, steps_per_epoch: int) -> optax.GradientTransformation:
+    """Adam at ``learning_rate``: constant (the paper's), or ``cosine``: a linear warm-up over
+    ``warmup_epochs`` then a cosine decay to 1 % of it at the end of ``epochs``."""
+    if config.lr_schedule == "constant":
+        return optax.adam(config.learning_rate)
+    if config.lr_schedule != "cosine":
+        raise ValueError(f"lr_schedule must be constant or cosine, got {config.lr_schedule!r}")
+    total = max(1, config.epochs * steps_per_epoch)
+    warmup = min(int(config.warmup_epochs * steps_per_epoch), total - 1)
+    schedule = optax.warmup_cosine_decay_schedule(
+        init_value=config.learning_rate * (0.1 if warmup else 1.0),
+        peak_value=config.learning_rate,
+        warmup_steps=warmup,
+        decay_steps=total,
+        end_value=config.learning_rate * 0.01,
+    )
+    return optax.adam(schedule)
+
+
 def restore_params(checkpoint_dir: str | os.PathLike, config: TrainConfig):
     """Restores ``(graphdef, params, rest, meta)`` from a latest/ or best/ manager folder, or
     a single step folder inside one."""
-    tx = optax.adam(config.learning_rate)
+    tx = make_optimizer(config, 1)  # the schedule's length does not change the state's shape
     graphdef, state, _ = init_state(config, tx)
     path = Path(checkpoint_dir).resolve()
     if (path / "state").is_dir():

@@ -18,6 +18,7 @@ from jaxfault.models import (
     make_predict,
     param_count,
     range_image,
+    sorted_sector_max,
     split_model,
 )
 from jaxfault.nn.gcn import GraphConv, Pool, SurfaceConv
@@ -52,15 +53,42 @@ def small(name, **kw):
     return ModelConfig(name=name, **{**SMALL, **kw})
 
 
+def test_sorted_sector_max_rotation_and_empty_sectors():
+    points, valid = cloud(4)
+    features = jax.random.normal(jax.random.key(0), (2, N, 5))
+    out = sorted_sector_max(points, features, valid, 12)
+    assert out.shape == (2, 60)
+    angle = 2 * np.pi / 12 * 5  # a whole number of sectors
+    rot = jnp.array(
+        [[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]]
+    )
+    rotated = sorted_sector_max(points @ rot.T.astype(np.float32), features, valid, 12)
+    np.testing.assert_allclose(rotated, out, atol=1e-6)
+    one_side = points.at[..., 0].set(jnp.abs(points[..., 0]) + 0.1)  # half the sectors empty
+    half = np.asarray(sorted_sector_max(one_side, features, valid, 12)).reshape(2, 12, 5)
+    assert np.all(np.sum(half == 0.0, axis=1) == 6)  # 6 empty sectors per channel
+
+
+def test_maxmean_pool_runs():
+    points, valid = cloud(5)
+    m = create_model(small("hybrid", pool="maxmean"), rngs=nnx.Rngs(0))
+    assert evaluate(m, points, valid).shape == (2, 4)
+
+
 def cloud(seed, b=2, n=N):
     rng = np.random.default_rng(seed)
     points = rng.normal(size=(b, n, 3)).astype(np.float32) * np.array([8, 8, 1], np.float32)
     return jnp.asarray(points), jnp.ones((b, n), bool)
 
 
-@pytest.fixture(scope="module", params=MODELS)
+# The hybrid with the CPU configuration's additions (see ModelConfig).
+VARIANTS = {"hybrid_cpu": dict(name="hybrid", point_features=True, pool="sectors", gcn_norm=True)}
+
+
+@pytest.fixture(scope="module", params=MODELS + tuple(VARIANTS))
 def model(request):
-    return request.param, create_model(small(request.param), rngs=nnx.Rngs(0))
+    kw = VARIANTS.get(request.param, {"name": request.param})
+    return request.param, create_model(small(**kw), rngs=nnx.Rngs(0))
 
 
 def test_shapes_and_finite(model):
@@ -239,6 +267,8 @@ def test_config_validation():
         ModelConfig(name="resnet")
     with pytest.raises(ValueError, match="token_set"):
         ModelConfig(token_set="some")
+    with pytest.raises(ValueError, match="pool"):
+        ModelConfig(pool="mean")
 
 
 @pytest.mark.parametrize("name", ["hybrid", "gcn3d"])
