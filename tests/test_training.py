@@ -199,3 +199,26 @@ def test_shipped_model_loads_and_predicts():
     assert predictor.config.model.name == "hybrid" and predictor.meta["params"] == 26_340
     probs = predictor.predict_cloud(simulate_scan(123, "urban"))
     assert probs.shape == (4,) and abs(float(probs.sum()) - 1) < 1e-5
+
+
+def test_cosine_schedule_warms_up_and_decays():
+    from jaxfault.training import make_optimizer
+
+    config = dataclasses.replace(
+        load_config("configs/test.py"), learning_rate=1e-2, lr_schedule="cosine",
+        warmup_epochs=1.0, epochs=4,
+    )  # fmt: skip
+    tx = make_optimizer(config, steps_per_epoch=10)
+    params = {"w": np.zeros((), np.float32)}
+    state = tx.init(params)
+    steps = []
+    for _ in range(40):  # Adam's first steps move by about the learning rate
+        updates, state = tx.update({"w": np.ones((), np.float32)}, state, params)
+        steps.append(-float(updates["w"]))
+    assert steps[0] == pytest.approx(1e-3, rel=0.05)  # warm-up starts at 10 %
+    assert max(steps) == pytest.approx(1e-2, rel=0.05) and int(np.argmax(steps)) in (9, 10, 11)
+    assert steps[-1] < 0.05 * 1e-2
+    constant = make_optimizer(load_config("configs/test.py"), 10)
+    assert isinstance(constant, optax.GradientTransformation)
+    with pytest.raises(ValueError, match="lr_schedule"):
+        make_optimizer(dataclasses.replace(config, lr_schedule="step"), 10)
