@@ -196,7 +196,7 @@ def test_shipped_model_loads_and_predicts():
     from jaxfault.sim import simulate_scan
 
     predictor = load_predictor(ROOT / "pretrained" / "default")
-    assert predictor.config.model.name == "hybrid" and predictor.meta["params"] == 26_340
+    assert predictor.config.model.name == "hybrid" and predictor.meta["params"] == 28_324
     probs = predictor.predict_cloud(simulate_scan(123, "urban"))
     assert probs.shape == (4,) and abs(float(probs.sum()) - 1) < 1e-5
 
