@@ -1,6 +1,6 @@
 """The CPU configuration: build the data, train and evaluate on a 2-core machine in 30 min.
 
-Choices (see README for the measured result): 500 simulated source scans (2,000 examples);
+Choices (see README for the measured result): 600 simulated source scans (2,400 examples);
 the paper's window of the 12,288 points nearest the sensor, kept at 1/12 density (1,024
 points, ``stride=12``): the nearest few thousand points alone are the partial rings beside the
 car that the body does not hide, where a sector fault or a thinned cloud barely shows; a
@@ -17,7 +17,7 @@ from jaxfault.training import TrainConfig
 
 def get_config() -> TrainConfig:
     return TrainConfig(
-        data=DataConfig(num_scans=500, n_input=1024, stride=12),
+        data=DataConfig(num_scans=600, n_input=1024, stride=12),
         model=ModelConfig(
             name="hybrid",
             k=16,

@@ -197,6 +197,7 @@ def test_shipped_model_loads_and_predicts():
 
     predictor = load_predictor(ROOT / "pretrained" / "default")
     assert predictor.config.model.name == "hybrid" and predictor.meta["params"] == 28_324
+    assert predictor.config == load_config(str(ROOT / "configs" / "default.py"))  # reproducible
     probs = predictor.predict_cloud(simulate_scan(123, "urban"))
     assert probs.shape == (4,) and abs(float(probs.sum()) - 1) < 1e-5
 
