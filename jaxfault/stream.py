@@ -196,11 +196,16 @@ def rosbag_frames(path: str, *, topic: str | None = None) -> Iterator[StreamFram
       ValueError: the bag holds no PointCloud2 topic (or not `topic`), or several and no
         `topic` was given.
     """
-    from rosbags.highlevel import AnyReader
+    from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.typesys import Stores, get_typestore
 
     typestore = get_typestore(Stores.ROS2_HUMBLE)
-    with AnyReader([Path(path)], default_typestore=typestore) as reader:
+    try:
+        reader = AnyReader([Path(path)], default_typestore=typestore)
+        reader.open()
+    except AnyReaderError as exc:
+        raise ValueError(f"{path}: cannot open the bag ({exc})") from exc
+    try:
         clouds = [c for c in reader.connections if c.msgtype == "sensor_msgs/msg/PointCloud2"]
         topics = sorted({c.topic for c in clouds})
         if topic is not None:
@@ -225,6 +230,8 @@ def rosbag_frames(path: str, *, topic: str | None = None) -> Iterator[StreamFram
                 yield StreamFrame(index, stamp, None, None, why, origin=conn.topic)
                 continue
             yield StreamFrame(index, stamp, xyz, duration, _empty_error(xyz), origin=conn.topic)
+    finally:
+        reader.close()
 
 
 # --- Velodyne pcap ----------------------------------------------------------------------

@@ -298,7 +298,9 @@ def update(
     lidar_flag = bool(count_flag or model_flag)
     if lidar_flag:
         lidar_counter = state.lidar_counter + 1
-        votes = np.asarray(state.class_votes) if state.lidar_counter else np.zeros(3)
+        votes = (
+            np.asarray(state.class_votes) if state.lidar_counter else np.zeros(len(FAULT_CLASSES))
+        )
         if p is not None:
             votes = votes + p[1:]
     else:

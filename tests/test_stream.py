@@ -108,8 +108,10 @@ def _write_bag(path, ros1, messages, topic="/velodyne_points"):
     with writer:
         conn = writer.add_connection(topic, msgtype, typestore=ts)
         for i, msg in enumerate(messages):
+            cut = isinstance(msg, tuple)  # (message, bytes to keep): a truncated message
+            msg, keep = msg if cut else (msg, None)
             raw = ts.serialize_ros1(msg, msgtype) if ros1 else ts.serialize_cdr(msg, msgtype)
-            writer.write(conn, int((100 + i) * 1e9), raw)
+            writer.write(conn, int((100 + i) * 1e9), raw[:keep])
 
 
 @pytest.mark.parametrize("ros1", [True, False], ids=["ros1", "ros2"])
@@ -123,12 +125,16 @@ def test_rosbag_frames(tmp_path, ros1):
         _cloud_msg(ts, good[1], 5.55, data=np.zeros(40, np.uint8)),  # truncated data
         _cloud_msg(ts, good[1][:0], 5.65),  # empty sweep
         _cloud_msg(ts, good[0], 5.75),
+        (_cloud_msg(ts, good[0], 5.85), 30),  # cut inside the header
     ]
     path = tmp_path / ("drive.bag" if ros1 else "drive")
     _write_bag(path, ros1, messages)
     frames = list(stream.rosbag_frames(str(path)))
-    assert len(frames) == 6
-    np.testing.assert_allclose([f.timestamp for f in frames], [5.25, 5.35, 5.45, 5.55, 5.65, 5.75])
+    assert len(frames) == 7
+    stamps = [f.timestamp for f in frames]
+    np.testing.assert_allclose(stamps[:6], [5.25, 5.35, 5.45, 5.55, 5.65, 5.75])
+    assert stamps[6] == pytest.approx(106.0)  # the bag's time: the header could not be read
+    assert frames[6].xyz is None and "cannot be decoded" in frames[6].error
     np.testing.assert_array_equal(frames[0].xyz, good[0])
     assert frames[0].duration == pytest.approx(0.05)
     assert frames[2].xyz is None and "lacks field(s) z" in frames[2].error
@@ -137,6 +143,12 @@ def test_rosbag_frames(tmp_path, ros1):
     assert frames[5].error is None
     with pytest.raises(ValueError, match="no PointCloud2 topic '/other'"):
         list(stream.rosbag_frames(str(path), topic="/other"))
+
+
+def test_rosbag_not_a_bag(tmp_path):
+    (tmp_path / "x.bag").write_bytes(b"not a bag")
+    with pytest.raises(ValueError, match="cannot open the bag"):
+        list(stream.rosbag_frames(str(tmp_path / "x.bag")))
 
 
 def _fields(*specs):
