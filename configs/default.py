@@ -7,7 +7,7 @@ car that the body does not hide, where a sector fault or a thinned cloud barely 
 narrow hybrid (width 32, 2 heads, keys/values on 1/8 of the points, 4 graph convolutions of
 width 32) with three additions the short CPU budget needs (``point_features``,
 ``pool="sectors"``, ``gcn_norm``; see :class:`jaxfault.models.ModelConfig`); batch 16, Adam with
-a one-epoch warm-up to 3e-3 and a cosine decay over 18 epochs.
+a one-epoch warm-up to 3e-3 and a cosine decay over 20 epochs.
 """
 
 from jaxfault.data import DataConfig
@@ -35,5 +35,5 @@ def get_config() -> TrainConfig:
         learning_rate=3e-3,
         lr_schedule="cosine",
         warmup_epochs=1.0,
-        epochs=18,
+        epochs=20,
     )
