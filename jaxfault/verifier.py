@@ -77,6 +77,9 @@ class VerifierConfig:
       t_counter_thresh: more consecutive timer flags than this conclude an acquisition error.
       c_thresh: model confidence ``1 - p(normal)`` that sets a lidar-fault flag.
       l_counter_thresh: more consecutive lidar-fault flags than this conclude a lidar fault.
+        These two come from ``benchmarks/stream.py``'s replay of 10,000 normal and 720 fault
+        frames through the shipped model: the pair with the fewest false alarms that still
+        concludes the faults in a median of 4 frames (README).
       clear_frames: consecutive clean frames that clear a latched fault.
       stale_timeout: seconds without a frame before the level turns STALE.
       name, hardware_id: the diagnostic's name and hardware id.
@@ -85,8 +88,8 @@ class VerifierConfig:
     n_thresh: int = 5000
     t_thresh: float = 0.15
     t_counter_thresh: int = 2
-    c_thresh: float = 0.5
-    l_counter_thresh: int = 2
+    c_thresh: float = 0.9
+    l_counter_thresh: int = 3
     clear_frames: int = 10
     stale_timeout: float = 0.5
     name: str = "jaxfault: lidar fault detector"
