@@ -485,9 +485,9 @@ def main(argv=None) -> int:
         frames = _frames_from_args(args)
         out = open(args.output, "w") if args.output else sys.stdout  # noqa: SIM115
         try:
-            summary = run_stream(
-                frames, Verifier(predictor, config), out=out, diagnostic=args.diagnostic
-            )
+            verifier = Verifier(predictor, config)
+            verifier.warmup()
+            summary = run_stream(frames, verifier, out=out, diagnostic=args.diagnostic)
             out.write(json.dumps({"summary": summary}) + "\n")
         finally:
             if out is not sys.stdout:

@@ -495,6 +495,14 @@ class Verifier:
     def tick(self, now: float) -> Verdict | None:
         return tick(self.state, now, self.config)
 
+    def warmup(self) -> None:
+        """Compiles the model for its input shape, so the first frame's latency does not
+        include compilation (a no-op without a model)."""
+        if self.predictor is None or not hasattr(self.predictor, "config"):
+            return
+        n = self.predictor.config.data.n_input
+        self.predictor.predict(np.zeros((1, n, 3), np.float32), np.zeros((1, n), bool))
+
     def _model(self, xyz):
         xyz = check_sweep(xyz)
         if self.predictor is None:

@@ -194,3 +194,8 @@ def test_config_validation():
         v.VerifierConfig(c_thresh=1.5)
     with pytest.raises(ValueError, match="l_counter_thresh"):
         v.VerifierConfig(l_counter_thresh=-1)
+
+
+def test_warmup_is_a_noop_without_a_model():
+    v.Verifier(config=CONFIG).warmup()
+    v.Verifier(FakePredictor(NORMAL), CONFIG).warmup()  # no config: nothing to compile
