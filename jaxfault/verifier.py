@@ -471,13 +471,15 @@ class Verifier:
         duration: float | None = None,
         error: str | None = None,
     ) -> Verdict:
-        """Runs one sweep (``xyz`` (N, 3), or None for a frame that could not be read)."""
+        """Runs one sweep (``xyz`` (N, 3), or None for a frame that could not be read). A
+        sweep that comes with an `error` (say, a few truncated packets) is still counted and
+        classified; the error marks the frame."""
         n_points, probabilities = 0, None
-        if xyz is not None and error is None:
+        if xyz is not None:
             try:
                 n_points, probabilities = self._model(xyz)
             except ValueError as exc:
-                error = str(exc)
+                error = error or str(exc)
         obs = FrameObservation(timestamp, n_points, duration, probabilities, error)
         return self.push(obs)
 

@@ -199,3 +199,11 @@ def test_config_validation():
 def test_warmup_is_a_noop_without_a_model():
     v.Verifier(config=CONFIG).warmup()
     v.Verifier(FakePredictor(NORMAL), CONFIG).warmup()  # no config: nothing to compile
+
+
+def test_sweep_with_an_error_is_still_counted_and_classified():
+    ver = v.Verifier(FakePredictor(NORMAL), CONFIG)
+    verdict = ver.observe(np.ones((500, 3), np.float32), 0.0, error="1 truncated data packet(s)")
+    assert verdict.n_points == 500 and verdict.probabilities["normal"] == 0.9
+    assert verdict.error == "1 truncated data packet(s)" and verdict.level is v.Level.WARN
+    assert verdict.stages["point_count"]["flag"] is False
