@@ -68,13 +68,16 @@ def _run(verifier, frames, start_index, latencies, observations):
                 None if p is None else tuple(p[c] for c in CLASSES),
             )
         )
-        concluded.append(
-            (
-                any(f.kind == "lidar_fault" for f in verdict.faults),
-                any(f.kind == "lidar_fault" for f in verdict.new_faults),
-            )
-        )
+        concluded.append(_lidar(verdict))
     return concluded
+
+
+def _lidar(verdict):
+    """(a lidar fault is latched, one was concluded at this frame)."""
+    return (
+        any(f.kind == "lidar_fault" for f in verdict.faults),
+        any(f.kind == "lidar_fault" for f in verdict.new_faults),
+    )
 
 
 def _frames_to_alarm(concluded):
@@ -92,12 +95,7 @@ def replay(episodes, normal, config):
         state, out = init(config), []
         for _, n_points, duration, probs in observations:
             state, verdict = update(state, FrameObservation(0.0, n_points, duration, probs), config)
-            out.append(
-                (
-                    any(f.kind == "lidar_fault" for f in verdict.faults),
-                    any(f.kind == "lidar_fault" for f in verdict.new_faults),
-                )
-            )
+            out.append(_lidar(verdict))
         return out
 
     alarms = sum(new for _, new in run(normal))

@@ -353,17 +353,16 @@ def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
     frame arrives more than the verifier's ``stale_timeout`` after the previous one."""
     from jaxfault.verifier import Level, dumps
 
-    latencies, levels, faults, malformed = [], dict.fromkeys(lv.name for lv in Level), [], 0
-    levels = dict.fromkeys(levels, 0)
+    latencies, faults, malformed = [], [], 0
+    levels = {level.name: 0 for level in Level}
     onsets, previous_label, alarms_on_normal = [], "normal", 0
-    last_stamp = None
 
     def emit(line: str):
         if out is not None:
             out.write(line + "\n")
 
     for frame in frames:
-        if last_stamp is not None and np.isfinite(frame.timestamp):
+        if latencies and np.isfinite(frame.timestamp):  # not before the first frame
             stale = verifier.tick(frame.timestamp)
             if stale is not None:
                 levels["STALE"] += 1
@@ -378,7 +377,6 @@ def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
         latencies.append(latency)
         levels[verdict.level.name] += 1
         malformed += verdict.error is not None
-        last_stamp = frame.timestamp
         for fault in verdict.new_faults:
             faults.append(fault.to_dict())
             if frame.label == "normal":
