@@ -20,6 +20,7 @@ from jaxfault.sim import (
     simulate_scan,
     simulate_sequence,
 )
+from jaxfault.sim.raycast import material_id
 from jaxfault.sim.realism import sweep_statistics
 from jaxfault.sim.sensor import LASER_RING
 
@@ -116,6 +117,26 @@ def test_scene_families_contain_their_objects():
     assert len(highway.boxes.yaw) > 3 and len(rural.ellipsoids.porosity) > 10
     with pytest.raises(ValueError, match="family"):
         make_scene(0, "desert")
+
+
+def _ego_lane_vehicles(scene, start, stop):
+    """Vehicle boxes whose centre lies in the ego's lane between x = start and stop."""
+    b = scene.boxes
+    centre = b.centre
+    hit = (b.material == material_id("vehicle")) & (np.abs(centre[:, 1]) < 2.2)
+    return np.count_nonzero(hit & (centre[:, 0] > start) & (centre[:, 0] < stop))
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_drive_scene_keeps_the_ego_lane_clear(family):
+    # Traffic is static: a drive's scene must not put a car on the ego's path, or the ego
+    # drives through it (sweeps from inside a vehicle looked like a blocked window).
+    path_cars = sum(_ego_lane_vehicles(make_scene(s, family), 8.0, 200.0) for s in range(6))
+    assert path_cars > 0  # a scan scene keeps only +-8 m clear: cars further along the lane
+    for seed in range(6):
+        scene = make_scene(seed, family, x_range=(-70.0, 270.0), ego_path=(0.0, 200.0))
+        assert _ego_lane_vehicles(scene, -8.0, 208.0) == 0
+        assert _ego_lane_vehicles(make_scene(seed, family), -8.0, 8.0) == 0
 
 
 def test_sequence_moves_through_one_scene():

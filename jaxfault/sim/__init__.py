@@ -147,7 +147,7 @@ def simulate_sequence(
     speed = _SPEED.get(scene, 10.0) if speed is None else float(speed)
     period = 1.0 / sensor.rotation_hz
     travel = speed * period * (n_frames - 1)
-    world = make_scene(seed, scene, x_range=(-70.0, 70.0 + travel))
+    world = make_scene(seed, scene, x_range=(-70.0, 70.0 + travel), ego_path=(0.0, travel))
     night = _is_night(seed, None)
     frames = []
     for i in range(n_frames):

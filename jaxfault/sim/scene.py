@@ -19,9 +19,15 @@ FAMILIES = ("highway", "urban", "rural")
 class _Builder:
     """Collects primitives as rows, then freezes them into arrays."""
 
-    def __init__(self, rng: np.random.Generator, x_range: tuple[float, float]):
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        x_range: tuple[float, float],
+        ego_path: tuple[float, float] = (0.0, 0.0),
+    ):
         self.rng = rng
         self.x_range = x_range
+        self.ego_path = ego_path
         self.boxes: list[tuple] = []
         self.cylinders: list[tuple] = []
         self.ellipsoids: list[tuple] = []
@@ -137,10 +143,11 @@ def _ground(rng, roughness, road_half_width, near, far) -> Ground:
 
 
 def _traffic(s: _Builder, lanes_y, density, on_ego_lane_gap=8.0):
+    start, stop = s.ego_path
     for y in lanes_y:
         for x in s.along(8.0, 8.0 + 40.0 * (1 - density)):
-            if abs(y) < 2 and abs(x) < on_ego_lane_gap:
-                continue  # keep the ego's own lane clear around it
+            if abs(y) < 2 and start - on_ego_lane_gap < x < stop + on_ego_lane_gap:
+                continue  # keep the ego's own lane clear around it and along its drive
             s.vehicle(x, y + s.rng.uniform(-0.3, 0.3), s.rng.normal(0, 0.03))
 
 
@@ -265,8 +272,17 @@ def _rural(s: _Builder):
     return _ground(rng, 0.05, half, "asphalt", "grass")
 
 
-def make_scene(seed: int, family: str = "urban", x_range=(-70.0, 70.0)) -> Scene:
-    """A seeded scene of one family over the road section `x_range` (metres)."""
+def make_scene(
+    seed: int,
+    family: str = "urban",
+    x_range=(-70.0, 70.0),
+    ego_path: tuple[float, float] = (0.0, 0.0),
+) -> Scene:
+    """A seeded scene of one family over the road section `x_range` (metres).
+
+    Parked and standing traffic is static, so no vehicle is placed in the ego's lane within 8 m
+    of `ego_path` (the x span the ego drives over; a point for a single scan): a drive never
+    runs into, or through, a car. The default keeps the scan scenes as they always were."""
     if family == "urban":
         build = _urban
     elif family == "highway":
@@ -276,6 +292,6 @@ def make_scene(seed: int, family: str = "urban", x_range=(-70.0, 70.0)) -> Scene
     else:
         raise ValueError(f"scene family must be one of {FAMILIES}, got {family!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), FAMILIES.index(family)]))
-    builder = _Builder(rng, x_range)
+    builder = _Builder(rng, x_range, ego_path)
     ground = build(builder)
     return builder.finish(family, ground, seed)
