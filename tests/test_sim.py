@@ -139,6 +139,37 @@ def test_drive_scene_keeps_the_ego_lane_clear(family):
         assert _ego_lane_vehicles(make_scene(seed, family), -8.0, 8.0) == 0
 
 
+def _inside_ego(scene, start, stop):
+    """Primitives reaching below the sensor whose footprint overlaps the ego body (4.4 m x
+    1.9 m, centred under the sensor) anywhere along x = start..stop."""
+    x0, x1, half_y, below = start - 2.2, stop + 2.2, 0.95, HDL32E_10HZ.height
+
+    def overlaps(cx, cy, hx, hy):
+        return (cx + hx > x0) & (cx - hx < x1) & (np.abs(cy) - hy < half_y)
+
+    b, c, e = scene.boxes, scene.cylinders, scene.ellipsoids
+    cos, sin = np.abs(np.cos(b.yaw)), np.abs(np.sin(b.yaw))
+    hx = b.half[:, 0] * cos + b.half[:, 1] * sin
+    hy = b.half[:, 0] * sin + b.half[:, 1] * cos
+    boxes = overlaps(b.centre[:, 0], b.centre[:, 1], hx, hy) & (
+        b.centre[:, 2] - b.half[:, 2] < below
+    )
+    cyl = overlaps(c.centre[:, 0], c.centre[:, 1], c.radius, c.radius) & (c.z_low < below)
+    ell = overlaps(e.centre[:, 0], e.centre[:, 1], e.radii[:, 0], e.radii[:, 1]) & (
+        e.centre[:, 2] - e.radii[:, 2] < below
+    )
+    return int(boxes.sum() + cyl.sum() + ell.sum())
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_nothing_stands_inside_the_ego_vehicle(family):
+    # (The highway's median rail once ran 0.75 m from the sensor, inside the ego's body.)
+    for seed in range(8):
+        assert _inside_ego(make_scene(seed, family), 0.0, 0.0) == 0
+        drive = make_scene(seed, family, x_range=(-70.0, 270.0), ego_path=(0.0, 200.0))
+        assert _inside_ego(drive, 0.0, 200.0) == 0
+
+
 def test_sequence_moves_through_one_scene():
     frames = simulate_sequence(4, 3, "urban", speed=10.0)
     assert [f.index for f in frames] == [0, 1, 2]
