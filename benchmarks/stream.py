@@ -172,7 +172,7 @@ def main():
     print("\nreplay (false alarms / 10,000 normal frames; frames to alarm median, max; missed):")
     print("| c_thresh | l_counter_thresh | false alarms | median | max | missed |")
     print("| --- | --- | --- | --- | --- | --- |")
-    for c in (0.5, 0.6, 0.7, 0.8, 0.9):
+    for c in (0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99):
         for l_counter in (1, 2, 3, 4):
             cfg = dataclasses.replace(config, c_thresh=c, l_counter_thresh=l_counter)
             alarms, ep = replay(episodes, observations, cfg)
