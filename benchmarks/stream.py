@@ -1,7 +1,7 @@
 """Streaming detector on simulated drives: frames to alarm, false alarms, per-frame latency.
 
     python benchmarks/stream.py [--model pretrained/default] [--normal-frames 10000]
-        [--episodes 8] [--record stream_obs.npz]
+        [--episodes 16] [--record stream_obs.npz]
 
 1. Fault episodes: per fault class, `episodes` drives of 30 sweeps (10 Hz) with the fault
    switched on at frame 10; frames to alarm = frames from the onset to the frame at which the
@@ -106,7 +106,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default=str(DEFAULT_MODEL))
     parser.add_argument("--normal-frames", type=int, default=10_000)
-    parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--episodes", type=int, default=16)
     parser.add_argument("--record", help="save the per-frame observations (npz)")
     args = parser.parse_args()
 

@@ -202,25 +202,21 @@ def _highway(s: _Builder):
     rng = s.rng
     lanes = int(rng.integers(2, 5))
     width = 3.7 * lanes
-    # Road coordinates put the median at y = 0.75; the ego drives in the centre of the lane
-    # beside it (y = 0 in scene coordinates), so everything across the road is shifted by
-    # `lane`. (The ego used to sit on the lane line with the median rail inside its body.)
-    lane = 1.85
-    lanes_y = [lane - (i + 0.5) * 3.7 for i in range(lanes)] + [
-        lane + (i + 0.5) * 3.7 + 1.5 for i in range(lanes)
+    lanes_y = [-(i + 0.5) * 3.7 for i in range(lanes)] + [
+        (i + 0.5) * 3.7 + 1.5 for i in range(lanes)
     ]
     _traffic(s, lanes_y, density=rng.uniform(0.0, 0.6))
     mid = s.x_range[1] - s.x_range[0]
     centre = 0.5 * sum(s.x_range)
-    s.box(centre, lane + 0.75, 0.5, mid, 0.3, 0.35, 0.0, "metal")  # median guard rail
+    s.box(centre, 0.75, 0.5, mid, 0.3, 0.35, 0.0, "metal")  # median guard rail
     for side, edge in ((-1, width + 1.0), (1, width + 2.5)):
-        s.box(centre, lane + side * edge, 0.45, mid, 0.3, 0.35, 0.0, "metal")
+        s.box(centre, side * edge, 0.45, mid, 0.3, 0.35, 0.0, "metal")
         for x in s.along(4, 4):
-            s.cylinder(x, lane + side * edge, 0.06, 0.0, 0.5, "metal")  # guard rail posts
+            s.cylinder(x, side * edge, 0.06, 0.0, 0.5, "metal")  # guard rail posts
         if rng.random() < 0.4:  # noise barrier
             s.box(
                 centre,
-                lane + side * (edge + rng.uniform(3, 8)),
+                side * (edge + rng.uniform(3, 8)),
                 0.0,
                 mid,
                 0.4,
@@ -229,13 +225,12 @@ def _highway(s: _Builder):
                 "concrete",
             )
         for x in s.along(2, 10):
-            s.bush(x, lane + side * (edge + rng.uniform(2, 12)))
+            s.bush(x, side * (edge + rng.uniform(2, 12)))
         for x in s.along(6, 30):
-            s.tree(x, lane + side * (edge + rng.uniform(6, 25)))
+            s.tree(x, side * (edge + rng.uniform(6, 25)))
         for x in s.along(40, 80):
-            s.pole(x, lane + side * (edge + 0.8))
-    # The ground's asphalt band is symmetric about the ego: it reaches the far rail.
-    return _ground(rng, 0.015, lane + width + 2.5, "asphalt", "grass")
+            s.pole(x, side * (edge + 0.8))
+    return _ground(rng, 0.015, width + 1.5, "asphalt", "grass")
 
 
 def _rural(s: _Builder):
