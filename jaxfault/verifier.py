@@ -77,9 +77,10 @@ class VerifierConfig:
       t_counter_thresh: more consecutive timer flags than this conclude an acquisition error.
       c_thresh: model confidence ``1 - p(normal)`` that sets a lidar-fault flag.
       l_counter_thresh: more consecutive lidar-fault flags than this conclude a lidar fault.
-        These two come from ``benchmarks/stream.py``'s replay of 10,000 normal and 720 fault
-        frames through the shipped model: the pair with the fewest false alarms that still
-        concludes the faults in a median of 4 frames (README).
+        These two come from ``benchmarks/stream.py``'s replay of 10,000 normal frames and 48
+        fault episodes through the shipped model: the pair with the fewest false alarms (2)
+        among those that miss no more episodes than any setting does (1), concluding in a
+        median of 4 frames (README).
       clear_frames: consecutive clean frames that clear a latched fault.
       stale_timeout: seconds without a frame before the level turns STALE.
       name, hardware_id: the diagnostic's name and hardware id.
