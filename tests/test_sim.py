@@ -122,9 +122,8 @@ def test_scene_families_contain_their_objects():
 def _ego_lane_vehicles(scene, start, stop):
     """Vehicle boxes whose centre lies in the ego's lane between x = start and stop."""
     b = scene.boxes
-    centre = b.centre
-    hit = (b.material == material_id("vehicle")) & (np.abs(centre[:, 1]) < 2.2)
-    return np.count_nonzero(hit & (centre[:, 0] > start) & (centre[:, 0] < stop))
+    hit = (b.material == material_id("vehicle")) & (np.abs(b.centre[:, 1]) < 2.2)
+    return np.count_nonzero(hit & (b.centre[:, 0] > start) & (b.centre[:, 0] < stop))
 
 
 @pytest.mark.parametrize("family", FAMILIES)
@@ -137,6 +136,17 @@ def test_drive_scene_keeps_the_ego_lane_clear(family):
         scene = make_scene(seed, family, x_range=(-70.0, 270.0), ego_path=(0.0, 200.0))
         assert _ego_lane_vehicles(scene, -8.0, 208.0) == 0
         assert _ego_lane_vehicles(make_scene(seed, family), -8.0, 8.0) == 0
+
+
+def test_sequence_builds_its_scene_with_the_drive_path(monkeypatch):
+    import jaxfault.sim as sim
+
+    calls = []
+    monkeypatch.setattr(
+        sim, "make_scene", lambda *a, **kw: calls.append(kw) or make_scene(*a, **kw)
+    )
+    simulate_sequence(3, 5, "urban", speed=10.0)
+    assert calls == [{"x_range": (-70.0, 74.0), "ego_path": (0.0, 4.0)}]
 
 
 def _inside_ego(scene, start, stop):
