@@ -88,6 +88,11 @@ def _frames_to_alarm(concluded):
     return None if hit is None else hit - ONSET + 1
 
 
+def _in_time(frames_to_alarm, config):
+    """Whether an episode met the target: concluded within l_counter_thresh + 2 frames."""
+    return frames_to_alarm is not None and frames_to_alarm <= config.l_counter_thresh + 2
+
+
 def replay(episodes, normal, config):
     """(false alarms in the normal drive, frames to alarm per episode) for recorded frames."""
 
@@ -157,6 +162,8 @@ def main():
         ok = [v for v in values if v is not None]
         med = f"{np.median(ok):.0f}" if ok else "-"
         print(f"| {name} | {len(values)} | {len(ok)} | {med} | {max(ok) if ok else '-'} |")
+    in_time = [_in_time(v, config) for values in to_alarm.values() for v in values]
+    print(f"concluded within l_counter_thresh + 2: {sum(in_time)} of {len(in_time)} episodes")
     print(f"\nfalse alarms: {false_alarms} in {frames_done} normal frames "
           f"({false_alarms / max(frames_done, 1) * 1e4:.1f} per 10,000)")  # fmt: skip
     lat = np.asarray(latencies)
@@ -169,9 +176,14 @@ def main():
     print(f"\nc_model on normal frames: p50 {np.median(normal_c):.3f}, p99 "
           f"{np.percentile(normal_c, 99):.3f}, max {np.max(normal_c):.3f}; on fault frames: "
           f"p5 {np.percentile(fault_c, 5):.3f}, p50 {np.median(fault_c):.3f}")  # fmt: skip
-    print("\nreplay (false alarms / 10,000 normal frames; frames to alarm median, max; missed):")
-    print("| c_thresh | l_counter_thresh | false alarms | median | max | missed |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print(f"frames flagged at c_model >= {config.c_thresh} (on fault frames: per-frame recall):")
+    for name in CLASSES:
+        c = [1 - p[0] >= config.c_thresh for label, _, _, p in recorded if label == name and p]
+        print(f"  {name}: {np.mean(c):.2%} of {len(c)}")
+    print("\nreplay (false alarms / 10,000 normal frames; frames to alarm median, max; missed;")
+    print("episodes concluded within l_counter_thresh + 2):")
+    print("| c_thresh | l_counter_thresh | false alarms | median | max | missed | in time |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for c in (0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99):
         for l_counter in (1, 2, 3, 4):
             cfg = dataclasses.replace(config, c_thresh=c, l_counter_thresh=l_counter)
@@ -180,7 +192,8 @@ def main():
             med = f"{np.median(ok):.0f}" if ok else "-"
             rate = alarms / max(len(observations), 1) * 1e4
             print(f"| {c} | {l_counter} | {rate:.1f} | {med} | "
-                  f"{max(ok) if ok else '-'} | {len(ep) - len(ok)} |")  # fmt: skip
+                  f"{max(ok) if ok else '-'} | {len(ep) - len(ok)} | "
+                  f"{sum(_in_time(v, cfg) for v in ep)} |")  # fmt: skip
     if args.record:
         probs = np.array([r[3] if r[3] else (np.nan,) * 4 for r in recorded])
         np.savez(
