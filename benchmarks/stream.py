@@ -171,15 +171,16 @@ def main():
           f" max {lat.max():.1f} ms over {len(lat)} frames")  # fmt: skip
 
     recorded = [o for e in episodes for o in e] + observations
-    normal_c = [1 - p[0] for label, _, _, p in recorded if label == "normal" and p]
-    fault_c = [1 - p[0] for label, _, _, p in recorded if label != "normal" and p]
+    labels = np.array([label for label, _, _, p in recorded if p])
+    c_model = np.array([1 - p[0] for _, _, _, p in recorded if p])
+    normal_c, fault_c = c_model[labels == "normal"], c_model[labels != "normal"]
     print(f"\nc_model on normal frames: p50 {np.median(normal_c):.3f}, p99 "
           f"{np.percentile(normal_c, 99):.3f}, max {np.max(normal_c):.3f}; on fault frames: "
           f"p5 {np.percentile(fault_c, 5):.3f}, p50 {np.median(fault_c):.3f}")  # fmt: skip
     print(f"frames flagged at c_model >= {config.c_thresh} (on fault frames: per-frame recall):")
     for name in CLASSES:
-        c = [1 - p[0] >= config.c_thresh for label, _, _, p in recorded if label == name and p]
-        print(f"  {name}: {np.mean(c):.2%} of {len(c)}")
+        c = c_model[labels == name]
+        print(f"  {name}: {np.mean(c >= config.c_thresh):.2%} of {len(c)}")
     print("\nreplay (false alarms / 10,000 normal frames; frames to alarm median, max; missed;")
     print("episodes concluded within l_counter_thresh + 2):")
     print("| c_thresh | l_counter_thresh | false alarms | median | max | missed | in time |")
