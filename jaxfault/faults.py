@@ -24,9 +24,9 @@ import numpy as np
 from sklearn.cluster import DBSCAN, KMeans
 
 from jaxfault import CLASSES
+from jaxfault.grid import estimate_rings
 from jaxfault.io import PointCloud
 from jaxfault.preprocess import pad_to_bucket
-from jaxfault.sim.sensor import LASER_ELEVATIONS_DEG
 
 __all__ = [
     "ChannelFailureConfig",
@@ -41,7 +41,7 @@ __all__ = [
     "partial_occlusion",
     "partial_occlusion_mask",
     "ring_failure_mask",
-    "rings_from_elevation",
+    "dense_band",
 ]
 
 
@@ -67,9 +67,16 @@ class ChannelFailureConfig:
       dbscan_eps, dbscan_min_samples: DBSCAN on xyz outside the band (paper: 0.5 m, 5).
         DBSCAN noise points belong to no cluster and are never removed: channel failure stays a
         removal of whole structures, unlike global occlusion's point-by-point removal.
-      p_drop: range of the fraction of clusters (or of the `n_rings` channels) removed
+      p_drop: range of the fraction of clusters (or of the cloud's channels) removed
         (paper: U[0.3, 0.8]).
-      n_rings: laser channels for ``method="rings"``.
+      n_rings: laser channels assumed by the jittable :func:`ring_failure_mask` when called
+        directly; :func:`channel_failure` uses the cloud's own ring count (its ``ring`` field,
+        or rings estimated from elevation by :func:`jaxfault.grid.estimate_rings`).
+      band_around_ground: centre the dense band on the cloud's ground, the mode of the z
+        histogram (0.1 m bins) of the points within 20 m horizontally, +- `band_half_width`;
+        `z_band` is then unused. Mounting heights differ between vehicles, and a fixed band
+        would miss the ground of a sensor 0.5 m or 2.5 m above it. False uses `z_band`.
+      band_half_width: half height of that band, metres.
     """
 
     method: str = "clusters"
@@ -80,6 +87,8 @@ class ChannelFailureConfig:
     dbscan_min_samples: int = 5
     p_drop: tuple[float, float] = (0.3, 0.8)
     n_rings: int = 32
+    band_around_ground: bool = True
+    band_half_width: float = 0.6
 
     def __post_init__(self):
         if self.method not in ("clusters", "rings"):
@@ -247,12 +256,16 @@ def ring_failure_mask(
     return removed, {"p_drop": p, "dropped_rings": dropped}
 
 
-def rings_from_elevation(xyz: np.ndarray) -> np.ndarray:
-    """Ring index (0 = lowest) of the nearest HDL-32E laser elevation, for clouds without rings."""
-    table = np.sort(LASER_ELEVATIONS_DEG)
-    elevation = np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
-    mids = (table[1:] + table[:-1]) / 2
-    return np.searchsorted(mids, elevation).astype(np.int32)
+def dense_band(xyz: np.ndarray, config: ChannelFailureConfig) -> tuple[float, float]:
+    """The z limits (metres) of the dense band of `xyz` (see :class:`ChannelFailureConfig`)."""
+    if not config.band_around_ground or len(xyz) == 0:
+        return config.z_band
+    near = np.hypot(xyz[:, 0], xyz[:, 1]) < 20.0
+    z = xyz[near, 2] if np.count_nonzero(near) >= 100 else xyz[:, 2]
+    low = np.floor(z.min() * 10) / 10
+    counts, edges = np.histogram(z, bins=np.arange(low, z.max() + 0.2, 0.1))
+    ground = float((edges[counts.argmax()] + edges[counts.argmax() + 1]) / 2)
+    return ground - config.band_half_width, ground + config.band_half_width
 
 
 # --- cloud-level generators ------------------------------------------------------------------
@@ -280,6 +293,10 @@ def _partial_jit(key, points, valid, config):
 @functools.partial(jax.jit, static_argnums=3)
 def _rings_jit(key, ring, valid, config):
     return ring_failure_mask(key, ring, valid, config)
+
+
+def _cloud_rings(cloud: PointCloud) -> tuple[np.ndarray, int]:
+    return estimate_rings(cloud.xyz, cloud.ring)
 
 
 def _to_python(params: dict) -> dict:
@@ -312,9 +329,11 @@ def channel_failure(cloud, key_or_seed, config: ChannelFailureConfig = ChannelFa
     class_id = CLASSES.index("channel_failure")
     key = _as_key(key_or_seed)
     if config.method == "rings":
-        ring = cloud.ring if cloud.ring is not None else rings_from_elevation(cloud.xyz)
+        ring, n_rings = _cloud_rings(cloud)
         _, valid, ring_p = _padded(cloud, ring)
-        removed, params = _rings_jit(key, ring_p, valid, config)
+        removed, params = _rings_jit(
+            key, ring_p, valid, dataclasses.replace(config, n_rings=max(n_rings, 1))
+        )
         return _finish(cloud, class_id, removed, params)
     removed, params = _cluster_failure(cloud.xyz, key, config)
     return _finish(cloud, class_id, removed, params)
@@ -327,7 +346,8 @@ def cluster_labels(xyz: np.ndarray, config: ChannelFailureConfig, seed: int):
     """
     labels = np.full(len(xyz), -1, np.int64)
     z = xyz[:, 2].astype(np.float64)
-    band = (z >= config.z_band[0]) & (z <= config.z_band[1])
+    z_low, z_high = dense_band(xyz, config)
+    band = (z >= z_low) & (z <= z_high)
     n_band = 0
     if band.any():
         zb = z[band]

@@ -1,10 +1,12 @@
-"""Sources of normal scans: the HDL-32E simulator (default) or a directory of real scans.
+"""Sources of normal scans: the lidar simulator (default) or a directory of real scans.
 
 Both yield ``(scan_id, PointCloud)`` pairs and flow through identical code downstream. The scan
 id is what the dataset split is keyed on, so every variant of a scan stays in one split.
 
-* ``SourceConfig(kind="sim")``: scan ``i`` is ``simulate_scan(seed=i, scene=families[i % F])``;
-  ids look like ``sim/urban/000042``.
+* ``SourceConfig(kind="sim")``: scan ``i`` is ``simulate_scan(seed=i, scene=families[i % F])``
+  with the sensor :func:`scan_sensor` gives it (one preset, or a randomised unit drawn from the
+  scan id: preset, spin rate, mounting, ego body, noise and imperfections); ids look like
+  ``sim/urban/000042``.
 * ``SourceConfig(kind="directory", path=...)``: every file below `path` (recursive, sorted by
   relative path) whose suffix :mod:`jaxfault.io` reads; the id is the relative path. Files that
   fail to read are reported (file and reason), skipped and counted; they never stop a build.
@@ -18,8 +20,10 @@ import logging
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
+
 from jaxfault.io import PointCloud, PointCloudError, infer_format, read_points
-from jaxfault.sim import FAMILIES, sensor_preset, simulate_scan
+from jaxfault.sim import FAMILIES, PRESETS, SensorConfig, at_rate, simulate_scan
 
 __all__ = [
     "SkippedScan",
@@ -28,6 +32,7 @@ __all__ = [
     "list_scans",
     "load_scan",
     "scan_seed",
+    "scan_sensor",
 ]
 
 logger = logging.getLogger(__name__)
@@ -43,13 +48,28 @@ class SourceConfig:
       kind: ``sim`` or ``directory``.
       path: the directory for ``directory``.
       families: scene families the simulator cycles through.
-      rotation_hz: simulator spin rate (10 or 20 Hz preset).
+      sensors: simulator presets (keys of :data:`jaxfault.sim.PRESETS`); each scan takes one,
+        drawn from its id.
+      rotation_hz: spin rate without `randomize` (the preset's firing rate is kept, so 20 Hz
+        halves the firings per turn).
+      randomize: draw every scan's unit at random (domain randomisation): spin rate
+        U(`rotation_hz_range`), mounting height U(`height_range`) m, pitch and roll
+        U(-`tilt_deg`, `tilt_deg`), the ego body on or off (off below 1.2 m), range noise
+        U[0.01, 0.04] m, per-beam dropout U[0, 0.08], gap runs U[0, 0.01] per firing,
+        near-range loss U[0, 0.5], 0-3 weak beams; half the scans lose their ``ring`` field,
+        so that rings estimated from elevation are seen in training too.
+      rotation_hz_range, height_range, tilt_deg: ranges of `randomize`.
     """
 
     kind: str = "sim"
     path: str | None = None
     families: tuple[str, ...] = FAMILIES
+    sensors: tuple[str, ...] = ("hdl32e",)
     rotation_hz: float = 10.0
+    randomize: bool = False
+    rotation_hz_range: tuple[float, float] = (5.0, 20.0)
+    height_range: tuple[float, float] = (0.5, 2.5)
+    tilt_deg: float = 3.0
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -59,6 +79,9 @@ class SourceConfig:
         unknown = set(self.families) - set(FAMILIES)
         if unknown:
             raise ValueError(f"unknown scene families {sorted(unknown)}; known: {FAMILIES}")
+        unknown = set(self.sensors) - set(PRESETS)
+        if unknown or not self.sensors:
+            raise ValueError(f"unknown sensors {sorted(unknown)}; known: {sorted(PRESETS)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,7 +127,9 @@ def load_scan(config: SourceConfig, scan_id: str) -> PointCloud:
     """
     if config.kind == "sim":
         _, family, index = scan_id.split("/")
-        return simulate_scan(int(index), family, sensor=sensor_preset(config.rotation_hz))
+        sensor, keep_ring = scan_sensor(config, scan_id)
+        cloud = simulate_scan(int(index), family, sensor=sensor)
+        return cloud if keep_ring else dataclasses.replace(cloud, ring=None)
     path = Path(config.path) / scan_id
     cloud = read_points(path)
     if len(cloud) == 0:
@@ -133,3 +158,29 @@ def iter_scans(
 def scan_seed(scan_id: str) -> int:
     """A stable 32-bit integer from a scan id (for per-scan keys, independent of workers)."""
     return int.from_bytes(hashlib.sha256(scan_id.encode()).digest()[:4], "little")
+
+
+def scan_sensor(config: SourceConfig, scan_id: str) -> tuple[SensorConfig, bool]:
+    """The simulated unit of one scan and whether its cloud keeps the ``ring`` field; a pure
+    function of the config and the id."""
+    rng = np.random.default_rng(np.random.SeedSequence([scan_seed(scan_id), 23]))
+    base = PRESETS[config.sensors[int(rng.integers(len(config.sensors)))]]
+    if not config.randomize:
+        if config.rotation_hz != base.rotation_hz:
+            base = at_rate(base, config.rotation_hz)
+        return base, True
+    height = float(rng.uniform(*config.height_range))
+    sensor = dataclasses.replace(
+        at_rate(base, float(rng.uniform(*config.rotation_hz_range))),
+        height=height,
+        pitch_deg=float(rng.uniform(-config.tilt_deg, config.tilt_deg)),
+        roll_deg=float(rng.uniform(-config.tilt_deg, config.tilt_deg)),
+        ego_body=bool(height >= 1.2 and rng.random() < 0.5),
+        range_noise=float(rng.uniform(0.01, 0.04)),
+        beam_dropout=float(rng.uniform(0.0, 0.08)),
+        gap_rate=float(rng.uniform(0.0, 0.01)),
+        near_loss=float(rng.uniform(0.0, 0.5)),
+        weak_beams=int(rng.choice([0, 0, 1, 2, 3])),
+        unit_seed=int(rng.integers(2**31)),
+    )
+    return sensor, bool(rng.random() < 0.5)

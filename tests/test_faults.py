@@ -1,5 +1,6 @@
 """Fault generators: subset semantics, the paper's statistics, jit equivalence, determinism."""
 
+import dataclasses
 import hashlib
 import subprocess
 import sys
@@ -20,16 +21,17 @@ from jaxfault.faults import (
     apply_fault,
     channel_failure,
     cluster_labels,
+    dense_band,
     global_occlusion,
     global_occlusion_mask,
     partial_occlusion,
     partial_occlusion_mask,
     ring_failure_mask,
-    rings_from_elevation,
 )
+from jaxfault.grid import estimate_rings
 from jaxfault.io import PointCloud
 from jaxfault.preprocess import range_filter
-from jaxfault.sim import simulate_scan
+from jaxfault.sim import HDL32E_10HZ, simulate_scan
 
 RINGS = ChannelFailureConfig(method="rings")
 seeds = st.integers(0, 2**31 - 1)
@@ -124,14 +126,26 @@ def test_cluster_band_is_kmeans_on_z(scan):
     config = ChannelFailureConfig()
     labels, _ = cluster_labels(scan.xyz, config, 0)
     z = scan.xyz[:, 2]
-    band = (z >= config.z_band[0]) & (z <= config.z_band[1])
+    z_low, z_high = dense_band(scan.xyz, config)
+    band = (z >= z_low) & (z <= z_high)
     assert set(np.unique(labels[band])) == set(range(config.n_kmeans))
     # z clusters are intervals: sorted by z, labels never decrease.
     assert np.all(np.diff(labels[band][np.argsort(z[band], kind="stable")]) >= 0)
 
 
+def test_dense_band_follows_the_ground():
+    # The same scene seen from 1.84 m and from 0.8 m: the band sits on the ground both times.
+    for height in (1.84, 0.8):
+        sensor = dataclasses.replace(HDL32E_10HZ, height=height, ego_body=False)
+        cloud = simulate_scan(3, "urban", sensor=sensor)
+        z_low, z_high = dense_band(cloud.xyz, ChannelFailureConfig())
+        assert z_low < -height < z_high and z_high - z_low == pytest.approx(1.2)
+    fixed = ChannelFailureConfig(band_around_ground=False)
+    assert dense_band(cloud.xyz, fixed) == fixed.z_band
+
+
 def test_rings_from_elevation_recovers_simulated_rings(scan):
-    assert np.mean(rings_from_elevation(scan.xyz) == scan.ring) > 0.999
+    assert np.mean(estimate_rings(scan.xyz)[0] == scan.ring) > 0.999
     no_ring = PointCloud(scan.xyz, scan.intensity)
     out, info = channel_failure(no_ring, 5, RINGS)
     _, with_ring = channel_failure(scan, 5, RINGS)
@@ -178,7 +192,7 @@ _HASH_SCRIPT = textwrap.dedent(
     import numpy as np
     from jaxfault.faults import apply_fault
     from jaxfault.preprocess import range_filter
-    from jaxfault.sim import simulate_scan
+    from jaxfault.sim import HDL32E_10HZ, simulate_scan
     cloud = simulate_scan(2, "urban")
     cloud = cloud.select(np.asarray(range_filter(cloud.xyz)))
     cloud = cloud.select(np.arange(len(cloud)) % 4 == 0)

@@ -24,6 +24,9 @@ from jaxfault.sim.raycast import material_id
 from jaxfault.sim.realism import sweep_statistics
 from jaxfault.sim.sensor import LASER_RING
 
+# Families with a road and traffic on it (the campus family has none).
+ROAD_FAMILIES = tuple(f for f in FAMILIES if f != "campus")
+
 
 def test_laser_table_and_firing_order():
     assert LASER_ELEVATIONS_DEG.shape == (32,)
@@ -126,7 +129,7 @@ def _ego_lane_vehicles(scene, start, stop):
     return np.count_nonzero(hit & (b.centre[:, 0] > start) & (b.centre[:, 0] < stop))
 
 
-@pytest.mark.parametrize("family", FAMILIES)
+@pytest.mark.parametrize("family", ROAD_FAMILIES)
 def test_drive_scene_keeps_the_ego_lane_clear(family):
     # Traffic is static: a drive's scene must not put a car on the ego's path, or the ego
     # drives through it (sweeps from inside a vehicle looked like a blocked window).

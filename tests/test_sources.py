@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 
 from jaxfault.io import PointCloud, write_points
-from jaxfault.sim import simulate_scan
-from jaxfault.sources import SourceConfig, iter_scans, list_scans, load_scan, scan_seed
+from jaxfault.sim import PRESETS, simulate_scan
+from jaxfault.sources import (
+    SourceConfig,
+    iter_scans,
+    list_scans,
+    load_scan,
+    scan_seed,
+    scan_sensor,
+)
 
 
 def test_sim_source_cycles_families():
@@ -17,7 +24,7 @@ def test_sim_source_cycles_families():
         "sim/highway/000000",
         "sim/urban/000001",
         "sim/rural/000002",
-        "sim/highway/000003",
+        "sim/campus/000003",
     ]
     np.testing.assert_array_equal(load_scan(config, ids[1]).xyz, simulate_scan(1, "urban").xyz)
     with pytest.raises(ValueError, match="num_scans"):
@@ -65,8 +72,35 @@ def test_directory_source_errors(tmp_path):
 def test_real_directory(realdata):
     config = SourceConfig(kind="directory", path=str(realdata))
     ids = list_scans(config)
-    assert ids == ["hdl32e_fastgicp.pcd", "kitti_hdl64e.bin", "nuscenes_hdl32e.pcd.bin"]
-    assert len(dict(iter_scans(config, ids))) == 3
+    # Every point-cloud file of the folder, whatever it holds today; notes and pcaps are not.
+    suffixes = (".bin", ".pcd", ".npy", ".npz")
+    files = sorted(p.name for p in realdata.iterdir() if p.is_file() and p.suffix in suffixes)
+    assert files and ids == files
+    loaded = dict(iter_scans(config, ids))
+    assert sorted(loaded) == files
+    assert all(len(cloud) > 1000 for cloud in loaded.values())
+
+
+def test_randomized_sensors_are_drawn_from_the_scan_id():
+    config = SourceConfig(sensors=("hdl32e", "vlp16", "os1_64"), randomize=True)
+    draws = [scan_sensor(config, f"sim/urban/{i:06d}") for i in range(40)]
+    assert draws[3] == scan_sensor(config, "sim/urban/000003")  # a pure function of the id
+    sensors = [d[0] for d in draws]
+    assert {s.name for s in sensors} == {"HDL-32E", "VLP-16", "OS1-64"}
+    rates = [s.rotation_hz for s in sensors]
+    assert 5.0 <= min(rates) and max(rates) <= 20.0 and max(rates) - min(rates) > 8
+    assert all(0.5 <= s.height <= 2.5 for s in sensors)
+    assert not any(s.ego_body for s in sensors if s.height < 1.2)
+    assert 0 < sum(keep for _, keep in draws) < 40  # some scans lose their ring field
+    # The firing rate is the preset's: the firings per turn follow the spin rate.
+    for s in sensors:
+        base = PRESETS[{"HDL-32E": "hdl32e", "VLP-16": "vlp16", "OS1-64": "os1_64"}[s.name]]
+        expected = base.firings_per_rev * base.rotation_hz / s.rotation_hz
+        assert abs(s.firings_per_rev - expected) <= 0.5
+    cloud = load_scan(config, "sim/urban/000003")
+    assert (cloud.ring is not None) == draws[3][1]
+    with pytest.raises(ValueError, match="sensors"):
+        SourceConfig(sensors=("hdl99",))
 
 
 def test_scan_seed_stable():

@@ -1,6 +1,7 @@
-"""HDL-32E scan simulator: the built-in source of normal scans.
+"""Spinning-lidar scan simulator: the built-in source of normal scans.
 
-``simulate_scan(seed, scene="urban")`` ray-casts one sweep of a Velodyne HDL-32E through a
+``simulate_scan(seed, scene="urban", sensor=...)`` ray-casts one sweep of a sensor preset
+(:data:`PRESETS`; the Velodyne HDL-32E by default) through a
 procedural scene (:mod:`jaxfault.sim.scene`) with the sensor model of
 :mod:`jaxfault.sim.sensor`. ``simulate_sequence(seed, n_frames)`` drives the ego vehicle through
 one scene. The same seed gives a bit-identical result in any process.
@@ -19,8 +20,10 @@ from jaxfault.sim.sensor import (
     HDL32E_10HZ,
     HDL32E_20HZ,
     LASER_ELEVATIONS_DEG,
-    LASER_RING,
+    PRESETS,
     SensorConfig,
+    at_rate,
+    beam_profile,
     ray_directions,
     sensor_preset,
 )
@@ -30,8 +33,10 @@ __all__ = [
     "HDL32E_10HZ",
     "HDL32E_20HZ",
     "LASER_ELEVATIONS_DEG",
+    "PRESETS",
     "Frame",
     "SensorConfig",
+    "at_rate",
     "make_scene",
     "sensor_preset",
     "simulate_scan",
@@ -81,8 +86,9 @@ def _sweep(
     )
     noise = 0.25 if night else 0.08
     intensity = np.clip(np.round(255.0 * received * (1 + rng.normal(0, noise, t.shape))), 0, 255)
+    ok &= ~_imperfect_losses(sensor, rng, signal, reflectivity, measured)
     xyz = directions * np.where(ok, measured, 0.0)[..., None]
-    ring = np.broadcast_to(LASER_RING[None, :], (n_f, n_l))
+    ring = np.broadcast_to(sensor.laser_ring[None, :], (n_f, n_l))
     intensity = np.where(ok, intensity, 0.0)
     keep = ok.reshape(-1) if returns_only else np.ones(n_f * n_l, bool)
     return PointCloud(
@@ -91,6 +97,31 @@ def _sweep(
         ring=ring.reshape(-1)[keep],
         time=time.reshape(-1)[keep],
     )
+
+
+def _imperfect_losses(sensor, rng, signal, reflectivity, measured) -> np.ndarray:
+    """(F, L) returns a real unit loses that an ideal one would give: weak beams' higher
+    threshold, per-beam random loss (more on dark surfaces), runs of 2-8 missing slots, and
+    near-range losses. Draws nothing when the sensor has no imperfections, so clean presets
+    give the same sweeps as before these existed."""
+    lost = np.zeros(signal.shape, bool)
+    if sensor.beam_dropout or sensor.weak_beams:
+        dropout, scale = beam_profile(sensor)
+        with np.errstate(invalid="ignore"):
+            lost |= signal < sensor.dropout_reflectivity * scale[None, :]
+        dark = 1.5 - np.clip(np.nan_to_num(reflectivity), 0.0, 1.0)
+        lost |= rng.random(signal.shape) < dropout[None, :] * dark
+    if sensor.gap_rate:
+        firing, laser = np.nonzero(rng.random(signal.shape) < sensor.gap_rate)
+        length = rng.integers(2, 9, len(firing))
+        for j in range(8):
+            sel = length > j
+            lost[(firing[sel] + j) % signal.shape[0], laser[sel]] = True
+    if sensor.near_loss:
+        with np.errstate(invalid="ignore"):
+            p = sensor.near_loss * np.clip((4.0 - np.nan_to_num(measured, nan=99.0)) / 3.0, 0, 1)
+        lost |= rng.random(signal.shape) < p
+    return lost
 
 
 def _is_night(seed: int, night: bool | None) -> bool:
@@ -107,12 +138,12 @@ def simulate_scan(
     returns_only: bool = True,
     night: bool | None = None,
 ) -> PointCloud:
-    """One normal HDL-32E sweep.
+    """One normal sweep of `sensor`.
 
     Args:
       seed: fixes the scene (when `scene` is a family name), day or night, and the noise.
       scene: a family in :data:`FAMILIES` or a prebuilt :class:`~jaxfault.sim.raycast.Scene`.
-      sensor: sensor parameters; :data:`HDL32E_10HZ` (2,168 firings) or :data:`HDL32E_20HZ`.
+      sensor: any :class:`SensorConfig`; :data:`HDL32E_10HZ` by default, see :data:`PRESETS`.
       returns_only: keep only returns (default), or one point per firing and laser with
         no-returns at the origin (the nuScenes convention).
       night: intensity noise of night driving; drawn from the seed (30 % of scans) when None.

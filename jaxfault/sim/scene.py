@@ -13,7 +13,7 @@ from jaxfault.sim.raycast import Boxes, Cylinders, Ellipsoids, Ground, Scene, ma
 
 __all__ = ["FAMILIES", "make_scene"]
 
-FAMILIES = ("highway", "urban", "rural")
+FAMILIES = ("highway", "urban", "rural", "campus")
 
 
 class _Builder:
@@ -272,6 +272,51 @@ def _rural(s: _Builder):
     return _ground(rng, 0.05, half, "asphalt", "grass")
 
 
+def _campus(s: _Builder):
+    """A yard, car park or campus: open paved ground, buildings close on some sides, rows of
+    parked cars, trees, bushes, poles, bicycles and people; no through traffic."""
+    rng = s.rng
+    lo, hi = s.x_range
+    for side in (-1, 1):
+        # Buildings 3-25 m away along both sides, with wide gaps (open sides of the yard).
+        x = lo + rng.uniform(0, 20)
+        near = rng.uniform(3.0, 25.0)
+        while x < hi:
+            length = rng.uniform(10, 40)
+            if rng.random() > 0.4:
+                depth = rng.uniform(10, 30)
+                setback = near + rng.uniform(0, 6)
+                s.box(
+                    x + length / 2,
+                    side * (setback + depth / 2),
+                    0.0,
+                    length,
+                    depth,
+                    rng.uniform(3, 15),
+                    rng.normal(0, 0.2),
+                    "glass" if rng.random() < 0.3 else "building",
+                )
+            x += length + rng.uniform(2, 25)
+        # Rows of parked cars across the yard, nose in.
+        if rng.random() < 0.7:
+            row = side * rng.uniform(3.0, max(3.5, near - 2.0))
+            for x in s.along(2.6, 6.0):
+                if s.ego_path[0] - 6 < x < s.ego_path[1] + 6 and abs(row) < 3.5:
+                    continue
+                s.vehicle(x, row, np.pi / 2 + rng.normal(0, 0.05))
+        for x in s.along(8, 30):
+            s.tree(x, side * rng.uniform(2.5, near + 5))
+        for x in s.along(5, 20):
+            s.bush(x, side * rng.uniform(2.5, near + 3))
+        for x in s.along(10, 30):
+            s.pole(x, side * rng.uniform(2.5, near))
+        for x in s.along(3, 15):
+            s.pedestrian(x, side * rng.uniform(2.0, near))
+        for x in s.along(15, 40):
+            s.cyclist(x, side * rng.uniform(2.0, near))
+    return _ground(rng, 0.03, rng.uniform(3.0, 8.0), "concrete", "asphalt")
+
+
 def make_scene(
     seed: int,
     family: str = "urban",
@@ -289,6 +334,8 @@ def make_scene(
         build = _highway
     elif family == "rural":
         build = _rural
+    elif family == "campus":
+        build = _campus
     else:
         raise ValueError(f"scene family must be one of {FAMILIES}, got {family!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), FAMILIES.index(family)]))

@@ -1,9 +1,12 @@
-"""The Velodyne HDL-32E sensor model: lasers, firing order and timing, range and intensity.
+"""Spinning-lidar sensor models as data: lasers, firing order and timing, range, mounting, the
+imperfections of real units.
 
-Sensor frame: x forward, y left, z up, origin at the optical centre. Laser ``i`` of the data
-packet fires in slot ``i`` of each firing; its elevation is the HDL-32E table (interleaved banks:
-laser 0 is -30.67 deg, laser 1 is -9.33 deg, laser 2 is -29.33 deg, ...). The point's ``ring`` is
-the elevation order (0 = lowest beam), as in nuScenes.
+Sensor frame: x forward, y left, z up, origin at the optical centre. Laser ``i`` of a firing is
+entry ``i`` of :attr:`SensorConfig.elevations_deg` (the firing order); a point's ``ring`` is
+the elevation order (0 = lowest beam), as in nuScenes. Everything sensor-specific lives in a
+:class:`SensorConfig`; :data:`PRESETS` holds the common spinning lidars, from their published
+elevation tables (Velodyne manuals and the calibration files their drivers ship; Ouster's data
+sheets).
 """
 
 from __future__ import annotations
@@ -13,7 +16,16 @@ import functools
 
 import numpy as np
 
-__all__ = ["HDL32E_10HZ", "HDL32E_20HZ", "LASER_ELEVATIONS_DEG", "SensorConfig", "sensor_preset"]
+__all__ = [
+    "HDL32E_10HZ",
+    "HDL32E_20HZ",
+    "LASER_ELEVATIONS_DEG",
+    "PRESETS",
+    "SensorConfig",
+    "beam_profile",
+    "ray_directions",
+    "sensor_preset",
+]
 
 # HDL-32E manual: elevation of laser id 0..31 in firing order, degrees. Two interleaved banks:
 # even ids -30.67 .. -10.67, odd ids -9.33 .. +10.67, steps of 4/3 degree.
@@ -23,19 +35,45 @@ LASER_ELEVATIONS_DEG = np.array([
     -20.00, 1.33, -18.67, 2.67, -17.33, 4.00, -16.00, 5.33,
     -14.67, 6.67, -13.33, 8.00, -12.00, 9.33, -10.67, 10.67,
 ])  # fmt: skip
-# ring (elevation order) of each laser id.
+# ring (elevation order) of each HDL-32E laser id.
 LASER_RING = np.argsort(np.argsort(LASER_ELEVATIONS_DEG)).astype(np.int32)
 
-LASER_PERIOD_S = 1.152e-6  # between consecutive lasers of a firing
+# VLP-16 manual: 2-degree steps, interleaved.
+_VLP16 = (-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15)
+# VLP-32C manual (laser id order): dense near the horizon, sparse below.
+_VLP32C = (
+    -25.0, -1.0, -1.667, -15.639, -11.31, 0.0, -0.667, -8.843,
+    -7.254, 0.333, -0.333, -6.148, -5.333, 1.333, 0.667, -4.0,
+    -4.667, 1.667, 1.0, -3.667, -3.333, 3.333, 2.333, -2.667,
+    -3.0, 7.0, 4.667, -2.333, -2.0, 15.0, 10.333, -1.333,
+)  # fmt: skip
+# HDL-64E S2 (a factory db.xml, laser id order): upper block +5 .. -11 deg, lower -11 .. -25.
+_HDL64E = (
+    -8.77, -8.36, 2.49, 2.98, -7.78, -7.26, -10.86, -10.36,
+    -6.86, -6.26, -9.82, -9.34, -2.59, -2.06, -5.67, -5.19,
+    -1.59, -1.15, -4.70, -4.17, -0.57, -0.22, -3.71, -3.19,
+    3.50, 4.00, 0.51, 0.98, 4.49, 4.97, 1.45, 1.97,
+    -22.73, -22.36, -11.52, -10.95, -21.89, -21.31, -24.85, -24.42,
+    -20.86, -20.12, -23.85, -23.18, -16.55, -16.11, -19.57, -19.19,
+    -15.69, -15.18, -18.72, -18.22, -14.60, -14.08, -17.76, -17.11,
+    -10.54, -9.99, -13.41, -12.97, -9.62, -9.07, -12.42, -12.07,
+)  # fmt: skip
+
+
+def _uniform(n: int, low: float, high: float) -> tuple[float, ...]:
+    return tuple(float(v) for v in np.round(np.linspace(low, high, n), 3))
 
 
 @dataclasses.dataclass(frozen=True)
 class SensorConfig:
-    """HDL-32E parameters.
+    """One spinning lidar: geometry, timing, range model, mounting and imperfections.
 
     Attributes:
+      name: the preset's name (informative).
+      elevations_deg: elevation of each laser in firing order, degrees.
       rotation_hz: spin rate, Hz.
-      firings_per_rev: azimuth steps per sweep (nuScenes 20 Hz files hold 1,084 per ring).
+      firings_per_rev: azimuth steps per sweep (an HDL-32E gives 2,168 at 10 Hz, 1,084 at 20).
+      firing_period_s: time between consecutive lasers of a firing, seconds.
       min_range: closest measurable return, m; nearer hits are no-returns.
       max_range: farthest return, m.
       range_noise: Gaussian range noise sigma, m.
@@ -45,10 +83,21 @@ class SensorConfig:
       roll_deg: mounting roll, degrees.
       ego_body: whether the vehicle body occludes the lowest lasers.
       dropout_reflectivity: returns whose received intensity (0-1) falls below this are lost.
+      beam_dropout: mean share of returns each beam loses at random; each beam's own rate is
+        drawn around it (see :func:`beam_profile`) and is higher on dark surfaces.
+      gap_rate: chance per firing that a beam starts a run of 2-8 missing slots.
+      near_loss: share of returns lost at 1 m, falling linearly to none at 4 m (receiver
+        saturation and parallax close to the sensor).
+      weak_beams: beams whose detection threshold is 10 times higher and which lose a further
+        30-60 % of their returns.
+      unit_seed: fixes one physical unit's per-beam imperfections (the same over a drive).
     """
 
+    name: str = "HDL-32E"
+    elevations_deg: tuple[float, ...] = tuple(float(v) for v in LASER_ELEVATIONS_DEG)
     rotation_hz: float = 10.0
     firings_per_rev: int = 2168
+    firing_period_s: float = 1.152e-6
     min_range: float = 1.0
     max_range: float = 100.0
     range_noise: float = 0.02
@@ -58,6 +107,11 @@ class SensorConfig:
     roll_deg: float = 0.0
     ego_body: bool = True
     dropout_reflectivity: float = 0.004
+    beam_dropout: float = 0.0
+    gap_rate: float = 0.0
+    near_loss: float = 0.0
+    weak_beams: int = 0
+    unit_seed: int = 0
 
     def __post_init__(self):
         if self.firings_per_rev < 1 or self.rotation_hz <= 0:
@@ -66,46 +120,125 @@ class SensorConfig:
             raise ValueError(
                 f"need 0 < min_range < max_range, got {self.min_range}, {self.max_range}"
             )
+        if len(self.elevations_deg) < 1:
+            raise ValueError("a sensor needs at least one laser")
+        if not 0 <= self.weak_beams <= len(self.elevations_deg):
+            raise ValueError(f"weak_beams must be in [0, {len(self.elevations_deg)}]")
+        for name in ("beam_dropout", "gap_rate", "near_loss"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ValueError(f"{name} must be in [0, 1), got {getattr(self, name)}")
+
+    @property
+    def n_lasers(self) -> int:
+        return len(self.elevations_deg)
+
+    @property
+    def laser_ring(self) -> np.ndarray:
+        """(L,) int32: the ring (elevation order, 0 = lowest) of each laser in firing order."""
+        return np.argsort(np.argsort(self.elevations_deg, kind="stable"), kind="stable").astype(
+            np.int32
+        )
+
+    @property
+    def expected_returns(self) -> int:
+        """Firing slots per sweep: the most returns the sensor can give."""
+        return self.firings_per_rev * self.n_lasers
 
 
-HDL32E_10HZ = SensorConfig(rotation_hz=10.0, firings_per_rev=2168)
-HDL32E_20HZ = SensorConfig(rotation_hz=20.0, firings_per_rev=1084)
+def _preset(name, elevations, firings_at_10hz, **kw) -> SensorConfig:
+    return SensorConfig(
+        name=name,
+        elevations_deg=tuple(map(float, elevations)),
+        firings_per_rev=firings_at_10hz,
+        **kw,
+    )
 
 
-def sensor_preset(rotation_hz: float) -> SensorConfig:
-    """The 10 Hz or 20 Hz preset."""
-    if rotation_hz == 10:
+HDL32E_10HZ = SensorConfig()
+HDL32E_20HZ = dataclasses.replace(HDL32E_10HZ, rotation_hz=20.0, firings_per_rev=1084)
+
+# The presets, all at 10 Hz but the HDL-32E's 20 Hz (nuScenes); `at_rate` changes the spin rate.
+PRESETS: dict[str, SensorConfig] = {
+    "hdl32e": HDL32E_10HZ,
+    "hdl32e_20hz": HDL32E_20HZ,
+    "vlp16": _preset("VLP-16", _VLP16, 1808, firing_period_s=2.304e-6, max_range=100.0),
+    "vlp32c": _preset("VLP-32C", _VLP32C, 1808, firing_period_s=1.152e-6, max_range=200.0),
+    "hdl64e": _preset(
+        "HDL-64E", _HDL64E, 2083, firing_period_s=0.5e-6, max_range=120.0, height=1.73
+    ),
+    "os1_64": _preset(
+        "OS1-64", _uniform(64, -21.2, 21.2), 1024, firing_period_s=0.0, max_range=120.0
+    ),
+    "os1_128": _preset(
+        "OS1-128", _uniform(128, -21.2, 21.2), 1024, firing_period_s=0.0, max_range=120.0
+    ),
+}
+
+
+def at_rate(sensor: SensorConfig, rotation_hz: float) -> SensorConfig:
+    """The same sensor spun at `rotation_hz`: the firing rate is fixed, so the firings per
+    turn scale by ``sensor.rotation_hz / rotation_hz``."""
+    firings = max(16, round(sensor.firings_per_rev * sensor.rotation_hz / rotation_hz))
+    return dataclasses.replace(sensor, rotation_hz=float(rotation_hz), firings_per_rev=firings)
+
+
+def sensor_preset(name: str | float) -> SensorConfig:
+    """A preset by name (a key of :data:`PRESETS`), or the HDL-32E at 10 or 20 Hz by rate."""
+    if isinstance(name, str):
+        if name not in PRESETS:
+            raise ValueError(f"unknown sensor preset {name!r}; known: {sorted(PRESETS)}")
+        return PRESETS[name]
+    if name == 10:
         return HDL32E_10HZ
-    if rotation_hz == 20:
+    if name == 20:
         return HDL32E_20HZ
-    raise ValueError(f"presets exist for 10 and 20 Hz, got {rotation_hz}")
+    raise ValueError(f"HDL-32E presets exist for 10 and 20 Hz, got {name}")
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=16)
 def ray_directions(sensor: SensorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unit ray directions of one sweep in the vehicle-aligned frame (cached, read-only).
 
     Returns:
-      ``(directions[F, 32, 3], azimuth[F] radians, time[F, 32] seconds)`` with F firings;
-      azimuth grows counter-clockwise from +x, as the HDL-32E spins.
+      ``(directions[F, L, 3], azimuth[F] radians, time[F, L] seconds)`` with F firings and L
+      lasers; azimuth grows counter-clockwise from +x.
     """
-    f = sensor.firings_per_rev
+    f, n = sensor.firings_per_rev, sensor.n_lasers
     azimuth = np.arange(f) * (2 * np.pi / f)
-    elevation = np.radians(LASER_ELEVATIONS_DEG)
+    elevation = np.radians(np.asarray(sensor.elevations_deg))
     cos_e = np.cos(elevation)
-    d = np.empty((f, 32, 3))
+    d = np.empty((f, n, 3))
     d[..., 0] = np.cos(azimuth)[:, None] * cos_e[None, :]
     d[..., 1] = np.sin(azimuth)[:, None] * cos_e[None, :]
-    d[..., 2] = np.broadcast_to(np.sin(elevation)[None, :], (f, 32))
+    d[..., 2] = np.broadcast_to(np.sin(elevation)[None, :], (f, n))
     if sensor.pitch_deg or sensor.roll_deg:
         d = d @ _mount_rotation(sensor).T
     time = (
         np.arange(f)[:, None] * (1.0 / (sensor.rotation_hz * f))
-        + np.arange(32)[None, :] * LASER_PERIOD_S
+        + np.arange(n)[None, :] * sensor.firing_period_s
     )
     for array in (d, azimuth, time):
         array.flags.writeable = False
     return d, azimuth, time
+
+
+def beam_profile(sensor: SensorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per-laser imperfections of one unit, fixed by ``sensor.unit_seed``.
+
+    Returns:
+      ``(dropout[L], threshold_scale[L])``: each laser's random loss rate (the sensor's
+      ``beam_dropout`` times a Gamma(2) draw of mean 1, so some beams lose several times more
+      than others; weak beams add U[0.3, 0.6]) and the factor on its detection threshold (10
+      for weak beams, else 1).
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([int(sensor.unit_seed), 11]))
+    n = sensor.n_lasers
+    dropout = sensor.beam_dropout * rng.gamma(2.0, 0.5, n)
+    scale = np.ones(n)
+    weak = rng.permutation(n)[: sensor.weak_beams]
+    dropout[weak] += rng.uniform(0.3, 0.6, len(weak))
+    scale[weak] = 10.0
+    return np.clip(dropout, 0.0, 0.95), scale
 
 
 def _mount_rotation(sensor: SensorConfig) -> np.ndarray:

@@ -1,0 +1,214 @@
+"""Firing-grid occupancy: which of the sensor's firing slots came back, per ring and sector.
+
+A spinning lidar fires every laser at a fixed azimuth step; a fault shows as slots that should
+hold a return and do not. Counting points cannot tell "fewer returns than this sensor gives"
+from "a sensor that gives fewer returns" (16 beams against 128, 20 Hz against 10 Hz); counting
+*slots* can. This module is the one definition of that grid in the package:
+
+* :func:`estimate_rings`: the point's laser ring, from the ``ring`` field where the data carry
+  it, else by clustering elevation angles (each laser sweeps a cone of fixed elevation);
+* :func:`firing_step`: the sweep's own azimuth step, the mode of the azimuth gaps between
+  consecutive returns of each ring (robust to missing returns: a single-slot gap stays the
+  most common one until more than half the slots are empty);
+* :func:`occupancy_grid`: per ring group and azimuth sector, the share of slots with a return,
+  the share of the group's rings that are dead there, and the rate of short (1-2 slot) and
+  medium (3-8 slot) gaps per return, as a fixed-shape ``(G, S, 4)`` array whatever the sensor.
+
+All of it is host NumPy (the grid needs a sort per ring and a histogram mode, nothing a
+network should learn); the same function serves the dataset builder, the predictor and the
+stream.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+__all__ = [
+    "CHANNELS",
+    "GridConfig",
+    "estimate_rings",
+    "firing_step",
+    "grid_features",
+    "occupancy_grid",
+]
+
+CHANNELS = ("occupancy", "dead", "short_gaps", "medium_gaps")
+
+_BIN_DEG = 0.05  # elevation histogram bin for ring estimation
+_MIN_RING_SEP_DEG = 0.25  # closest two lasers may be (HDL-64E: about 0.33 deg)
+
+
+@dataclasses.dataclass(frozen=True)
+class GridConfig:
+    """Shape of the occupancy grid.
+
+    Attributes:
+      sectors: azimuth sectors (36 of 10 degrees by default).
+      ring_groups: rings are grouped in elevation order into this many bands, so that a
+        16-beam and a 128-beam sensor give grids of one shape.
+    """
+
+    sectors: int = 36
+    ring_groups: int = 8
+
+    def __post_init__(self):
+        if self.sectors < 1 or self.ring_groups < 1:
+            raise ValueError("sectors and ring_groups must be positive")
+
+
+def _elevation_deg(xyz: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
+
+
+def estimate_rings(xyz: np.ndarray, ring: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+    """Each point's ring (0 = lowest beam) and the number of rings.
+
+    Args:
+      xyz: (N, 3) points in the sensor frame, metres (no-returns removed).
+      ring: (N,) laser ring where the data carry one; used as it is.
+
+    Returns:
+      ``(ring int32 (N,), n_rings)``. Without a ring field, lasers are found as peaks of the
+      elevation histogram of points beyond 3 m horizontally (near points spread in elevation
+      by the lasers' offsets from the optical centre), and every point joins the nearest peak.
+    """
+    n = len(xyz)
+    if ring is not None:
+        ring = np.asarray(ring).astype(np.int32)
+        return ring, (int(ring.max()) + 1 if n else 0)
+    if n == 0:
+        return np.zeros(0, np.int32), 0
+    elevation = _elevation_deg(xyz)
+    far = np.hypot(xyz[:, 0], xyz[:, 1]) > 3.0
+    sample = elevation[far] if np.count_nonzero(far) >= 100 else elevation
+    low, high = float(sample.min()) - 1.0, float(sample.max()) + 1.0
+    counts, edges = np.histogram(
+        sample, bins=max(1, int((high - low) / _BIN_DEG)), range=(low, high)
+    )
+    smooth = np.convolve(counts, np.array([1.0, 2.0, 3.0, 2.0, 1.0]) / 9.0, mode="same")
+    half = max(1, int(round(_MIN_RING_SEP_DEG / _BIN_DEG / 2)))
+    padded = np.pad(smooth, half)
+    window = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
+    is_peak = (smooth >= window.max(axis=1)) & (smooth > 0)
+    heights = smooth[is_peak]
+    # A laser's cone holds at least a tenth of a typical laser's returns.
+    is_peak &= smooth >= 0.1 * np.percentile(heights, 90)
+    centres = (edges[:-1] + edges[1:])[is_peak] / 2.0
+    # Plateaus give adjacent equal maxima: keep one per run closer than the separation.
+    keep = np.concatenate([[True], np.diff(centres) > _MIN_RING_SEP_DEG])
+    centres = centres[keep]
+    boundaries = (centres[1:] + centres[:-1]) / 2.0
+    return np.searchsorted(boundaries, elevation).astype(np.int32), len(centres)
+
+
+def firing_step(azimuth: np.ndarray, ring: np.ndarray) -> float:
+    """The sweep's azimuth firing step in radians (2 pi / firings per turn), or 0.0 when no
+    ring holds enough returns to tell.
+
+    Args:
+      azimuth: (N,) radians; ring: (N,) int ring ids.
+    """
+    order = np.lexsort((azimuth, ring))
+    a, r = azimuth[order], ring[order]
+    gaps = np.diff(a)[r[1:] == r[:-1]]
+    gaps = gaps[(gaps > 2 * np.pi / 40000) & (gaps < 2 * np.pi / 50)]
+    if len(gaps) < 50:
+        return 0.0
+    # Mode on a log scale (0.5 % bins), then the median of the gaps within 3 % of it.
+    log_gaps = np.log(gaps)
+    counts, edges = np.histogram(log_gaps, bins=int((log_gaps.max() - log_gaps.min()) / 0.005) + 1)
+    centre = np.exp((edges[counts.argmax()] + edges[counts.argmax() + 1]) / 2.0)
+    near = gaps[np.abs(gaps / centre - 1.0) < 0.03]
+    return float(np.median(near)) if len(near) else float(centre)
+
+
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    """An occupancy grid and what it was measured against.
+
+    Attributes:
+      features: float32 (G, S, 4), channels :data:`CHANNELS`.
+      firings: estimated firings per turn (0 when unknown).
+      n_rings: rings found.
+    """
+
+    features: np.ndarray
+    firings: int
+    n_rings: int
+
+
+def occupancy_grid(
+    xyz: np.ndarray, ring: np.ndarray | None = None, config: GridConfig = GridConfig()
+) -> Grid:
+    """The firing-grid occupancy of one sweep (returns only, already range-filtered).
+
+    Args:
+      xyz: (N, 3) returns in the sensor frame, metres.
+      ring: (N,) ring ids where the data carry them (else estimated from elevation).
+      config: grid shape.
+
+    Returns:
+      A :class:`Grid`; an empty or unmeasurable sweep gives an all-zero grid (no slot came
+      back), ``firings`` 0.
+    """
+    g, s = config.ring_groups, config.sectors
+    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+    features = np.zeros((g, s, len(CHANNELS)), np.float32)
+    rings, n_rings = estimate_rings(xyz, ring)
+    if n_rings == 0:
+        return Grid(features, 0, 0)
+    azimuth = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
+    step = firing_step(azimuth, rings)
+    if step <= 0:
+        return Grid(features, 0, n_rings)
+    firings = int(round(2 * np.pi / step))
+    per_cell = firings / s  # expected slots of one ring in one sector
+    sector = np.minimum((azimuth / (2 * np.pi) * s).astype(np.int64), s - 1)
+    counts = np.zeros((n_rings, s))
+    np.add.at(counts, (rings, sector), 1.0)
+    occupancy = np.minimum(counts / per_cell, 1.0)
+    short, medium = _gap_counts(azimuth, rings, n_rings, step, s)
+    # Gaps per return, not per slot: random thinning leaves about p_remove short gaps per
+    # return wherever there are returns, while a sensor's normal no-returns (sky, range) come
+    # in long runs. Per return, the rate does not depend on how much of the sweep is empty.
+    returned = np.maximum(counts, 1.0)
+    group = (np.arange(n_rings) * g) // n_rings
+    members = np.bincount(group, minlength=g).astype(np.float64)
+    for channel, per_ring in enumerate(
+        (occupancy, occupancy < 0.25, short / returned, medium / returned)
+    ):
+        summed = np.zeros((g, s))
+        np.add.at(summed, group, per_ring.astype(np.float64))
+        features[..., channel] = summed / np.maximum(members, 1.0)[:, None]
+    return Grid(features, firings, n_rings)
+
+
+def _gap_counts(azimuth, rings, n_rings, step, sectors):
+    """(R, S) runs of 1-2 and of 3-8 missing slots per ring, at the sector of the run's
+    start."""
+    order = np.lexsort((azimuth, rings))
+    a, r = azimuth[order], rings[order]
+    same = r[1:] == r[:-1]
+    start = a[:-1][same]
+    gap = np.diff(a)[same]
+    ring_of = r[:-1][same]
+    # The wrap-around gap of each ring: last return to the first one plus a turn.
+    first = np.flatnonzero(np.concatenate([[True], ~same]))
+    last = np.concatenate([first[1:] - 1, [len(a) - 1]])
+    start = np.concatenate([start, a[last]])
+    gap = np.concatenate([gap, a[first] + 2 * np.pi - a[last]])
+    ring_of = np.concatenate([ring_of, r[first]])
+    missing = np.rint(gap / step) - 1
+    sector = np.minimum((start / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
+    short = np.zeros((n_rings, sectors))
+    medium = np.zeros((n_rings, sectors))
+    np.add.at(short, (ring_of, sector), ((missing >= 1) & (missing <= 2)).astype(np.float64))
+    np.add.at(medium, (ring_of, sector), ((missing >= 3) & (missing <= 8)).astype(np.float64))
+    return short, medium
+
+
+def grid_features(xyz, ring=None, config: GridConfig = GridConfig()) -> np.ndarray:
+    """float32 (G, S, 4): :func:`occupancy_grid`'s features alone."""
+    return occupancy_grid(xyz, ring, config).features
