@@ -1,23 +1,32 @@
 """The CPU configuration: build the data, train and evaluate on a 2-core machine in 30 min.
 
-Choices (see README for the measured result): 600 simulated source scans (2,400 examples);
-the paper's window of the 12,288 points nearest the sensor, kept at 1/12 density (1,024
-points, ``stride=12``): the nearest few thousand points alone are the partial rings beside the
-car that the body does not hide, where a sector fault or a thinned cloud barely shows; a
-narrow hybrid (width 32, 2 heads, keys/values on 1/8 of the points, 4 graph convolutions of
-width 32) with three additions the short CPU budget needs (``point_features``,
-``pool="sectors"``, ``gcn_norm``; see :class:`jaxfault.models.ModelConfig`); batch 16, Adam with
+Choices (see README for the measured result): 600 simulated source scans (2,400 examples) from
+domain-randomised sensors (every preset of :data:`jaxfault.sim.PRESETS`, spin rate 5-20 Hz,
+mounting height 0.5-2.5 m, tilt, ego body, noise and the imperfections of real units; four
+scene families), so that the model learns the faults rather than one sensor; the paper's
+window of the 12,288 points nearest the sensor, kept at 1/12 density (1,024 points,
+``stride=12``); a narrow hybrid (width 32, 2 heads, keys/values on 1/8 of the points, 4 graph
+convolutions of width 32) with the CPU options ``point_features``, ``pool="sectors"``,
+``gcn_norm`` and the occupancy branch over the sweep's firing-grid occupancy (returns against
+the sensor's own firing slots; see :class:`jaxfault.models.ModelConfig`); batch 16, Adam with
 a one-epoch warm-up to 3e-3 and a cosine decay over 20 epochs.
 """
 
 from jaxfault.data import DataConfig
 from jaxfault.models import ModelConfig
+from jaxfault.sim import PRESETS
+from jaxfault.sources import SourceConfig
 from jaxfault.training import TrainConfig
 
 
 def get_config() -> TrainConfig:
     return TrainConfig(
-        data=DataConfig(num_scans=600, n_input=1024, stride=12),
+        data=DataConfig(
+            source=SourceConfig(sensors=tuple(PRESETS), randomize=True),
+            num_scans=600,
+            n_input=1024,
+            stride=12,
+        ),
         model=ModelConfig(
             name="hybrid",
             k=16,
@@ -30,6 +39,7 @@ def get_config() -> TrainConfig:
             point_features=True,
             pool="sectors",
             gcn_norm=True,
+            occupancy=True,
         ),
         batch_size=16,
         learning_rate=3e-3,

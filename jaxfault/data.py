@@ -9,7 +9,9 @@ Layout of a build directory::
 
     build.json                  the DataConfig it was built with (a resumed build must match)
     train/shard-00000.npz ...   points (M, n, 3) float32, valid (M, n) bool, label (M,) int8,
-    val/...  test/...           scan_id (M,) str, params (M,) JSON str, n_points (M,) int32,
+    val/...  test/...           grid (M, G, S, 4) float32 (firing-grid occupancy of the faulted,
+                                range-filtered sweep, :mod:`jaxfault.grid`), scan_id (M,) str,
+                                params (M,) JSON str, n_points (M,) int32,
                                 skipped (S,) str ("scan_id: reason")
     manifest.json               counts per split and class, shards with SHA-256, skipped scans,
                                 config and jaxfault version; written last
@@ -46,6 +48,7 @@ from jaxfault.faults import (
     PartialOcclusionConfig,
     apply_fault,
 )
+from jaxfault.grid import GridConfig, grid_features
 from jaxfault.preprocess import (
     DEFAULT_BOX,
     distance_sample,
@@ -75,6 +78,7 @@ class DataConfig:
         points (1 = the paper's; see :func:`jaxfault.preprocess.distance_sample`).
       box: range-filter box, metres; min_range: minimum range, metres.
       faults: fault parameter ranges.
+      grid: shape of the firing-grid occupancy stored with every example.
       split: train/val/test fractions of the source scans.
       seed: fixes the split, every fault and FPS start points.
       scans_per_shard: source scans per shard file (4 examples each).
@@ -88,6 +92,7 @@ class DataConfig:
     box: tuple = DEFAULT_BOX
     min_range: float = 1.0
     faults: FaultConfig = FaultConfig()
+    grid: GridConfig = GridConfig()
     split: tuple[float, float, float] = (0.7, 0.15, 0.15)
     seed: int = 0
     scans_per_shard: int = 32
@@ -158,6 +163,7 @@ def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
             {
                 "points": np.asarray(out),
                 "valid": np.asarray(out_valid),
+                "grid": grid_features(faulted.xyz, faulted.ring, config.grid),
                 "label": class_id,
                 "scan_id": scan_id,
                 "params": json.dumps(info.params, sort_keys=True),
@@ -189,6 +195,9 @@ def _build_shard(path: str, scan_ids: list[str], config: DataConfig) -> int:
         if examples
         else np.zeros((0, n, 3), np.float32),
         "valid": np.stack([e["valid"] for e in examples]) if examples else np.zeros((0, n), bool),
+        "grid": np.stack([e["grid"] for e in examples])
+        if examples
+        else np.zeros((0, config.grid.ring_groups, config.grid.sectors, 4), np.float32),
         "label": np.array([e["label"] for e in examples], np.int8),
         "scan_id": np.array([e["scan_id"] for e in examples], dtype=str),
         "params": np.array([e["params"] for e in examples], dtype=str),
@@ -306,7 +315,8 @@ def _manifest(out: Path, tasks, config: DataConfig) -> dict:
 
 
 def load_split(out: str | os.PathLike, split: str) -> dict[str, np.ndarray]:
-    """All examples of one split as arrays (points, valid, label, scan_id, params, n_points)."""
+    """All examples of one split as arrays (points, valid, grid, label, scan_id, params,
+    n_points)."""
     out = Path(out)
     manifest_path = out / "manifest.json"
     if not manifest_path.exists():
@@ -314,7 +324,7 @@ def load_split(out: str | os.PathLike, split: str) -> dict[str, np.ndarray]:
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     manifest = json.loads(manifest_path.read_text())
-    keys = ("points", "valid", "label", "scan_id", "params", "n_points")
+    keys = ("points", "valid", "grid", "label", "scan_id", "params", "n_points")
     parts = {k: [] for k in keys}
     for shard in manifest["shards"]:
         if not shard["path"].startswith(f"{split}/"):
@@ -342,6 +352,10 @@ def main(argv: list[str] | None = None) -> None:
     b.add_argument("--sampling", choices=("distance", "fps"), default=defaults.sampling)
     b.add_argument("--channel-method", choices=("clusters", "rings"), default="clusters")
     b.add_argument("--rotation-hz", type=float, default=10.0)
+    b.add_argument(
+        "--sensors", default="hdl32e", help="sim: presets, comma-separated (jaxfault.sim.PRESETS)"
+    )
+    b.add_argument("--randomize", action="store_true", help="sim: domain-randomised sensors")
     b.add_argument("--seed", type=int, default=defaults.seed)
     b.add_argument("--scans-per-shard", type=int, default=defaults.scans_per_shard)
     b.add_argument("--workers", type=int, default=None)
@@ -349,7 +363,13 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     config = DataConfig(
-        source=SourceConfig(kind=args.source, path=args.path, rotation_hz=args.rotation_hz),
+        source=SourceConfig(
+            kind=args.source,
+            path=args.path,
+            rotation_hz=args.rotation_hz,
+            sensors=tuple(args.sensors.split(",")),
+            randomize=args.randomize,
+        ),
         num_scans=args.num_scans,
         n_input=args.n_input,
         sampling=args.sampling,

@@ -29,24 +29,24 @@ def _probabilities(predictor: Predictor, data: dict, batch: int) -> np.ndarray:
     out = []
     n = len(data["label"])
     for i in range(0, n, batch):
-        points, valid = data["points"][i : i + batch], data["valid"][i : i + batch]
-        pad = batch - len(points)
+        arrays = [data[k][i : i + batch] for k in ("points", "valid", "grid")]
+        pad = batch - len(arrays[0])
         if pad:  # one compiled shape for every batch
-            points = np.concatenate([points, np.zeros((pad, *points.shape[1:]), np.float32)])
-            valid = np.concatenate([valid, np.zeros((pad, *valid.shape[1:]), bool)])
-        out.append(np.asarray(predictor.predict(points, valid))[: batch - pad])
+            arrays = [np.concatenate([a, np.zeros((pad, *a.shape[1:]), a.dtype)]) for a in arrays]
+        out.append(np.asarray(predictor.predict(*arrays))[: batch - pad])
     return np.concatenate(out)
 
 
 def _latency(predictor: Predictor, data: dict, samples: int) -> dict:
     """Per-scan latency at batch 1 (preprocessed input already on the host), seconds."""
-    points, valid = data["points"][:1], data["valid"][:1]
-    jax.block_until_ready(predictor.predict(points, valid))  # compile
+    jax.block_until_ready(
+        predictor.predict(data["points"][:1], data["valid"][:1], data["grid"][:1])
+    )
     times = []
     for i in range(min(samples, len(data["label"]))):
-        p, v = data["points"][i : i + 1], data["valid"][i : i + 1]
+        p, v, g = (data[k][i : i + 1] for k in ("points", "valid", "grid"))
         start = time.perf_counter()
-        jax.block_until_ready(predictor.predict(p, v))
+        jax.block_until_ready(predictor.predict(p, v, g))
         times.append(time.perf_counter() - start)
     return {
         "mean_ms": 1e3 * statistics.mean(times),

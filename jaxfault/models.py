@@ -1,7 +1,9 @@
 """The hybrid 3D-GCN + Transformer network and the Table I baselines, behind one interface.
 
-Every model is an ``nnx.Module`` called as ``model(points[B, N, 3], valid[B, N], *, key=None)``
-and returns logits ``[B, 4]`` over :data:`jaxfault.CLASSES`. A key means training behaviour
+Every model is an ``nnx.Module`` called as ``model(points[B, N, 3], valid[B, N], grid=None, *,
+key=None)`` and returns logits ``[B, 4]`` over :data:`jaxfault.CLASSES`; ``grid[B, G, S, 4]`` is
+the sweep's firing-grid occupancy (:mod:`jaxfault.grid`), read only by a hybrid built with
+``occupancy=True`` and ignored by every other model. A key means training behaviour
 (dropout, batch statistics, keyed random subsets); ``key=None`` is evaluation: deterministic,
 running statistics, and invariant to the order of the points. Padded points (``valid`` false)
 never contribute. :func:`create_model` builds any of them from a :class:`ModelConfig`;
@@ -63,6 +65,15 @@ class ModelConfig:
       sectors: azimuth sectors of ``pool="sectors"``.
       gcn_norm: hybrid only; a LayerNorm on every point's features after the surface conv and
         after each graph convolution, before the ReLU (not in the paper; it speeds training).
+      occupancy: hybrid only; an occupancy branch beside the point layers: two circular
+        convolutions over the azimuth sectors of the firing-grid occupancy ``grid[B, G, S, 4]``
+        (ring groups x channels as features), then max and mean over the sectors, concatenated
+        to the pooled point features before the classifier. Circular convolution and pooling
+        over all sectors make it invariant to rotating the sweep by whole sectors. The grid
+        measures returns against the sensor's own firing slots, so it reads the same on any
+        spin rate, beam count or mounting (not in the paper; off in its configuration).
+      occupancy_groups: ring groups G of that grid (``DataConfig.grid.ring_groups``).
+      occupancy_width: channels of the occupancy branch.
     """
 
     name: str = "hybrid"
@@ -96,6 +107,9 @@ class ModelConfig:
     pool: str = "max"
     sectors: int = 12
     gcn_norm: bool = False
+    occupancy: bool = False
+    occupancy_groups: int = 8
+    occupancy_width: int = 32
 
     def __post_init__(self):
         if self.name not in MODELS:
@@ -148,6 +162,26 @@ def point_scale_features(points, neighbours, valid):
     return jnp.where(valid[..., None], feats, 0.0)
 
 
+class OccupancyBranch(nnx.Module):
+    """grid (B, G, S, 4) -> (B, 2W): circular convolutions over the S azimuth sectors with the
+    G ring groups x 4 channels as input features, then max and mean over the sectors."""
+
+    def __init__(self, groups: int, width: int, *, rngs: nnx.Rngs):
+        self.groups = groups
+        self.conv1 = nnx.Conv(groups * 4, width, kernel_size=(3,), padding="CIRCULAR", rngs=rngs)
+        self.conv2 = nnx.Conv(width, width, kernel_size=(3,), padding="CIRCULAR", rngs=rngs)
+        self.norm = nnx.LayerNorm(width, rngs=rngs)
+
+    def __call__(self, grid):
+        b, g, s, c = grid.shape
+        if g != self.groups or c != 4:
+            raise ValueError(f"grid must be (B, {self.groups}, S, 4), got {grid.shape}")
+        x = jnp.transpose(grid, (0, 2, 1, 3)).reshape(b, s, g * c)
+        x = jax.nn.relu(self.conv1(x))
+        x = jax.nn.relu(self.norm(self.conv2(x)))
+        return jnp.concatenate([jnp.max(x, axis=1), jnp.mean(x, axis=1)], axis=-1)
+
+
 def _keys(key, n):
     return [None] * n if key is None else list(jax.random.split(key, n))
 
@@ -177,6 +211,11 @@ class Hybrid(nnx.Module):
         )
         self.sectors = c.sectors
         pooled = c.gcn_width * {"max": 1, "maxmean": 2, "sectors": 1 + c.sectors}[c.pool]
+        if c.occupancy:
+            self.occupancy = OccupancyBranch(c.occupancy_groups, c.occupancy_width, rngs=rngs)
+            pooled += 2 * c.occupancy_width
+        else:
+            self.occupancy = None
         self.head = nnx.Linear(pooled, c.num_classes, rngs=rngs)
         if c.gcn_norm:
             self.norms = nnx.List([nnx.LayerNorm(w, rngs=rngs) for w in widths])
@@ -186,7 +225,7 @@ class Hybrid(nnx.Module):
     def _norm(self, i, x):
         return x if self.norms is None else self.norms[i](x)
 
-    def __call__(self, points, valid, *, key=None):
+    def __call__(self, points, valid, grid=None, *, key=None):
         neighbours = knn(points, self.k, valid)
         local = self.surface(points, neighbours, valid)
         if self.embed is not None:
@@ -211,6 +250,10 @@ class Hybrid(nnx.Module):
         elif self.pool == "sectors":
             sector = sorted_sector_max(points, features, valid, self.sectors)
             pooled = jnp.concatenate([pooled, sector], axis=-1)
+        if self.occupancy is not None:
+            if grid is None:
+                raise ValueError("this hybrid has an occupancy branch: pass grid[B, G, S, 4]")
+            pooled = jnp.concatenate([pooled, self.occupancy(grid)], axis=-1)
         return self.head(pooled)
 
 
@@ -251,7 +294,7 @@ class GCN3D(nnx.Module):
         self.conv4 = GraphConv(w[3], w[4], s, rngs=rngs)
         self.head = _Head(w[4], (256,), c.num_classes, 0.3, rngs=rngs)
 
-    def __call__(self, points, valid, *, key=None):
+    def __call__(self, points, valid, grid=None, *, key=None):
         k_pool1, k_pool2, k_head = _keys(key, 3)
         nb = knn(points, self.k, valid)
         f = jax.nn.relu(self.conv0(points, nb, valid))
@@ -280,7 +323,7 @@ class PointNet2(nnx.Module):
         self.sa3 = SetAbstraction(None, 0.0, 0, 256, (256, 512, 1024), rngs=rngs)
         self.head = _Head(1024, (512, 256), c.num_classes, c.dropout, rngs=rngs)
 
-    def __call__(self, points, valid, *, key=None):
+    def __call__(self, points, valid, grid=None, *, key=None):
         k1, k2, k3, k_head = _keys(key, 4)
         p1, v1, f1 = self.sa1(points, valid, None, key=k1)
         p2, v2, f2 = self.sa2(p1, v1, f1, key=k2)
@@ -304,7 +347,7 @@ class PointNeXt(nnx.Module):
         self.downs, self.blocks = nnx.List(downs), nnx.List(blocks)
         self.head = _Head(widths[-1], c.next_head, c.num_classes, c.dropout, rngs=rngs)
 
-    def __call__(self, points, valid, *, key=None):
+    def __call__(self, points, valid, grid=None, *, key=None):
         keys = iter(_keys(key, len(self.downs) + sum(map(len, self.blocks)) + 1))
         f = self.stem(points, valid, train=key is not None)
         for down, blocks in zip(self.downs, self.blocks, strict=True):
@@ -348,7 +391,7 @@ class CNN(nnx.Module):
         self.dropout = nnx.Dropout(c.dropout)
         self.out = nnx.Linear(widths[-1], c.num_classes, rngs=rngs)
 
-    def __call__(self, points, valid, *, key=None):
+    def __call__(self, points, valid, grid=None, *, key=None):
         x = range_image(points, valid, self.image)
         for i, (conv, norm) in enumerate(zip(self.convs, self.norms, strict=True)):
             x = jax.nn.relu(norm(conv(x), use_running_average=key is None))
@@ -384,11 +427,11 @@ def split_model(model: nnx.Module):
 
 
 def make_predict(graphdef):
-    """The pure evaluation function ``predict(params, rest, points, valid) -> logits``,
-    jitted: it compiles once per input shape."""
+    """The pure evaluation function ``predict(params, rest, points, valid, grid=None) ->
+    logits``, jitted: it compiles once per input shape."""
 
     @jax.jit
-    def predict(params, rest, points, valid):
-        return nnx.merge(graphdef, params, rest)(points, valid)
+    def predict(params, rest, points, valid, grid=None):
+        return nnx.merge(graphdef, params, rest)(points, valid, grid)
 
     return predict

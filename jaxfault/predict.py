@@ -26,6 +26,7 @@ from jaxfault.faults import (
     GlobalOcclusionConfig,
     PartialOcclusionConfig,
 )
+from jaxfault.grid import GridConfig, grid_features
 from jaxfault.io import PointCloud
 from jaxfault.models import ModelConfig, make_predict
 from jaxfault.preprocess import (
@@ -36,7 +37,14 @@ from jaxfault.preprocess import (
 from jaxfault.sources import SourceConfig
 from jaxfault.training import AugmentConfig, TrainConfig, restore_params
 
-__all__ = ["Predictor", "config_from_json", "check_sweep", "load_predictor", "prepare"]
+__all__ = [
+    "Predictor",
+    "check_sweep",
+    "config_from_json",
+    "load_predictor",
+    "prepare",
+    "sweep_grid",
+]
 
 
 def _build(cls, data: dict):
@@ -61,6 +69,7 @@ _SECTIONS = {
     (TrainConfig, "augment"): AugmentConfig,
     (DataConfig, "source"): SourceConfig,
     (DataConfig, "faults"): FaultConfig,
+    (DataConfig, "grid"): GridConfig,
     (FaultConfig, "channel_failure"): ChannelFailureConfig,
     (FaultConfig, "global_occlusion"): GlobalOcclusionConfig,
     (FaultConfig, "partial_occlusion"): PartialOcclusionConfig,
@@ -86,7 +95,9 @@ def _locate(path: Path) -> tuple[Path, Path]:
 
 @dataclasses.dataclass
 class Predictor:
-    """A restored model. ``predict(points[B, N, 3], valid[B, N]) -> probs[B, 4]`` is jitted."""
+    """A restored model. ``predict(points[B, N, 3], valid[B, N], grid[B, G, S, 4] = None) ->
+    probs[B, 4]`` is jitted; `grid` is needed by models with an occupancy branch
+    (:attr:`uses_grid`)."""
 
     config: TrainConfig
     params: object
@@ -96,15 +107,39 @@ class Predictor:
 
     classes = CLASSES
 
-    def predict(self, points, valid) -> jax.Array:
-        return jax.nn.softmax(
-            self._logits(self.params, self.rest, jnp.asarray(points), jnp.asarray(valid)), axis=-1
-        )
+    @property
+    def uses_grid(self) -> bool:
+        return self.config.model.name == "hybrid" and self.config.model.occupancy
+
+    def predict(self, points, valid, grid=None) -> jax.Array:
+        if grid is None and self.uses_grid:
+            raise ValueError(
+                "this model reads the sweep's firing-grid occupancy: pass grid[B, G, S, 4] "
+                "(Predictor.grid(xyz, ring) for one sweep)"
+            )
+        grid = None if grid is None else jnp.asarray(grid, jnp.float32)
+        logits = self._logits(self.params, self.rest, jnp.asarray(points), jnp.asarray(valid), grid)
+        return jax.nn.softmax(logits, axis=-1)
 
     def prepare(self, xyz) -> tuple[np.ndarray, np.ndarray, int]:
         """One raw sweep (N, 3) -> ``(points[n_input, 3], valid[n_input], points in range)``
         on the host (see :func:`prepare`)."""
         return prepare(xyz, self.config.data)
+
+    def grid(self, xyz, ring=None) -> np.ndarray | None:
+        """The firing-grid occupancy (G, S, 4) of one raw sweep, range-filtered as the dataset
+        builder does, or None for a model without an occupancy branch."""
+        if not self.uses_grid:
+            return None
+        return sweep_grid(xyz, ring, self.config.data)
+
+    def predict_sweep(self, xyz, ring=None) -> tuple[np.ndarray, int]:
+        """``(probabilities (4,), points in range)`` of one raw sweep (N, 3) with optional
+        per-point ``ring``."""
+        points, valid, n_points = self.prepare(xyz)
+        grid = self.grid(xyz, ring)
+        probs = self.predict(points[None], valid[None], None if grid is None else grid[None])
+        return np.asarray(probs[0]), n_points
 
     def preprocess(self, cloud: PointCloud, key: jax.Array | None = None):
         """Range filter and sample one sweep as the dataset builder does: ``(points[N, 3],
@@ -117,12 +152,13 @@ class Predictor:
         return farthest_point_sample(cloud.xyz, keep, data.n_input, key)
 
     def predict_cloud(self, cloud: PointCloud) -> np.ndarray:
-        """Class probabilities (4,) of one raw sweep."""
+        """Class probabilities (4,) of one raw sweep (its ``ring`` field used where present)."""
         if self.config.data.sampling == "distance":
-            points, valid, _ = self.prepare(cloud.xyz)
-        else:
-            points, valid = self.preprocess(cloud)
-        return np.asarray(self.predict(points[None], valid[None])[0])
+            return self.predict_sweep(cloud.xyz, cloud.ring)[0]
+        points, valid = self.preprocess(cloud)
+        grid = self.grid(cloud.xyz, cloud.ring)
+        grid = None if grid is None else grid[None]
+        return np.asarray(self.predict(points[None], valid[None], grid)[0])
 
 
 def check_sweep(xyz) -> np.ndarray:
@@ -160,6 +196,19 @@ def prepare(xyz, data: DataConfig) -> tuple[np.ndarray, np.ndarray, int]:
     points[: len(order)] = xyz[index[order]]
     valid[: len(order)] = True
     return points, valid, int(np.count_nonzero(keep))
+
+
+def sweep_grid(xyz, ring, data: DataConfig) -> np.ndarray:
+    """The firing-grid occupancy (G, S, 4) of one raw sweep after the range filter, as the
+    dataset builder computes it for its examples."""
+    xyz = check_sweep(xyz).astype(np.float32, copy=False)
+    keep = np.asarray(range_filter(xyz, None, data.box, data.min_range))
+    if ring is not None:
+        ring = np.asarray(ring)
+        if ring.shape != (len(xyz),):
+            raise ValueError(f"ring must be ({len(xyz)},) like the sweep, got {ring.shape}")
+        ring = ring[keep]
+    return grid_features(xyz[keep], ring, data.grid)
 
 
 def load_predictor(path: str | os.PathLike) -> Predictor:

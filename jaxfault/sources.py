@@ -55,7 +55,7 @@ class SourceConfig:
       randomize: draw every scan's unit at random (domain randomisation): spin rate
         U(`rotation_hz_range`), mounting height U(`height_range`) m, pitch and roll
         U(-`tilt_deg`, `tilt_deg`), the ego body on or off (off below 1.2 m), range noise
-        U[0.01, 0.04] m, per-beam dropout U[0, 0.08], gap runs U[0, 0.01] per firing,
+        U[0.01, 0.04] m, per-beam dropout U[0, 0.05], gap runs U[0, 0.005] per firing,
         near-range loss U[0, 0.5], 0-3 weak beams; half the scans lose their ``ring`` field,
         so that rings estimated from elevation are seen in training too.
       rotation_hz_range, height_range, tilt_deg: ranges of `randomize`.
@@ -177,8 +177,8 @@ def scan_sensor(config: SourceConfig, scan_id: str) -> tuple[SensorConfig, bool]
         roll_deg=float(rng.uniform(-config.tilt_deg, config.tilt_deg)),
         ego_body=bool(height >= 1.2 and rng.random() < 0.5),
         range_noise=float(rng.uniform(0.01, 0.04)),
-        beam_dropout=float(rng.uniform(0.0, 0.08)),
-        gap_rate=float(rng.uniform(0.0, 0.01)),
+        beam_dropout=float(rng.uniform(0.0, 0.05)),
+        gap_rate=float(rng.uniform(0.0, 0.005)),
         near_loss=float(rng.uniform(0.0, 0.5)),
         weak_beams=int(rng.choice([0, 0, 1, 2, 3])),
         unit_seed=int(rng.integers(2**31)),

@@ -55,6 +55,8 @@ class StreamFrame:
       error: what is wrong with the frame, None for a good one.
       label: the true class of a simulated frame (None elsewhere).
       origin: where it came from (file name, topic, packet range).
+      ring: (N,) laser ring of each point where the source gives one (pcap, files with a ring
+        field), else None.
     """
 
     index: int
@@ -64,6 +66,7 @@ class StreamFrame:
     error: str | None = None
     label: str | None = None
     origin: str = ""
+    ring: np.ndarray | None = None
 
 
 def _duration(time_column) -> float | None:
@@ -237,15 +240,28 @@ def rosbag_frames(path: str, *, topic: str | None = None) -> Iterator[StreamFram
 # --- Velodyne pcap ----------------------------------------------------------------------
 
 
-def pcap_frames(path: str, *, port: int = 2368) -> Iterator[StreamFrame]:
-    """HDL-32E sweeps from a pcap, decoded with ``velodyne-decoder``. The timestamp is the
-    sweep's (its last firing's) and the duration is the span of its packets' timestamps.
-    Data packets on `port` that are not 1,206 bytes long are counted as truncated and named in
-    the error of the sweep they fall in."""
+# Factory byte (the last of a data packet) of the models whose packets carry one.
+PCAP_MODELS = {"HDL32E": 0x21, "VLP16": 0x22, "PuckHiRes": 0x24, "VLP32C": 0x28}
+
+
+def pcap_frames(path: str, *, port: int = 2368, model: str = "HDL32E") -> Iterator[StreamFrame]:
+    """Sweeps of a Velodyne pcap, decoded with ``velodyne-decoder``. The timestamp is the
+    sweep's (its last firing's) and the duration is the span of its packets' timestamps; each
+    point's ring comes with it. Data packets on `port` that are not 1,206 bytes long are
+    counted as truncated and named in the error of the sweep they fall in.
+
+    Args:
+      model: the sensor (a key of :data:`PCAP_MODELS`). The packets' own model byte is
+        overwritten with this one, for recordings whose byte is wrong (some VLP-16 captures
+        read HDL-32E).
+    """
     import dpkt
     import velodyne_decoder as vd
 
-    decoder = vd.StreamDecoder(vd.Config(model=vd.Model.HDL32E))
+    if model not in PCAP_MODELS:
+        raise ValueError(f"pcap model must be one of {sorted(PCAP_MODELS)}, got {model!r}")
+    factory = PCAP_MODELS[model]
+    decoder = vd.StreamDecoder(vd.Config(model=getattr(vd.Model, model)))
     index, bad, stamps = 0, 0, []
 
     def frame(result):
@@ -259,6 +275,7 @@ def pcap_frames(path: str, *, port: int = 2368) -> Iterator[StreamFrame]:
         out = StreamFrame(
             index, float(pair.host), xyz, duration, "; ".join(errors) or None,
             origin=f"packets at {stamps[0]:.6f}..{stamps[-1]:.6f} s" if stamps else "",
+            ring=points[:, 6].astype(np.int32) if len(points) else None,
         )  # fmt: skip
         index, bad, stamps = index + 1, 0, []
         return out
@@ -279,7 +296,9 @@ def pcap_frames(path: str, *, port: int = 2368) -> Iterator[StreamFrame]:
             if len(udp.data) != vd.PACKET_SIZE:
                 bad += 1
                 continue
-            result = decoder.decode(stamp, bytes(udp.data))
+            data = bytearray(udp.data)
+            data[-1] = factory
+            result = decoder.decode(stamp, bytes(data))
             if result is not None:
                 yield frame(result)
     result = decoder.finish()
@@ -371,7 +390,7 @@ def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
                 )
         start = time.perf_counter()
         verdict = verifier.observe(
-            frame.xyz, frame.timestamp, duration=frame.duration, error=frame.error
+            frame.xyz, frame.timestamp, duration=frame.duration, error=frame.error, ring=frame.ring
         )
         latency = (time.perf_counter() - start) * 1e3
         latencies.append(latency)
@@ -434,7 +453,7 @@ def _frames_from_args(args) -> Iterator[StreamFrame]:
         return directory_frames(args.path, rate=args.rate, timestamps=args.timestamps)
     if args.source == "rosbag":
         return rosbag_frames(args.path, topic=args.topic)
-    return pcap_frames(args.path)
+    return pcap_frames(args.path, model=args.lidar_model)
 
 
 def main(argv=None) -> int:
@@ -446,6 +465,12 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--source", required=True, choices=("directory", "rosbag", "pcap", "sim"))
     parser.add_argument("--path", help="scan directory, bag (file or ROS2 folder) or pcap")
+    parser.add_argument(
+        "--lidar-model",
+        default="HDL32E",
+        choices=sorted(PCAP_MODELS),
+        help="pcap: the Velodyne model to decode as (its packets' model byte is overridden)",
+    )
     parser.add_argument("--topic", help="PointCloud2 topic of a bag (needed if it has several)")
     parser.add_argument("--rate", type=float, default=10.0, help="directory frame rate, Hz")
     parser.add_argument("--timestamps", help="directory side file: 'timestamp [duration]' lines")

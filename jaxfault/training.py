@@ -199,7 +199,7 @@ def train_step(
 
     def loss_fn(params, rest):
         model = nnx.merge(graphdef, params, rest, copy=True)  # copy: BatchNorm under jax.grad
-        logits = model(points, batch["valid"], key=k_model)
+        logits = model(points, batch["valid"], batch["grid"], key=k_model)
         loss = optax.softmax_cross_entropy_with_integer_labels(logits, batch["label"]).mean()
         return loss, (logits, nnx.state(model, nnx.Not(nnx.Param)))
 
@@ -213,8 +213,8 @@ def train_step(
     return TrainState(params, rest, opt_state, state.step + 1), measurements
 
 
-def eval_logits(params, rest, points, valid, *, graphdef):
-    return nnx.merge(graphdef, params, rest)(points, valid)
+def eval_logits(params, rest, points, valid, grid, *, graphdef):
+    return nnx.merge(graphdef, params, rest)(points, valid, grid)
 
 
 # --- the loop -------------------------------------------------------------------------------
@@ -236,14 +236,11 @@ def predict_split(logits_fn, params, rest, data: dict, batch_size: int, sharding
     n = len(data["label"])
     out = []
     for idx in _batches(n, batch_size, None):
-        points, valid = data["points"][idx], data["valid"][idx]
+        arrays = [data[k][idx] for k in ("points", "valid", "grid")]
         pad = batch_size - len(idx)
         if pad:
-            points = np.concatenate([points, np.zeros((pad, *points.shape[1:]), np.float32)])
-            valid = np.concatenate([valid, np.zeros((pad, *valid.shape[1:]), bool)])
-        logits = logits_fn(
-            params, rest, jax.device_put(points, sharding), jax.device_put(valid, sharding)
-        )
+            arrays = [np.concatenate([a, np.zeros((pad, *a.shape[1:]), a.dtype)]) for a in arrays]
+        logits = logits_fn(params, rest, *(jax.device_put(a, sharding) for a in arrays))
         out.append(np.asarray(logits)[: len(idx)])
     return np.concatenate(out)
 
@@ -343,7 +340,7 @@ def train_and_evaluate(
     )
     logits_fn = jax.jit(
         functools.partial(eval_logits, graphdef=graphdef),
-        in_shardings=(replicated, replicated, batch_sharding, batch_sharding),
+        in_shardings=(replicated, replicated, batch_sharding, batch_sharding, batch_sharding),
         out_shardings=batch_sharding,
     )
     key = jax.random.key(config.seed)
@@ -379,7 +376,10 @@ def train_and_evaluate(
             if int(state.step) >= total:
                 interrupted = True
                 break
-            batch = {k: jax.device_put(train[k][idx], batch_sharding) for k in ("points", "valid")}
+            batch = {
+                k: jax.device_put(train[k][idx], batch_sharding)
+                for k in ("points", "valid", "grid")
+            }
             batch["label"] = jax.device_put(train["label"][idx].astype(np.int32), batch_sharding)
             state, measured = step_fn(state, batch, key)
             for k, v in measured.items():

@@ -471,14 +471,16 @@ class Verifier:
         *,
         duration: float | None = None,
         error: str | None = None,
+        ring: np.ndarray | None = None,
     ) -> Verdict:
-        """Runs one sweep (``xyz`` (N, 3), or None for a frame that could not be read). A
-        sweep that comes with an `error` (say, a few truncated packets) is still counted and
-        classified; the error marks the frame."""
+        """Runs one sweep (``xyz`` (N, 3), or None for a frame that could not be read; `ring`
+        (N,) the per-point laser ring where the source has one, else rings are estimated from
+        elevation). A sweep that comes with an `error` (say, a few truncated packets) is still
+        counted and classified; the error marks the frame."""
         n_points, probabilities = 0, None
         if xyz is not None:
             try:
-                n_points, probabilities = self._model(xyz)
+                n_points, probabilities = self._model(xyz, ring)
             except ValueError as exc:
                 error = error or str(exc)
         obs = FrameObservation(timestamp, n_points, duration, probabilities, error)
@@ -503,17 +505,24 @@ class Verifier:
         include compilation (a no-op without a model)."""
         if self.predictor is None or not hasattr(self.predictor, "config"):
             return
-        n = self.predictor.config.data.n_input
-        self.predictor.predict(np.zeros((1, n, 3), np.float32), np.zeros((1, n), bool))
+        data = self.predictor.config.data
+        n = data.n_input
+        grid = None
+        if getattr(self.predictor, "uses_grid", False):
+            grid = np.zeros((1, data.grid.ring_groups, data.grid.sectors, 4), np.float32)
+        self.predictor.predict(np.zeros((1, n, 3), np.float32), np.zeros((1, n), bool), grid)
 
-    def _model(self, xyz):
+    def _model(self, xyz, ring=None):
         xyz = check_sweep(xyz)
         if self.predictor is None:
             return prepare(xyz, DataConfig())[2], None
         points, valid, n_points = self.predictor.prepare(xyz)
         if n_points < self.config.n_thresh:
             return n_points, None
-        probs = np.asarray(self.predictor.predict(points[None], valid[None])[0])
+        grid = None
+        if getattr(self.predictor, "uses_grid", False):
+            grid = self.predictor.grid(xyz, ring)[None]
+        probs = np.asarray(self.predictor.predict(points[None], valid[None], grid)[0])
         return n_points, tuple(float(v) for v in probs)
 
 

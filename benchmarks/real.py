@@ -1,0 +1,112 @@
+"""Real sweeps decide: the shipped model on every sweep and recording of ../shared/realdata/.
+
+    python benchmarks/real.py [--model pretrained/default] [--realdata ../shared/realdata]
+                              [--draws 12] [--c-thresh 0.9]
+
+Each real sweep is classified as it is (it must be called normal: ``c_model < c_thresh``) and
+with --draws keyed draws of each fault generator on it (channel failure by clusters and by
+rings, global occlusion, partial occlusion; applied after the range filter, as the dataset
+builder does). Then the real VLP-16 pcap runs through the stream CLI
+(``python -m jaxfault.stream --source pcap --lidar-model VLP16``) and its false alarms are
+counted. Prints one table (and the pcap's line); figures are deterministic for a model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jaxfault import CLASSES
+from jaxfault.io import read_points
+from jaxfault.predict import load_predictor
+from jaxfault.realcheck import check_sweeps, summarise
+
+# What each shared file is (../shared/realdata/SOURCES.md); unknown files are listed by name.
+SENSORS = {
+    "nuscenes_hdl32e.pcd.bin": "HDL-32E 20 Hz",
+    "hdl32e_fastgicp.pcd": "HDL-32E 10 Hz",
+    "kitti_hdl64e.bin": "HDL-64E",
+    "kitti_hdl64e_2.npz": "HDL-64E",
+    "vlp16.npz": "VLP-16",
+    "pandar40p.npz": "Pandar40P",
+    "pandarqt64.npz": "PandarQT64",
+    "pandarxt32.npz": "PandarXT-32",
+    "ouster_os1_128.npz": "OS1-128",
+    "rsbpearl.npz": "RS-Bpearl",
+    "rsrubyplus.npz": "RS-Ruby Plus",
+}
+PCAP = ("vlp16_veloview.pcap", "VLP16")
+
+
+def _pcap_row(model: str, path: Path) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "lines.jsonl"
+        cmd = [sys.executable, "-m", "jaxfault.stream", "--source", "pcap", "--path", str(path),
+               "--lidar-model", PCAP[1], "--model", model, "--output", str(out)]  # fmt: skip
+        subprocess.run(cmd, check=True)
+        lines = [json.loads(line) for line in out.read_text().splitlines()]
+    frames = [line for line in lines if "summary" not in line]
+    c_model = [f["stages"]["model"]["value"] for f in frames if f.get("stages", {}).get("model")]
+    summary = lines[-1]["summary"]
+    return {"summary": summary, "c_model_max": max(c_model) if c_model else None}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default="pretrained/default")
+    parser.add_argument("--realdata", default=str(Path(__file__).parents[2] / "shared/realdata"))
+    parser.add_argument("--draws", type=int, default=12)
+    parser.add_argument("--c-thresh", type=float, default=0.9)
+    parser.add_argument("--json", help="also write the per-sweep summary here")
+    args = parser.parse_args()
+    root = Path(args.realdata)
+    predictor = load_predictor(args.model)
+    names = sorted(p.name for p in root.iterdir() if p.suffix in (".bin", ".pcd", ".npz", ".npy"))
+    clouds = {name: read_points(root / name) for name in names}
+    start = time.perf_counter()
+    results = check_sweeps(predictor, clouds, draws=args.draws)
+    table = summarise(results, args.c_thresh)
+    seconds = time.perf_counter() - start
+    print(f"# {args.model} on {root} ({platform.machine()}, {os.cpu_count()} CPUs; "
+          f"{args.draws} draws per fault variant; {seconds:.0f} s)")  # fmt: skip
+    head = ["sweep", "sensor", "accuracy"] + [c.replace("_", " ") for c in CLASSES]
+    head += ["ch. clusters", "ch. rings", "normal c_model", "normal?"]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for name, row in table.items():
+        cells = [name, SENSORS.get(name, "?"), f"{row['accuracy']:.3f}"]
+        cells += [f"{row['recall'][c]:.2f}" for c in CLASSES]
+        cells += [f"{row['variants']['channel_failure/clusters']:.2f}"]
+        cells += [f"{row['variants']['channel_failure/rings']:.2f}"]
+        cells += [f"{row['normal_c_model']:.3g}", "yes" if row["normal_ok"] else "**no**"]
+        print("| " + " | ".join(cells) + " |")
+    by_sensor: dict[str, list] = {}
+    for r in results:
+        by_sensor.setdefault(SENSORS.get(r.sweep, r.sweep), []).append(r.predicted == r.label)
+    print()
+    print("accuracy per sensor: " + ", ".join(
+        f"{s} {np.mean(v):.3f}" for s, v in sorted(by_sensor.items())))  # fmt: skip
+    normals = [row["normal_ok"] for row in table.values()]
+    print(f"normal sweeps called normal: {sum(normals)} of {len(normals)}")
+    pcap = root / PCAP[0]
+    if pcap.is_file():
+        row = _pcap_row(args.model, pcap)
+        s = row["summary"]
+        print(f"{PCAP[0]} through the stream ({PCAP[1]}): {s['frames']} frames, "
+              f"{len(s['faults'])} concluded fault(s) (false alarms), levels {s['levels']}, "
+              f"max c_model {row['c_model_max']}")  # fmt: skip
+    if args.json:
+        Path(args.json).write_text(json.dumps(table, indent=2))
+
+
+if __name__ == "__main__":
+    main()

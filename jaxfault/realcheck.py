@@ -1,0 +1,129 @@
+"""The check that decides: a predictor on real sweeps, normal and with synthesised faults.
+
+``check_sweeps(predictor, clouds)`` classifies each real sweep as it is (it must be called
+normal) and with `draws` keyed draws of every fault generator on it (channel failure by
+clusters and by rings, global occlusion, partial occlusion), the faults applied after the
+range filter as the dataset builder applies them. ``benchmarks/real.py`` prints the table of
+``../shared/realdata/``; the tests use the same function on a few sweeps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+
+import jax
+import numpy as np
+
+from jaxfault import CLASSES
+from jaxfault.faults import FaultConfig, apply_fault
+from jaxfault.io import PointCloud
+from jaxfault.preprocess import range_filter
+
+__all__ = ["FAULT_VARIANTS", "SweepResult", "check_sweeps", "fault_variants", "summarise"]
+
+# The generators a real sweep is tested with.
+FAULT_VARIANTS = ("channel_failure/clusters", "channel_failure/rings", "global_occlusion",
+                  "partial_occlusion")  # fmt: skip
+
+
+def fault_variants(base: FaultConfig) -> list[tuple[str, int, FaultConfig]]:
+    """The four generators of :data:`FAULT_VARIANTS` as (name, class id, config)."""
+
+    def channel(method: str) -> FaultConfig:
+        channel = dataclasses.replace(base.channel_failure, method=method)
+        return dataclasses.replace(base, channel_failure=channel)
+
+    rings, clusters = channel("rings"), channel("clusters")
+    return [
+        ("channel_failure/clusters", 1, clusters),
+        ("channel_failure/rings", 1, rings),
+        ("global_occlusion", 2, base),
+        ("partial_occlusion", 3, base),
+    ]
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """One classified example.
+
+    Attributes:
+      sweep: name of the real sweep; variant: ``normal`` or a :data:`FAULT_VARIANTS` entry;
+      seed: the fault draw (-1 for normal); label, predicted: class ids; probabilities: (4,).
+    """
+
+    sweep: str
+    variant: str
+    seed: int
+    label: int
+    predicted: int
+    probabilities: tuple[float, ...]
+
+    @property
+    def c_model(self) -> float:
+        return 1.0 - self.probabilities[0]
+
+
+def _boxed(cloud: PointCloud, data) -> PointCloud:
+    keep = np.asarray(range_filter(cloud.xyz, None, data.box, data.min_range))
+    return cloud.select(keep)
+
+
+def check_sweeps(
+    predictor, clouds: Mapping[str, PointCloud], *, draws: int = 12, seed: int = 0
+) -> list[SweepResult]:
+    """Classifies every sweep as it is and with `draws` draws of each fault variant.
+
+    Args:
+      predictor: a :class:`jaxfault.predict.Predictor`.
+      clouds: name -> raw real sweep (its ``ring`` field used where present).
+      draws: fault draws per variant and sweep; draw ``i`` of variant ``v`` on sweep ``s`` uses
+        the key ``fold_in(fold_in(fold_in(key(seed), s), v), i)``, so results are reproducible.
+      seed: base seed of the draws.
+    """
+    data = predictor.config.data
+    results = []
+    root = jax.random.key(seed)
+    for s, (name, cloud) in enumerate(clouds.items()):
+        boxed = _boxed(cloud, data)
+        probs = predictor.predict_cloud(boxed)
+        results.append(SweepResult(name, "normal", -1, 0, int(np.argmax(probs)), _tuple(probs)))
+        for v, (variant, class_id, config) in enumerate(fault_variants(data.faults)):
+            for i in range(draws):
+                key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, s), v), i)
+                faulted, _ = apply_fault(class_id, boxed, key, config)
+                probs = predictor.predict_cloud(faulted)
+                results.append(
+                    SweepResult(name, variant, i, class_id, int(np.argmax(probs)), _tuple(probs))
+                )
+    return results
+
+
+def _tuple(probs) -> tuple[float, ...]:
+    return tuple(float(p) for p in np.asarray(probs))
+
+
+def summarise(results: list[SweepResult], c_thresh: float) -> dict:
+    """Per sweep: accuracy over all its examples, recall per class, the normal sweep's
+    ``c_model`` and whether it is called normal at `c_thresh` (``c_model < c_thresh``)."""
+    out = {}
+    for name in dict.fromkeys(r.sweep for r in results):
+        rows = [r for r in results if r.sweep == name]
+        normal = next(r for r in rows if r.variant == "normal")
+        recall = {}
+        for class_id, cls in enumerate(CLASSES):
+            members = [r for r in rows if r.label == class_id]
+            recall[cls] = float(np.mean([r.predicted == r.label for r in members]))
+        variants = {}
+        for variant in FAULT_VARIANTS:
+            members = [r for r in rows if r.variant == variant]
+            variants[variant] = float(np.mean([r.predicted == r.label for r in members]))
+        out[name] = {
+            "examples": len(rows),
+            "accuracy": float(np.mean([r.predicted == r.label for r in rows])),
+            "recall": recall,
+            "variants": variants,
+            "normal_c_model": normal.c_model,
+            "normal_ok": normal.c_model < c_thresh,
+        }
+    return out
