@@ -1,6 +1,8 @@
 """Train a lidar fault detector.
 
     python train.py --config configs/default.py --workdir runs/default [--config.batch_size=32]
+    python train.py --config configs/default.py --workdir runs/mine --init pretrained/default \
+        --config.data.source.kind=directory --config.data.source.path=DIR   # fine-tune
 
 Builds the dataset when the cache lacks it, trains, validates every epoch and checkpoints; run
 the same command again to resume. Overrides name config fields with dots
@@ -20,6 +22,11 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description="Train a lidar fault detector.")
     parser.add_argument("--config", required=True, help="config file with get_config()")
     parser.add_argument("--workdir", required=True, help="run directory (resumed if present)")
+    parser.add_argument(
+        "--init",
+        help="fine-tune: start from this run's or shipped model's weights (fresh optimiser); "
+        "same as --config.init=PATH",
+    )
     parser.add_argument("--no-progress", action="store_true")
     args, rest = parser.parse_known_args(argv)
     overrides = []
@@ -28,6 +35,8 @@ def main(argv=None):
             parser.error(f"unrecognised argument {item!r}")
         overrides.append(item[len("--config.") :])
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.init is not None:
+        overrides.append(f"init={args.init}")
     config = load_config(args.config, overrides)
     result = train_and_evaluate(config, args.workdir, progress=not args.no_progress)
     print(json.dumps(result, indent=2))

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -35,7 +34,7 @@ from jaxfault.preprocess import (
     range_filter,
 )
 from jaxfault.sources import SourceConfig
-from jaxfault.training import AugmentConfig, TrainConfig, restore_params
+from jaxfault.training import AugmentConfig, TrainConfig, locate_checkpoint, restore_params
 
 __all__ = [
     "Predictor",
@@ -79,18 +78,6 @@ _SECTIONS = {
 def config_from_json(data: dict) -> TrainConfig:
     """Rebuilds the :class:`TrainConfig` saved as ``config.json`` by a run."""
     return _build(TrainConfig, data)
-
-
-def _locate(path: Path) -> tuple[Path, Path]:
-    """(config.json, checkpoint folder) for any of the accepted layouts."""
-    if (path / "checkpoints" / "best").is_dir():
-        return path / "config.json", path / "checkpoints" / "best"
-    if (path / "checkpoint").is_dir():
-        return path / "config.json", path / "checkpoint"
-    for parent in (path, *path.parents[:3]):
-        if (parent / "config.json").is_file():
-            return parent / "config.json", path
-    raise FileNotFoundError(f"no config.json found for the checkpoint at {path}")
 
 
 @dataclasses.dataclass
@@ -213,7 +200,7 @@ def sweep_grid(xyz, ring, data: DataConfig) -> np.ndarray:
 
 def load_predictor(path: str | os.PathLike) -> Predictor:
     """Restores a predictor from a run, checkpoint or shipped model folder."""
-    config_path, checkpoint = _locate(Path(path))
+    config_path, checkpoint = locate_checkpoint(path)
     config = config_from_json(json.loads(config_path.read_text()))
     graphdef, params, rest, meta = restore_params(checkpoint, config)
     return Predictor(config, params, rest, meta, make_predict(graphdef))

@@ -73,6 +73,9 @@ class TrainConfig:
       seed: model init, epoch order and every step key.
       build_workers: dataset build processes (default: all CPUs).
       distributed: call ``jax.distributed.initialize()`` first (multi-host).
+      init: fine-tune: a run, checkpoint or shipped model folder (``pretrained/default``)
+        whose weights (params and batch statistics) start this run; the optimiser state is
+        fresh and the run has its own workdir. Its model config must equal this one's.
     """
 
     data: DataConfig = DataConfig()
@@ -89,6 +92,7 @@ class TrainConfig:
     seed: int = 0
     build_workers: int | None = None
     distributed: bool = False
+    init: str | None = None
 
     def to_json(self) -> dict:
         return json.loads(json.dumps(dataclasses.asdict(self)))
@@ -125,25 +129,38 @@ def load_config(path: str | os.PathLike, overrides: list[str] = ()) -> TrainConf
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     config = module.get_config()
+    tree: dict = {}
     for item in overrides:
         key, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"override {item!r} is not of the form key=value")
-        config = _override(config, key.split("."), value)
-    return config
+        *sections, name = key.split(".")
+        node = tree
+        for section in sections:
+            node = node.setdefault(section, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"cannot set {key}: {section} is a value, not a section")
+        node[name] = value
+    return _override(config, tree, "")
 
 
-def _override(obj, path: list[str], text: str):
+def _override(obj, tree: dict, prefix: str):
+    """`obj` with the fields of `tree` (name -> text, or name -> subtree for a section)
+    replaced, one section at a time: fields that are only valid together (a directory
+    source's kind and path) are set together."""
     if not dataclasses.is_dataclass(obj):
-        raise ValueError(f"cannot set {'.'.join(path)}: not a config section")
-    fields = {f.name: f for f in dataclasses.fields(obj)}
-    name = path[0]
-    if name not in fields:
-        raise ValueError(f"unknown config field {name!r}; known: {sorted(fields)}")
-    current = getattr(obj, name)
-    if len(path) > 1:
-        return dataclasses.replace(obj, **{name: _override(current, path[1:], text)})
-    return dataclasses.replace(obj, **{name: _parse_value(text, current, name)})
+        raise ValueError(f"cannot set {prefix.rstrip('.')}: not a config section")
+    fields = {f.name for f in dataclasses.fields(obj)}
+    changes = {}
+    for name, value in tree.items():
+        if name not in fields:
+            raise ValueError(f"unknown config field '{prefix}{name}'; known: {sorted(fields)}")
+        current = getattr(obj, name)
+        if isinstance(value, dict):
+            changes[name] = _override(current, value, f"{prefix}{name}.")
+        else:
+            changes[name] = _parse_value(value, current, name)
+    return dataclasses.replace(obj, **changes)
 
 
 def _parse_value(text: str, current, name: str):
@@ -331,6 +348,10 @@ def train_and_evaluate(
         state = jax.device_put(TrainState(**restored["state"]), replicated)
         start_epoch = restored["meta"]["epoch"] + 1
         logger.info("resumed from step %d (epoch %d)", int(state.step), start_epoch)
+    elif config.init is not None:
+        params, rest = init_weights(config.init, config)
+        state = jax.device_put(state._replace(params=params, rest=rest), replicated)
+        logger.info("fine-tuning from the weights of %s (fresh optimiser state)", config.init)
 
     step_fn = jax.jit(
         functools.partial(train_step, graphdef=graphdef, tx=tx, augment_config=config.augment),
@@ -459,6 +480,40 @@ def make_optimizer(config: TrainConfig, steps_per_epoch: int) -> optax.GradientT
         end_value=config.learning_rate * 0.01,
     )
     return optax.adam(schedule)
+
+
+def locate_checkpoint(path: str | os.PathLike) -> tuple[Path, Path]:
+    """(config.json, checkpoint folder) of a run directory (its best checkpoint), a checkpoint
+    manager folder, one step folder inside it, or a shipped model folder."""
+    path = Path(path)
+    if (path / "checkpoints" / "best").is_dir():
+        return path / "config.json", path / "checkpoints" / "best"
+    if (path / "checkpoint").is_dir():
+        return path / "config.json", path / "checkpoint"
+    for parent in (path, *path.parents[:3]):
+        if (parent / "config.json").is_file():
+            return parent / "config.json", path
+    raise FileNotFoundError(f"no config.json found for the checkpoint at {path}")
+
+
+def init_weights(path: str | os.PathLike, config: TrainConfig):
+    """``(params, rest)`` of the checkpoint at `path` for fine-tuning a run of `config`.
+
+    Raises:
+      FileNotFoundError: nothing restorable at `path`.
+      ValueError: the checkpoint's model config differs from ``config.model``.
+    """
+    config_path, checkpoint = locate_checkpoint(path)
+    found = json.loads(config_path.read_text()).get("model")
+    wanted = json.loads(json.dumps(dataclasses.asdict(config.model)))
+    if found != wanted:
+        diff = sorted(k for k in wanted if found is None or found.get(k) != wanted.get(k))
+        raise ValueError(
+            f"--init {path}: its model config differs from this run's in {diff}; fine-tuning "
+            "needs the same architecture"
+        )
+    _, params, rest, _ = restore_params(checkpoint, config)
+    return params, rest
 
 
 def restore_params(checkpoint_dir: str | os.PathLike, config: TrainConfig):

@@ -8,9 +8,11 @@ passes) and delivers concluded faults to callbacks.
 
 Stages and counters (``c`` is a :class:`VerifierConfig`):
 
-1. Point count. ``n_points < c.n_thresh`` (an empty sweep included) fails the frame: a fault is
-   suspected, the model is not run on so sparse a cloud, and the frame counts as a lidar-fault
-   flag. Otherwise the frame goes on.
+1. Point count. ``n_points < count_threshold(state, c)`` (an empty sweep included) fails the
+   frame: a fault is suspected, the model is not run on so sparse a cloud, and the frame counts
+   as a lidar-fault flag. Otherwise the frame goes on. The threshold is relative to the
+   sensor: ``c.n_thresh_fraction`` of the median point count of its first
+   ``c.reference_frames`` clean frames (an absolute floor ``c.n_thresh`` before and after).
 2. Acquisition time. ``duration >= c.t_thresh`` sets a timer flag; a malformed frame (bad
    fields, truncated packets) also sets it, since its data did not arrive whole. More than
    ``c.t_counter_thresh`` consecutive timer flags conclude a data acquisition error. A frame
@@ -48,6 +50,7 @@ __all__ = [
     "Verifier",
     "VerifierConfig",
     "VerifierState",
+    "count_threshold",
     "init",
     "tick",
     "update",
@@ -70,9 +73,17 @@ class VerifierConfig:
     """Thresholds of the stepwise verifier (README: how the defaults were measured).
 
     Attributes:
-      n_thresh: minimum points in range per sweep. Normal simulated HDL-32E sweeps hold
-        about 27,000 at 20 Hz (1,084 firings per ring); 5,000 flags a sensor that lost most of
-        its returns and stays far below any normal sweep at 10 or 20 Hz.
+      n_thresh: minimum points in range per sweep until the sensor's own reference is
+        learnt (and never less after): an absolute floor. Sensors differ by an order of
+        magnitude (a VLP-16 at 20 Hz gives about 14,000 returns, an OS1-128 over 100,000),
+        so the floor is low: 1,000 points is a sensor that has all but stopped returning.
+      n_thresh_fraction: once `reference_frames` clean frames have been seen, the count
+        threshold is this fraction of their median point count (but at least `n_thresh`):
+        the expectation is learnt from the sensor itself, at its own rate, beam count and
+        mounting. 0.25 fires when three quarters of the returns are gone, below anything the
+        faults the model knows produce (at most 50 % removed by global occlusion).
+      reference_frames: clean frames (no flag, no error) whose point counts form the
+        reference; 0 keeps the absolute `n_thresh` for ever.
       t_thresh: acquisition duration (seconds) that sets a timer flag: 1.5 periods at 10 Hz.
       t_counter_thresh: more consecutive timer flags than this conclude an acquisition error.
       c_thresh: model confidence ``1 - p(normal)`` that sets a lidar-fault flag.
@@ -86,7 +97,9 @@ class VerifierConfig:
       name, hardware_id: the diagnostic's name and hardware id.
     """
 
-    n_thresh: int = 5000
+    n_thresh: int = 1000
+    n_thresh_fraction: float = 0.25
+    reference_frames: int = 10
     t_thresh: float = 0.15
     t_counter_thresh: int = 2
     c_thresh: float = 0.9
@@ -97,7 +110,10 @@ class VerifierConfig:
     hardware_id: str = "lidar"
 
     def __post_init__(self):
-        for name in ("n_thresh", "t_counter_thresh", "l_counter_thresh", "clear_frames"):
+        if not 0.0 <= self.n_thresh_fraction < 1.0:
+            raise ValueError(f"n_thresh_fraction must lie in [0, 1), got {self.n_thresh_fraction}")
+        names = ("n_thresh", "reference_frames", "t_counter_thresh", "l_counter_thresh")
+        for name in (*names, "clear_frames"):
             if getattr(self, name) < 0 or getattr(self, name) != int(getattr(self, name)):
                 raise ValueError(
                     f"{name} must be a non-negative integer, got {getattr(self, name)}"
@@ -154,6 +170,16 @@ class VerifierState:
     clean_counter: int = 0
     class_votes: tuple[float, ...] = (0.0,) * len(FAULT_CLASSES)
     latched: tuple[ConcludedFault, ...] = ()
+    reference: tuple[int, ...] = ()  # point counts of the first clean frames
+
+
+def count_threshold(state: VerifierState, config: VerifierConfig = VerifierConfig()) -> int:
+    """The point-count threshold for the next frame: `n_thresh` until `reference_frames`
+    clean frames are known, then ``max(n_thresh, n_thresh_fraction * their median)``."""
+    if config.reference_frames == 0 or len(state.reference) < config.reference_frames:
+        return config.n_thresh
+    learnt = int(config.n_thresh_fraction * float(np.median(state.reference)))
+    return max(config.n_thresh, learnt)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -264,11 +290,10 @@ def update(
     ):
         notes.append(f"{timestamp - state.last_timestamp:.3f} s since the previous frame")
 
-    # 1. Point count.
-    count_flag = obs.n_points < config.n_thresh
-    stages = {
-        "point_count": {"flag": count_flag, "value": obs.n_points, "threshold": config.n_thresh}
-    }
+    # 1. Point count, against the sensor's own reference once it is learnt.
+    n_thresh = count_threshold(state, config)
+    count_flag = obs.n_points < n_thresh
+    stages = {"point_count": {"flag": count_flag, "value": obs.n_points, "threshold": n_thresh}}
     # 2. Acquisition time (a malformed frame counts as a timer flag).
     duration = obs.duration if obs.duration is not None and _finite(obs.duration) else None
     if error is not None:
@@ -344,6 +369,9 @@ def update(
     cleared = ()
     if latched and clean_counter >= config.clear_frames:
         cleared, latched = tuple(latched), []
+    reference = state.reference
+    if clean and not latched and len(reference) < config.reference_frames:
+        reference = (*reference, int(obs.n_points))
 
     new_state = VerifierState(
         frame=frame,
@@ -353,6 +381,7 @@ def update(
         clean_counter=clean_counter,
         class_votes=tuple(float(v) for v in votes),
         latched=tuple(latched),
+        reference=reference,
     )
     if latched:
         level, message = Level.ERROR, latched[0].message
@@ -507,22 +536,22 @@ class Verifier:
             return
         data = self.predictor.config.data
         n = data.n_input
-        grid = None
+        inputs = (np.zeros((1, n, 3), np.float32), np.zeros((1, n), bool))
         if getattr(self.predictor, "uses_grid", False):
-            grid = np.zeros((1, data.grid.ring_groups, data.grid.sectors, 4), np.float32)
-        self.predictor.predict(np.zeros((1, n, 3), np.float32), np.zeros((1, n), bool), grid)
+            inputs += (np.zeros((1, data.grid.ring_groups, data.grid.sectors, 4), np.float32),)
+        self.predictor.predict(*inputs)
 
     def _model(self, xyz, ring=None):
         xyz = check_sweep(xyz)
         if self.predictor is None:
             return prepare(xyz, DataConfig())[2], None
         points, valid, n_points = self.predictor.prepare(xyz)
-        if n_points < self.config.n_thresh:
+        if n_points < count_threshold(self.state, self.config):
             return n_points, None
-        grid = None
+        inputs = (points[None], valid[None])
         if getattr(self.predictor, "uses_grid", False):
-            grid = self.predictor.grid(xyz, ring)[None]
-        probs = np.asarray(self.predictor.predict(points[None], valid[None], grid)[0])
+            inputs += (self.predictor.grid(xyz, ring)[None],)
+        probs = np.asarray(self.predictor.predict(*inputs)[0])
         return n_points, tuple(float(v) for v in probs)
 
 

@@ -76,7 +76,7 @@ def _sweep(
     measured = np.round(measured / sensor.range_resolution) * sensor.range_resolution
     received = reflectivity * cos_inc
     # Dark or grazing targets far away return too little light to trigger a detection.
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"):
         signal = received * np.minimum(1.0, (40.0 / measured) ** 2)
     ok = (
         np.isfinite(measured)

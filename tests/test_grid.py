@@ -1,0 +1,124 @@
+"""Firing-grid occupancy: the sweep's own firing step, rings from elevation, the grid's cells
+against what the faults do, on simulated sensors of every kind and on real sweeps."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from jaxfault.grid import GridConfig, estimate_rings, firing_step, occupancy_grid
+from jaxfault.io import PointCloud, read_points
+from jaxfault.sim import PRESETS, at_rate, simulate_scan
+
+
+def _azimuth(xyz):
+    return np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
+
+
+@pytest.mark.parametrize("name", ["hdl32e", "hdl32e_20hz", "vlp16", "vlp32c", "os1_64"])
+def test_firing_step_recovers_the_presets_firings(name):
+    sensor = PRESETS[name]
+    cloud = simulate_scan(2, "urban", sensor=sensor)
+    step = firing_step(_azimuth(cloud.xyz), cloud.ring)
+    assert 2 * np.pi / step == pytest.approx(sensor.firings_per_rev, rel=0.005)
+
+
+def test_firing_step_survives_heavy_thinning():
+    cloud = simulate_scan(2, "urban")
+    keep = np.random.default_rng(0).random(len(cloud)) > 0.45  # global occlusion at 45 %
+    thin = cloud.select(keep)
+    step = firing_step(_azimuth(thin.xyz), thin.ring)
+    assert 2 * np.pi / step == pytest.approx(2168, rel=0.005)
+    assert firing_step(np.zeros(3), np.zeros(3, int)) == 0.0  # too few returns to tell
+
+
+@pytest.mark.parametrize("name", ["hdl32e", "vlp16", "vlp32c"])
+def test_rings_from_elevation(name):
+    cloud = simulate_scan(4, "urban", sensor=PRESETS[name])
+    ring, n = estimate_rings(cloud.xyz)
+    present = np.unique(cloud.ring)
+    assert n == len(present)
+    # Rank among the rings present is the true ring's rank.
+    assert np.mean(present[ring] == cloud.ring) > 0.99
+    given, n_given = estimate_rings(cloud.xyz, cloud.ring)
+    np.testing.assert_array_equal(given, cloud.ring) and n_given == cloud.ring.max() + 1
+
+
+def test_grid_of_a_clean_sweep_and_of_faults():
+    cloud = simulate_scan(5, "urban")
+    config = GridConfig(sectors=36, ring_groups=8)
+    clean = occupancy_grid(cloud.xyz, cloud.ring, config)
+    assert clean.features.shape == (8, 36, 4) and clean.features.dtype == np.float32
+    assert clean.firings == pytest.approx(2168, rel=0.005) and clean.n_rings == 32
+    ground = clean.features[:3, :, 0]  # the lowest rings see the road all round
+    assert np.median(ground) > 0.8
+    assert clean.features[..., 2].mean() < 0.05  # few short gaps in a clean sweep
+
+    rng = np.random.default_rng(1)
+    thinned = cloud.select(rng.random(len(cloud)) > 0.4)
+    g = occupancy_grid(thinned.xyz, thinned.ring, config).features
+    live = clean.features[..., 0] > 0.5
+    # Global occlusion: occupancy falls by about p_remove, short gaps per return rise to ~p.
+    ratio = np.median(g[..., 0][live] / clean.features[..., 0][live])
+    assert ratio == pytest.approx(0.6, abs=0.05)
+    assert np.median(g[..., 2][live]) > 0.25
+
+    azimuth = np.degrees(_azimuth(cloud.xyz))
+    blocked = cloud.select(~((azimuth >= 100) & (azimuth < 140)))
+    b = occupancy_grid(blocked.xyz, blocked.ring, config).features
+    assert np.all(b[:, 10:14, 0] == 0) and np.all(b[:, 10:14, 1] == 1)
+    np.testing.assert_allclose(b[:, 20:, 0], clean.features[:, 20:, 0])
+
+    dead = cloud.select(cloud.ring >= 4)  # all four rings of group 0 dead
+    d = occupancy_grid(dead.xyz, dead.ring, config).features
+    assert np.all(d[0, :, 1] == 1.0) and np.all(d[1:, :, 1] <= clean.features[1:, :, 1] + 1e-6)
+
+
+def test_grid_reads_the_same_at_every_spin_rate_and_beam_count():
+    means = []
+    for sensor in (
+        PRESETS["hdl32e"],
+        at_rate(PRESETS["hdl32e"], 20.0),
+        at_rate(PRESETS["hdl32e"], 5.0),
+    ):
+        cloud = simulate_scan(6, "urban", sensor=sensor)
+        means.append(occupancy_grid(cloud.xyz, cloud.ring).features[..., 0].mean())
+    assert max(means) - min(means) < 0.03  # point counts differ four-fold
+    for name in ("vlp16", "os1_128"):
+        cloud = simulate_scan(6, "urban", sensor=PRESETS[name])
+        grid = occupancy_grid(cloud.xyz, cloud.ring)
+        assert grid.features.shape == (8, 36, 4)
+        assert grid.firings == pytest.approx(PRESETS[name].firings_per_rev, rel=0.005)
+
+
+def test_empty_and_tiny_sweeps_give_an_empty_grid():
+    empty = occupancy_grid(np.zeros((0, 3)))
+    assert empty.firings == 0 and not empty.features.any()
+    tiny = occupancy_grid(np.array([[5.0, 0.0, 0.0], [0.0, 5.0, 0.0]]))
+    assert tiny.firings == 0 and not tiny.features.any()
+
+
+def test_imperfect_units_lose_returns_deterministically():
+    base = PRESETS["hdl32e"]
+    worn = dataclasses.replace(base, beam_dropout=0.05, gap_rate=0.005, near_loss=0.3, weak_beams=2)
+    clean = simulate_scan(7, "urban", sensor=base)
+    a, b = simulate_scan(7, "urban", sensor=worn), simulate_scan(7, "urban", sensor=worn)
+    np.testing.assert_array_equal(a.xyz, b.xyz)
+    assert 0.6 * len(clean) < len(a) < 0.97 * len(clean)
+    g_clean = occupancy_grid(clean.xyz, clean.ring).features
+    g_worn = occupancy_grid(a.xyz, a.ring).features
+    assert g_worn[..., 3].mean() > 2 * g_clean[..., 3].mean()  # gap runs of 3-8 slots
+
+
+def test_real_sweeps(realdata):
+    nuscenes = read_points(realdata / "nuscenes_hdl32e.pcd.bin")
+    far = np.linalg.norm(nuscenes.xyz, axis=1) > 1.0  # no-returns lie near the origin
+    grid = occupancy_grid(nuscenes.xyz[far], nuscenes.ring[far])
+    assert grid.firings == pytest.approx(1084, rel=0.015) and grid.n_rings == 32
+    # Ring-less real sweeps: rings from elevation, HDL-32E and HDL-64E.
+    gicp = read_points(realdata / "hdl32e_fastgicp.pcd")
+    gicp = PointCloud(gicp.xyz[np.linalg.norm(gicp.xyz, axis=1) > 1.0])
+    grid = occupancy_grid(gicp.xyz)
+    assert grid.n_rings == 32 and grid.firings == pytest.approx(2170, rel=0.03)
+    kitti = read_points(realdata / "kitti_hdl64e.bin")
+    assert 60 <= estimate_rings(kitti.xyz)[1] <= 66
