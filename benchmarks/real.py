@@ -55,7 +55,8 @@ def _pcap_row(model: str, path: Path) -> dict:
         subprocess.run(cmd, check=True)
         lines = [json.loads(line) for line in out.read_text().splitlines()]
     frames = [line for line in lines if "summary" not in line]
-    c_model = [f["stages"]["model"]["value"] for f in frames if f.get("stages", {}).get("model")]
+    c_model = [f["stages"]["model_confidence"]["value"] for f in frames if f.get("stages")]
+    c_model = [c for c in c_model if c is not None]
     summary = lines[-1]["summary"]
     return {"summary": summary, "c_model_max": max(c_model) if c_model else None}
 

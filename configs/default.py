@@ -9,10 +9,12 @@ window of the 12,288 points nearest the sensor, kept at 1/12 density (1,024 poin
 convolutions of width 32) with the CPU options ``point_features``, ``pool="sectors"``,
 ``gcn_norm`` and the occupancy branch over the sweep's firing-grid occupancy (returns against
 the sensor's own firing slots; see :class:`jaxfault.models.ModelConfig`); batch 16, Adam with
-a one-epoch warm-up to 3e-3 and a cosine decay over 20 epochs.
+a one-epoch warm-up to 3e-3 and a cosine decay over 16 epochs. Channel failure is drawn by
+clusters (the paper's) or as dead lasers, with even odds.
 """
 
 from jaxfault.data import DataConfig
+from jaxfault.faults import ChannelFailureConfig, FaultConfig
 from jaxfault.models import ModelConfig
 from jaxfault.sim import PRESETS
 from jaxfault.sources import SourceConfig
@@ -26,6 +28,7 @@ def get_config() -> TrainConfig:
             num_scans=600,
             n_input=1024,
             stride=12,
+            faults=FaultConfig(channel_failure=ChannelFailureConfig(method="mixed")),
         ),
         model=ModelConfig(
             name="hybrid",
@@ -45,5 +48,5 @@ def get_config() -> TrainConfig:
         learning_rate=3e-3,
         lr_schedule="cosine",
         warmup_epochs=1.0,
-        epochs=20,
+        epochs=16,
     )

@@ -55,7 +55,9 @@ class ChannelFailureConfig:
     """Channel failure.
 
     Attributes:
-      method: ``clusters`` (the paper's) or ``rings`` (whole laser channels, jittable).
+      method: ``clusters`` (the paper's), ``rings`` (whole laser channels, jittable) or
+        ``mixed`` (each draw picks one of the two with even odds, from its key: a channel
+        failure on a real sensor is dead lasers as often as it is lost structures).
       z_band: the dense band ``[z_min^K, z_max^K]`` in metres, sensor frame. The paper gives no
         numbers; for an HDL-32E about 1.84 m above the road the ground lies near z = -1.84, and
         most returns of a sweep lie on it, so the default band is the ground +- 0.6 m (road,
@@ -91,9 +93,9 @@ class ChannelFailureConfig:
     band_half_width: float = 0.6
 
     def __post_init__(self):
-        if self.method not in ("clusters", "rings"):
+        if self.method not in ("clusters", "rings", "mixed"):
             raise ValueError(
-                f"channel failure method must be clusters or rings, got {self.method!r}"
+                f"channel failure method must be clusters, rings or mixed, got {self.method!r}"
             )
         _check_range("p_drop", self.p_drop, 0.0, 1.0)
         _check_range("z_band", self.z_band)
@@ -328,6 +330,11 @@ def channel_failure(cloud, key_or_seed, config: ChannelFailureConfig = ChannelFa
     """Removes a fraction p_drop of the cloud's clusters (``clusters``) or channels (``rings``)."""
     class_id = CLASSES.index("channel_failure")
     key = _as_key(key_or_seed)
+    if config.method == "mixed":
+        k_method, key = jax.random.split(key)
+        method = "rings" if bool(jax.random.uniform(k_method) < 0.5) else "clusters"
+        cloud, info = channel_failure(cloud, key, dataclasses.replace(config, method=method))
+        return cloud, dataclasses.replace(info, params={**info.params, "method": method})
     if config.method == "rings":
         ring, n_rings = _cloud_rings(cloud)
         _, valid, ring_p = _padded(cloud, ring)

@@ -32,6 +32,7 @@ __all__ = [
     "firing_step",
     "grid_features",
     "occupancy_grid",
+    "ring_cells",
 ]
 
 CHANNELS = ("occupancy", "dead", "short_gaps", "medium_gaps")
@@ -154,40 +155,72 @@ def occupancy_grid(
       back), ``firings`` 0.
     """
     g, s = config.ring_groups, config.sectors
-    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
     features = np.zeros((g, s, len(CHANNELS)), np.float32)
-    rings, n_rings = estimate_rings(xyz, ring)
-    if n_rings == 0:
-        return Grid(features, 0, 0)
-    azimuth = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
-    step = firing_step(azimuth, rings)
-    if step <= 0:
-        return Grid(features, 0, n_rings)
-    firings = int(round(2 * np.pi / step))
-    per_cell = firings / s  # expected slots of one ring in one sector
-    sector = np.minimum((azimuth / (2 * np.pi) * s).astype(np.int64), s - 1)
-    counts = np.zeros((n_rings, s))
-    np.add.at(counts, (rings, sector), 1.0)
-    occupancy = np.minimum(counts / per_cell, 1.0)
-    short, medium = _gap_counts(azimuth, rings, n_rings, step, s)
+    cells = ring_cells(xyz, ring, s)
+    if cells.firings == 0:
+        return Grid(features, 0, cells.n_rings)
+    per_cell = cells.firings / s  # expected slots of one ring in one sector
+    occupancy = np.minimum(cells.counts / per_cell, 1.0)
     # Gaps per return, not per slot: random thinning leaves about p_remove short gaps per
     # return wherever there are returns, while a sensor's normal no-returns (sky, range) come
     # in long runs. Per return, the rate does not depend on how much of the sweep is empty.
-    returned = np.maximum(counts, 1.0)
+    returned = np.maximum(cells.counts, 1.0)
+    n_rings = cells.n_rings
     group = (np.arange(n_rings) * g) // n_rings
     members = np.bincount(group, minlength=g).astype(np.float64)
-    for channel, per_ring in enumerate(
-        (occupancy, occupancy < 0.25, short / returned, medium / returned)
-    ):
+    per_ring_channels = (
+        occupancy,
+        occupancy < 0.25,
+        cells.short_gaps / returned,
+        cells.medium_gaps / returned,
+    )
+    for channel, per_ring in enumerate(per_ring_channels):
         summed = np.zeros((g, s))
         np.add.at(summed, group, per_ring.astype(np.float64))
         features[..., channel] = summed / np.maximum(members, 1.0)[:, None]
-    return Grid(features, firings, n_rings)
+    return Grid(features, cells.firings, n_rings)
+
+
+@dataclasses.dataclass(frozen=True)
+class RingCells:
+    """Per ring and azimuth sector: returns and gap runs, and the firing grid they are
+    measured on.
+
+    Attributes:
+      counts, short_gaps, medium_gaps, long_gaps: float (R, S): returns, and runs of 1-2, 3-8
+        and more than 8 missing slots starting in the cell.
+      firings: estimated firings per turn (0 when unknown); n_rings: R.
+    """
+
+    counts: np.ndarray
+    short_gaps: np.ndarray
+    medium_gaps: np.ndarray
+    long_gaps: np.ndarray
+    firings: int
+    n_rings: int
+
+
+def ring_cells(xyz, ring=None, sectors: int = 36) -> RingCells:
+    """Returns and gap runs per ring and sector of one sweep (returns only)."""
+    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+    rings, n_rings = estimate_rings(xyz, ring)
+    empty = np.zeros((n_rings, sectors))
+    if n_rings == 0:
+        return RingCells(empty, empty, empty, empty, 0, 0)
+    azimuth = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
+    step = firing_step(azimuth, rings)
+    if step <= 0:
+        return RingCells(empty, empty, empty, empty, 0, n_rings)
+    sector = np.minimum((azimuth / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
+    counts = np.zeros((n_rings, sectors))
+    np.add.at(counts, (rings, sector), 1.0)
+    gaps = _gap_counts(azimuth, rings, n_rings, step, sectors)
+    return RingCells(counts, *gaps, int(round(2 * np.pi / step)), n_rings)
 
 
 def _gap_counts(azimuth, rings, n_rings, step, sectors):
-    """(R, S) runs of 1-2 and of 3-8 missing slots per ring, at the sector of the run's
-    start."""
+    """(R, S) runs of 1-2, 3-8 and more than 8 missing slots per ring, at the sector of the
+    run's start."""
     order = np.lexsort((azimuth, rings))
     a, r = azimuth[order], rings[order]
     same = r[1:] == r[:-1]
@@ -202,11 +235,12 @@ def _gap_counts(azimuth, rings, n_rings, step, sectors):
     ring_of = np.concatenate([ring_of, r[first]])
     missing = np.rint(gap / step) - 1
     sector = np.minimum((start / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
-    short = np.zeros((n_rings, sectors))
-    medium = np.zeros((n_rings, sectors))
-    np.add.at(short, (ring_of, sector), ((missing >= 1) & (missing <= 2)).astype(np.float64))
-    np.add.at(medium, (ring_of, sector), ((missing >= 3) & (missing <= 8)).astype(np.float64))
-    return short, medium
+    out = []
+    for low, high in ((1, 2), (3, 8), (9, np.inf)):
+        runs = np.zeros((n_rings, sectors))
+        np.add.at(runs, (ring_of, sector), ((missing >= low) & (missing <= high)).astype(float))
+        out.append(runs)
+    return tuple(out)
 
 
 def grid_features(xyz, ring=None, config: GridConfig = GridConfig()) -> np.ndarray:

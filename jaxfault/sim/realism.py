@@ -11,7 +11,7 @@ import numpy as np
 
 from jaxfault.io import PointCloud
 
-__all__ = ["RANGE_BINS", "sweep_statistics"]
+__all__ = ["RANGE_BINS", "occupancy_statistics", "sweep_statistics"]
 
 RANGE_BINS = np.arange(0.0, 30.01, 2.5)  # metres, for the histogram of returns within 30 m
 
@@ -60,4 +60,47 @@ def sweep_statistics(cloud: PointCloud, n_rings: int = 32, min_range: float = 1.
         "ground_radius": ground,
         "elevation_deg": elev,
         "range_histogram": hist / max(hist.sum(), 1),
+    }
+
+
+def occupancy_statistics(xyz, ring=None, sectors: int = 36) -> dict:
+    """Firing-grid occupancy statistics of one sweep (returns only, range-filtered), for
+    comparing simulated units with real ones.
+
+    Returns a dict of floats:
+      ``firings``, ``rings``: the estimated firing grid.
+      ``occupancy_p5``, ``occupancy_median``: 5th percentile and median of the per-ring,
+        per-sector occupancy (returns / firing slots) over the live rings (those with at
+        least 5 % of their slots returned over the turn).
+      ``short_runs``, ``medium_runs``, ``long_runs``: runs of 1-2, 3-8 and more than 8 missing
+        slots per 1,000 returns.
+      ``dead_between``: rings with under 5 % of their slots returned that lie between live
+        rings.
+    """
+    from jaxfault.grid import ring_cells
+
+    cells = ring_cells(xyz, ring, sectors)
+    if cells.firings == 0:
+        return {"firings": 0, "rings": cells.n_rings}
+    occupancy = np.minimum(cells.counts / (cells.firings / sectors), 1.0)
+    live = occupancy.mean(axis=1) >= 0.05
+    returns = max(cells.counts.sum(), 1.0)
+    index = np.flatnonzero(live)
+    dead = ~live
+    between = dead.copy()
+    if index.size:
+        between[: index[0]] = False
+        between[index[-1] + 1 :] = False
+    else:
+        between[:] = False
+    live_cells = occupancy[live].ravel()
+    return {
+        "firings": cells.firings,
+        "rings": cells.n_rings,
+        "occupancy_p5": float(np.percentile(live_cells, 5)) if live_cells.size else 0.0,
+        "occupancy_median": float(np.median(live_cells)) if live_cells.size else 0.0,
+        "short_runs": 1e3 * cells.short_gaps.sum() / returns,
+        "medium_runs": 1e3 * cells.medium_gaps.sum() / returns,
+        "long_runs": 1e3 * cells.long_gaps.sum() / returns,
+        "dead_between": int(between.sum()),
     }
