@@ -350,7 +350,7 @@ def main(argv: list[str] | None = None) -> None:
     b.add_argument("--num-scans", type=int, default=defaults.num_scans)
     b.add_argument("--n-input", type=int, default=defaults.n_input)
     b.add_argument("--sampling", choices=("distance", "fps"), default=defaults.sampling)
-    b.add_argument("--channel-method", choices=("clusters", "rings"), default="clusters")
+    b.add_argument("--channel-method", choices=("clusters", "rings", "mixed"), default="clusters")
     b.add_argument("--rotation-hz", type=float, default=10.0)
     b.add_argument(
         "--sensors", default="hdl32e", help="sim: presets, comma-separated (jaxfault.sim.PRESETS)"

@@ -14,6 +14,11 @@ needs only ``jax`` to run, not this package::
 
 The kNN graph is computed in XLA (the blocked method) because a serialized artifact cannot call
 back into Python; its answers equal the CPU KD-tree's, up to the order of tied neighbours.
+
+A model with an occupancy branch (the shipped one) exports ``detect(xyz, valid, grid)``: the
+sweep's firing-grid occupancy ``grid float32[G, S, 4]`` is a host computation (a sort per ring
+and a histogram mode, :func:`jaxfault.grid.grid_features` on the range-filtered returns, or
+``Predictor.grid(xyz, ring)``), so it is an input of the artifact, not part of it.
 """
 
 from __future__ import annotations
@@ -53,27 +58,42 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
     if data.sampling != "distance":
         raise ValueError("only distance-sampling models can be exported")
 
-    def detect(xyz, valid):
+    uses_grid = getattr(predictor, "uses_grid", False)
+
+    def detect(xyz, valid, *grid):
         keep = range_filter(xyz, valid, data.box, data.min_range)
         points, sampled = distance_sample(xyz, keep, data.n_input, data.stride)
-        return predictor.predict(points[None], sampled[None])[0]
+        extra = (grid[0][None],) if grid else ()
+        return predictor.predict(points[None], sampled[None], *extra)[0]
 
     (n,) = jax.export.symbolic_shape("n", constraints=(f"n >= {min_points(predictor)}",))
     args = (jax.ShapeDtypeStruct((n, 3), jnp.float32), jax.ShapeDtypeStruct((n,), jnp.bool_))
+    grid_shape = (data.grid.ring_groups, data.grid.sectors, 4)
+    if uses_grid:
+        args += (jax.ShapeDtypeStruct(grid_shape, jnp.float32),)
     with auto_method("blocked"):
         exported = jax.export.export(jax.jit(detect), platforms=tuple(platforms))(*args)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     artifact = out / ARTIFACT
     artifact.write_bytes(exported.serialize())
+    inputs = {
+        "xyz": {"shape": ["N", 3], "dtype": "float32", "unit": "m, sensor frame"},
+        "valid": {"shape": ["N"], "dtype": "bool"},
+        "min_points": min_points(predictor),
+    }
+    if uses_grid:
+        inputs["grid"] = {
+            "shape": list(grid_shape),
+            "dtype": "float32",
+            "computed_by": "jaxfault.grid.grid_features of the range-filtered returns "
+            "(Predictor.grid(xyz, ring))",
+        }
+    names = ["xyz", "valid"] + (["grid"] if uses_grid else [])
     meta = {
         "artifact": ARTIFACT,
-        "function": "detect(xyz, valid) -> probabilities",
-        "inputs": {
-            "xyz": {"shape": ["N", 3], "dtype": "float32", "unit": "m, sensor frame"},
-            "valid": {"shape": ["N"], "dtype": "bool"},
-            "min_points": min_points(predictor),
-        },
+        "function": f"detect({', '.join(names)}) -> probabilities",
+        "inputs": inputs,
         "output": {"shape": [len(CLASSES)], "dtype": "float32", "classes": list(CLASSES)},
         "preprocessing": {
             "box": data.box,
@@ -86,7 +106,7 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
         "jax_version": jax.__version__,
         "jaxfault_version": __version__,
         "model": predictor.config.model.name,
-        "usage": "jax.export.deserialize(open(artifact, 'rb').read()).call(xyz, valid)",
+        "usage": f"jax.export.deserialize(open(artifact, 'rb').read()).call({', '.join(names)})",
     }
     (out / METADATA).write_text(json.dumps(meta, indent=2) + "\n")
     return artifact

@@ -51,6 +51,8 @@ class ModelConfig:
         stem width, stage widths, radii (m), inverted-residual blocks per stage, their MLP
         expansion, head widths; the defaults give 749,700 parameters (the paper lists 0.80 M).
       cnn_image, cnn_channels: CNN range-image size (rows, columns) and stage widths.
+      cnn_elevation_deg: the elevations (low, high) the image rows span, degrees; the
+        HDL-32E's by default, set to the sensor's field of view for another.
       dropout: head dropout of the baselines.
       point_features: hybrid only; adds a learned embedding of each point's scale-carrying
         features (range, height, log mean neighbour spacing) to the surface-conv output. The
@@ -101,6 +103,7 @@ class ModelConfig:
     next_expansion: int = 2
     next_head: tuple[int, ...] = (256,)
     cnn_image: tuple[int, int] = (32, 512)
+    cnn_elevation_deg: tuple[float, float] = (-31.33, 11.33)
     cnn_channels: tuple[int, ...] = (64, 128, 256, 384)
     dropout: float = 0.4
     point_features: bool = False
@@ -357,15 +360,16 @@ class PointNeXt(nnx.Module):
         return self.head(_masked_max(f, valid), key=next(keys))
 
 
-def range_image(points, valid, shape: tuple[int, int]):
+def range_image(points, valid, shape: tuple[int, int], elevation_deg=(-31.33, 11.33)):
     """Spherical projection (B, H, W, 3): occupancy, range / 50 m, (z + 3 m) / 6 m per pixel,
-    the maximum over the points falling in it (order independent). Rows span the HDL-32E's
-    elevations (-31.3 to +11.3 degrees), columns the full turn."""
+    the maximum over the points falling in it (order independent). Rows span `elevation_deg`
+    (low, high) in degrees (by default the HDL-32E's), columns the full turn."""
     h, w = shape
+    low, high = elevation_deg
     rng = jnp.linalg.norm(points, axis=-1)
     elevation = jnp.degrees(jnp.arctan2(points[..., 2], jnp.hypot(points[..., 0], points[..., 1])))
     azimuth = jnp.arctan2(points[..., 1], points[..., 0])
-    row = jnp.clip(((11.33 - elevation) / 42.66 * h).astype(jnp.int32), 0, h - 1)
+    row = jnp.clip(((high - elevation) / (high - low) * h).astype(jnp.int32), 0, h - 1)
     col = jnp.clip(((azimuth + jnp.pi) / (2 * jnp.pi) * w).astype(jnp.int32), 0, w - 1)
     values = jnp.stack([jnp.ones_like(rng), rng / 50.0, (points[..., 2] + 3.0) / 6.0], -1)
     values = jnp.where(valid[..., None], jnp.clip(values, 0.0, None), 0.0)
@@ -382,6 +386,7 @@ class CNN(nnx.Module):
 
     def __init__(self, c: ModelConfig, *, rngs: nnx.Rngs):
         self.image = c.cnn_image
+        self.elevation = c.cnn_elevation_deg
         widths = (3, *c.cnn_channels)
         convs, norms = [], []
         for a, b in zip(widths[:-1], widths[1:], strict=True):
@@ -392,7 +397,7 @@ class CNN(nnx.Module):
         self.out = nnx.Linear(widths[-1], c.num_classes, rngs=rngs)
 
     def __call__(self, points, valid, grid=None, *, key=None):
-        x = range_image(points, valid, self.image)
+        x = range_image(points, valid, self.image, self.elevation)
         for i, (conv, norm) in enumerate(zip(self.convs, self.norms, strict=True)):
             x = jax.nn.relu(norm(conv(x), use_running_average=key is None))
             if i % 2 == 1 and i < len(self.convs) - 1:

@@ -37,7 +37,8 @@ LOADER = textwrap.dedent(
     import jax, numpy as np
     detect = jax.export.deserialize(open(sys.argv[1], "rb").read())
     xyz = np.load(sys.argv[2])
-    out = detect.call(xyz, np.ones(len(xyz), bool))
+    grid = () if sys.argv[4] == "-" else (np.load(sys.argv[4]),)
+    out = detect.call(xyz, np.ones(len(xyz), bool), *grid)
     np.save(sys.argv[3], np.asarray(out))
     print("loaded without jaxfault", sorted(m for m in sys.modules if m.startswith("jaxfault")))
     """
@@ -53,22 +54,33 @@ def exported(tmp_path_factory):
 
 def test_artifact_runs_without_jaxfault_and_matches(exported, tmp_path):
     predictor, artifact, out = exported
-    xyz = simulate_scan(5, "rural").xyz
+    cloud = simulate_scan(5, "rural")
+    xyz = cloud.xyz
     np.save(tmp_path / "xyz.npy", xyz)
+    grid = predictor.grid(xyz, cloud.ring)  # a host computation, an input of the artifact
+    grid_arg = "-" if grid is None else str(tmp_path / "grid.npy")
+    if grid is not None:
+        np.save(grid_arg, grid)
     script = tmp_path / "load.py"
     script.write_text(LOADER)
     argv = [sys.executable, str(script), str(artifact), str(tmp_path / "xyz.npy")]
     result = subprocess.run(
-        [*argv, str(tmp_path / "p.npy")], cwd=tmp_path, capture_output=True, text=True, timeout=300
+        [*argv, str(tmp_path / "p.npy"), grid_arg],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert result.returncode == 0, result.stderr
     assert "loaded without jaxfault []" in result.stdout
     outside = np.load(tmp_path / "p.npy")
     detect = jax.export.deserialize(artifact.read_bytes())
-    inside = np.asarray(detect.call(xyz, np.ones(len(xyz), bool)))
+    extra = () if grid is None else (grid,)
+    inside = np.asarray(detect.call(xyz, np.ones(len(xyz), bool), *extra))
     np.testing.assert_array_equal(outside, inside)
     points, valid = predictor.preprocess(PointCloud(xyz))  # the same in-graph preprocessing
-    reference = np.asarray(predictor.predict(points[None], valid[None])[0])
+    extra = () if grid is None else (grid[None],)
+    reference = np.asarray(predictor.predict(points[None], valid[None], *extra)[0])
     np.testing.assert_allclose(outside, reference, atol=1e-5)
     meta = json.loads((out / jexport.METADATA).read_text())
     assert meta["output"]["classes"] == list(CLASSES)
@@ -80,8 +92,11 @@ def test_artifact_rejects_too_small_sweep(exported):
     predictor, artifact, _ = exported
     detect = jax.export.deserialize(artifact.read_bytes())
     n = jexport.min_points(predictor) - 1
+    data = predictor.config.data
+    grid = np.zeros((data.grid.ring_groups, data.grid.sectors, 4), np.float32)
+    extra = (grid,) if predictor.uses_grid else ()
     with pytest.raises(Exception, match="shape"):  # the constraint n >= min_points fails
-        detect.call(np.zeros((n, 3), np.float32), np.ones(n, bool))
+        detect.call(np.zeros((n, 3), np.float32), np.ones(n, bool), *extra)
 
 
 def test_cli_writes_artifact(tmp_path, capsys):

@@ -254,6 +254,23 @@ def test_pooled_token_set_runs_and_differs():
     assert a.shape == b.shape and not np.allclose(a, b)
 
 
+def test_occupancy_branch_reads_the_grid_rotation_invariantly():
+    points, valid = cloud(6)
+    m = create_model(small("hybrid", occupancy=True, occupancy_groups=4), rngs=nnx.Rngs(0))
+    grid = jax.random.uniform(jax.random.key(0), (2, 4, 36, 4))
+    call = nnx.jit(lambda mod, p, v, g: mod(p, v, g))
+    out = call(m, points, valid, grid)
+    assert out.shape == (2, 4) and bool(jnp.all(jnp.isfinite(out)))
+    # Rotating the sweep by whole sectors rolls the grid: the branch does not change.
+    np.testing.assert_allclose(call(m, points, valid, jnp.roll(grid, 7, axis=2)), out, atol=1e-5)
+    emptied = grid.at[:, :, 10:14, 0].set(0.0)  # a blocked sector
+    assert float(jnp.max(jnp.abs(call(m, points, valid, emptied) - out))) > 1e-4
+    with pytest.raises(ValueError, match="grid"):
+        m(points, valid)
+    with pytest.raises(ValueError, match="grid must be"):
+        m(points, valid, jnp.zeros((2, 8, 36, 4)))
+
+
 def test_range_image_projection():
     points = jnp.array([[[10.0, 0.0, 0.0], [0.0, -5.0, -1.0]]])
     image = range_image(points, jnp.array([[True, False]]), (32, 64))

@@ -224,6 +224,25 @@ def test_pcap_frames_roundtrip_and_truncated_packet(tmp_path):
     assert len(again[1].xyz) < len(decoded[1].xyz)
 
 
+def test_real_vlp16_pcap_decodes_with_rings_and_raises_no_alarm(realdata, tmp_path, capsys):
+    path = realdata / "vlp16_veloview.pcap"
+    frames = list(stream.pcap_frames(str(path), model="VLP16"))
+    assert len(frames) >= 50
+    whole = [f for f in frames if f.error is None and len(f.xyz) > 10_000]
+    assert len(whole) >= 49
+    assert all(f.ring is not None and set(np.unique(f.ring)) <= set(range(16)) for f in whole)
+    assert whole[1].duration == pytest.approx(0.05, abs=0.005)  # 20 Hz
+    with pytest.raises(ValueError, match="pcap model"):
+        list(stream.pcap_frames(str(path), model="HDL99"))
+    # The shipped model through the CLI: a real normal recording raises no fault.
+    out = tmp_path / "lines.jsonl"
+    args = ["--source", "pcap", "--path", str(path), "--lidar-model", "VLP16"]
+    assert stream.main([*args, "--output", str(out)]) == 0
+    summary = json.loads(out.read_text().splitlines()[-1])["summary"]
+    assert summary["frames"] >= 50 and summary["faults"] == [], summary["faults"]
+    assert summary["levels"]["ERROR"] == 0
+
+
 def test_pcap_not_a_pcap(tmp_path):
     path = tmp_path / "x.pcap"
     path.write_bytes(b"not a pcap at all")

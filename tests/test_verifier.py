@@ -207,3 +207,29 @@ def test_sweep_with_an_error_is_still_counted_and_classified():
     assert verdict.n_points == 500 and verdict.probabilities["normal"] == 0.9
     assert verdict.error == "1 truncated data packet(s)" and verdict.level is v.Level.WARN
     assert verdict.stages["point_count"]["flag"] is False
+
+
+def test_point_count_threshold_is_learnt_from_the_sensors_clean_frames():
+    config = v.VerifierConfig(n_thresh=100, n_thresh_fraction=0.25, reference_frames=3)
+    state = v.init(config)
+    assert v.count_threshold(state, config) == 100  # the floor until the reference is known
+    for n in (40_000, 42_000, 41_000):
+        state, verdict = v.update(
+            state, v.FrameObservation(0.1 * state.frame, n, 0.1, NORMAL), config
+        )
+        assert verdict.stages["point_count"]["threshold"] == 100
+    assert state.reference == (40_000, 42_000, 41_000)
+    assert v.count_threshold(state, config) == 10_250  # a quarter of the median
+    # A sweep that lost four fifths of its returns is now flagged; the floor would not see it.
+    state, verdict = v.update(state, v.FrameObservation(0.4, 8_000, 0.1, NORMAL), config)
+    assert verdict.stages["point_count"]["flag"] and verdict.level.name == "WARN"
+    # A small sensor learns its own, lower reference; flagged frames never enter it.
+    small = v.init(config)
+    small, _ = v.update(small, v.FrameObservation(0.0, 50, 0.1, NORMAL), config)  # below the floor
+    for i, n in enumerate((3_000, 3_200, 2_900), start=1):
+        small, _ = v.update(small, v.FrameObservation(0.1 * i, n, 0.1, NORMAL), config)
+    assert small.reference == (3_000, 3_200, 2_900) and v.count_threshold(small, config) == 750
+    fixed = v.VerifierConfig(n_thresh=100, reference_frames=0)
+    assert v.count_threshold(state, fixed) == 100
+    with pytest.raises(ValueError, match="n_thresh_fraction"):
+        v.VerifierConfig(n_thresh_fraction=1.5)
