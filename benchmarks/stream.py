@@ -27,8 +27,8 @@ import time
 import numpy as np
 
 from jaxfault import CLASSES
-from jaxfault.predict import load_predictor
-from jaxfault.stream import DEFAULT_MODEL, sim_frames
+from jaxfault.predict import DEFAULT_MODEL, load_predictor
+from jaxfault.stream import sim_frames
 from jaxfault.verifier import FrameObservation, Verifier, VerifierConfig, init, update
 
 FAMILIES = ("urban", "highway", "rural")

@@ -24,7 +24,6 @@ Each shard depends only on the config and its scan ids, never on the number of w
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import functools
 import hashlib
 import json
@@ -41,6 +40,7 @@ from tqdm import tqdm
 
 import jaxfault
 from jaxfault import CLASSES
+from jaxfault.config import DataConfig
 from jaxfault.faults import (
     ChannelFailureConfig,
     FaultConfig,
@@ -48,9 +48,8 @@ from jaxfault.faults import (
     PartialOcclusionConfig,
     apply_fault,
 )
-from jaxfault.grid import GridConfig, grid_features
+from jaxfault.grid import grid_features
 from jaxfault.preprocess import (
-    DEFAULT_BOX,
     distance_sample,
     farthest_point_sample,
     pad_to_bucket,
@@ -63,52 +62,6 @@ __all__ = ["SPLITS", "DataConfig", "build_dataset", "load_split", "main"]
 logger = logging.getLogger(__name__)
 
 SPLITS = ("train", "val", "test")
-
-
-@dataclasses.dataclass(frozen=True)
-class DataConfig:
-    """What to build.
-
-    Attributes:
-      source: where normal scans come from.
-      num_scans: source scans to use (the simulator needs it; a directory uses all when None).
-      n_input: points per example after sampling (paper: 12,000).
-      sampling: ``distance`` (the paper's: closest points) or ``fps``.
-      stride: distance sampling keeps every stride-th of the ``n_input * stride`` closest
-        points (1 = the paper's; see :func:`jaxfault.preprocess.distance_sample`).
-      box: range-filter box, metres; min_range: minimum range, metres.
-      faults: fault parameter ranges.
-      grid: shape of the firing-grid occupancy stored with every example.
-      split: train/val/test fractions of the source scans.
-      seed: fixes the split, every fault and FPS start points.
-      scans_per_shard: source scans per shard file (4 examples each).
-    """
-
-    source: SourceConfig = SourceConfig()
-    num_scans: int | None = 400
-    n_input: int = 2048
-    sampling: str = "distance"
-    stride: int = 1
-    box: tuple = DEFAULT_BOX
-    min_range: float = 1.0
-    faults: FaultConfig = FaultConfig()
-    grid: GridConfig = GridConfig()
-    split: tuple[float, float, float] = (0.7, 0.15, 0.15)
-    seed: int = 0
-    scans_per_shard: int = 32
-
-    def __post_init__(self):
-        if self.sampling not in ("distance", "fps"):
-            raise ValueError(f"sampling must be distance or fps, got {self.sampling!r}")
-        if self.n_input < 1 or self.scans_per_shard < 1:
-            raise ValueError("n_input and scans_per_shard must be positive")
-        if len(self.split) != 3 or abs(sum(self.split) - 1) > 1e-6 or min(self.split) < 0:
-            raise ValueError(
-                f"split must be three non-negative fractions summing to 1, got {self.split}"
-            )
-
-    def to_json(self) -> dict:
-        return json.loads(json.dumps(dataclasses.asdict(self)))
 
 
 def assign_splits(scan_ids: list[str], config: DataConfig) -> dict[str, list[str]]:

@@ -113,8 +113,7 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
 
 
 def main(argv=None) -> int:
-    from jaxfault.predict import load_predictor
-    from jaxfault.stream import DEFAULT_MODEL
+    from jaxfault.predict import DEFAULT_MODEL, load_predictor
 
     parser = argparse.ArgumentParser(
         prog="python -m jaxfault.export", description="Export the predictor with jax.export."

@@ -25,6 +25,8 @@ import dataclasses
 
 import numpy as np
 
+from jaxfault.config import GridConfig
+
 __all__ = [
     "CHANNELS",
     "GridConfig",
@@ -39,24 +41,6 @@ CHANNELS = ("occupancy", "dead", "short_gaps", "medium_gaps")
 
 _BIN_DEG = 0.05  # elevation histogram bin for ring estimation
 _MIN_RING_SEP_DEG = 0.25  # closest two lasers may be (HDL-64E: about 0.33 deg)
-
-
-@dataclasses.dataclass(frozen=True)
-class GridConfig:
-    """Shape of the occupancy grid.
-
-    Attributes:
-      sectors: azimuth sectors (36 of 10 degrees by default).
-      ring_groups: rings are grouped in elevation order into this many bands, so that a
-        16-beam and a 128-beam sensor give grids of one shape.
-    """
-
-    sectors: int = 36
-    ring_groups: int = 8
-
-    def __post_init__(self):
-        if self.sectors < 1 or self.ring_groups < 1:
-            raise ValueError("sectors and ring_groups must be positive")
 
 
 def _elevation_deg(xyz: np.ndarray) -> np.ndarray:

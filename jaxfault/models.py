@@ -12,13 +12,11 @@ never contribute. :func:`create_model` builds any of them from a :class:`ModelCo
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from jaxfault import CLASSES
+from jaxfault.config import MODELS, ModelConfig
 from jaxfault.graph import gather_neighbours, knn
 from jaxfault.nn.gcn import GraphConv, Pool, SurfaceConv
 from jaxfault.nn.sampling import select_subset
@@ -26,101 +24,6 @@ from jaxfault.nn.setabstraction import InvResMLP, SetAbstraction, SharedMLP
 from jaxfault.nn.transformer import EncoderLayer
 
 __all__ = ["MODELS", "ModelConfig", "create_model", "make_predict", "param_count", "split_model"]
-
-MODELS = ("hybrid", "gcn3d", "pointnet2", "pointnext", "cnn")
-
-
-@dataclasses.dataclass(frozen=True)
-class ModelConfig:
-    """Architecture choices; the defaults are the paper configuration.
-
-    Attributes:
-      name: one of :data:`MODELS`.
-      k: neighbours of the kNN graph (paper: 16).
-      support_num: support directions per deformable kernel.
-      dim, num_heads, mlp_dim, num_layers: hybrid surface-conv width = Transformer width,
-        heads, MLP width, encoder layers (paper: 2). 256 / 4 / 512 give 1,115,396 parameters
-        (heads do not change the count; fewer heads mean less softmax work per attention).
-      gcn_width, gcn_layers: hybrid graph-convolution width F and depth L (paper: 64, 4).
-      token_set: ``all`` (every point attends to every point, as in the paper) or ``pooled``
-        (keys/values restricted to 1 / token_stride of the points).
-      query_chunk: attention queries per chunk (bounds attention memory).
-      gcn3d_widths, gcn3d_pool: the 3D-GCN baseline's conv widths and pooling rate.
-      sa_npoints, sa_radii, sa_nsamples: PointNet++ SSG set abstraction (radii in metres).
-      next_width, next_channels, next_radii, next_blocks, next_expansion, next_head: PointNeXt
-        stem width, stage widths, radii (m), inverted-residual blocks per stage, their MLP
-        expansion, head widths; the defaults give 749,700 parameters (the paper lists 0.80 M).
-      cnn_image, cnn_channels: CNN range-image size (rows, columns) and stage widths.
-      cnn_elevation_deg: the elevations (low, high) the image rows span, degrees; the
-        HDL-32E's by default, set to the sensor's field of view for another.
-      dropout: head dropout of the baselines.
-      point_features: hybrid only; adds a learned embedding of each point's scale-carrying
-        features (range, height, log mean neighbour spacing) to the surface-conv output. The
-        paper's layers see only unit offset directions, so they are blind to point density and
-        extent, the very things global occlusion and channel failure change (not in the
-        paper; off in its configuration).
-      pool: hybrid only; ``max`` (paper), ``maxmean`` (max and mean over the points
-        concatenated before the classifier) or ``sectors`` (the global max plus a max per
-        azimuth sector, sorted per channel across sectors so that a rotation of the cloud
-        changes nothing but the sector boundaries: the head sees the weakest sectors, where a
-        blocked sector shows).
-      sectors: azimuth sectors of ``pool="sectors"``.
-      gcn_norm: hybrid only; a LayerNorm on every point's features after the surface conv and
-        after each graph convolution, before the ReLU (not in the paper; it speeds training).
-      occupancy: hybrid only; an occupancy branch beside the point layers: two circular
-        convolutions over the azimuth sectors of the firing-grid occupancy ``grid[B, G, S, 4]``
-        (ring groups x channels as features), then max and mean over the sectors, concatenated
-        to the pooled point features before the classifier. Circular convolution and pooling
-        over all sectors make it invariant to rotating the sweep by whole sectors. The grid
-        measures returns against the sensor's own firing slots, so it reads the same on any
-        spin rate, beam count or mounting (not in the paper; off in its configuration).
-      occupancy_groups: ring groups G of that grid (``DataConfig.grid.ring_groups``).
-      occupancy_width: channels of the occupancy branch.
-    """
-
-    name: str = "hybrid"
-    num_classes: int = len(CLASSES)
-    k: int = 16
-    support_num: int = 1
-    dim: int = 256
-    num_heads: int = 4
-    mlp_dim: int = 512
-    num_layers: int = 2
-    gcn_width: int = 64
-    gcn_layers: int = 4
-    token_set: str = "all"
-    token_stride: int = 4
-    query_chunk: int = 2048
-    gcn3d_widths: tuple[int, ...] = (32, 64, 128, 256, 1024)
-    gcn3d_pool: int = 4
-    sa_npoints: tuple[int, int] = (512, 128)
-    sa_radii: tuple[float, float] = (1.0, 2.0)
-    sa_nsamples: tuple[int, int] = (32, 64)
-    next_width: int = 32
-    next_channels: tuple[int, ...] = (64, 128, 256, 512)
-    next_radii: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
-    next_blocks: tuple[int, ...] = (1, 1, 1, 0)
-    next_expansion: int = 2
-    next_head: tuple[int, ...] = (256,)
-    cnn_image: tuple[int, int] = (32, 512)
-    cnn_elevation_deg: tuple[float, float] = (-31.33, 11.33)
-    cnn_channels: tuple[int, ...] = (64, 128, 256, 384)
-    dropout: float = 0.4
-    point_features: bool = False
-    pool: str = "max"
-    sectors: int = 12
-    gcn_norm: bool = False
-    occupancy: bool = False
-    occupancy_groups: int = 8
-    occupancy_width: int = 32
-
-    def __post_init__(self):
-        if self.name not in MODELS:
-            raise ValueError(f"model name must be one of {MODELS}, got {self.name!r}")
-        if self.token_set not in ("all", "pooled"):
-            raise ValueError(f"token_set must be all or pooled, got {self.token_set!r}")
-        if self.pool not in ("max", "maxmean", "sectors"):
-            raise ValueError(f"pool must be max, maxmean or sectors, got {self.pool!r}")
 
 
 def _masked_max(features, valid):

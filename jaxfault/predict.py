@@ -12,31 +12,26 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxfault import CLASSES
-from jaxfault.data import DataConfig
-from jaxfault.faults import (
-    ChannelFailureConfig,
-    FaultConfig,
-    GlobalOcclusionConfig,
-    PartialOcclusionConfig,
-)
-from jaxfault.grid import GridConfig, grid_features
+from jaxfault.checkpoint import locate_checkpoint, restore_weights
+from jaxfault.config import DataConfig, TrainConfig, from_json
+from jaxfault.grid import grid_features
 from jaxfault.io import PointCloud
-from jaxfault.models import ModelConfig, make_predict
+from jaxfault.models import make_predict
 from jaxfault.preprocess import (
     distance_sample,
     farthest_point_sample,
     range_filter,
 )
-from jaxfault.sources import SourceConfig
-from jaxfault.training import AugmentConfig, TrainConfig, locate_checkpoint, restore_params
 
 __all__ = [
+    "DEFAULT_MODEL",
     "Predictor",
     "check_sweep",
     "config_from_json",
@@ -45,39 +40,13 @@ __all__ = [
     "sweep_grid",
 ]
 
-
-def _build(cls, data: dict):
-    """A frozen dataclass from its JSON dict; lists become tuples, sections recurse."""
-    kwargs = {}
-    for field in dataclasses.fields(cls):
-        if field.name not in data:
-            continue
-        value = data[field.name]
-        sub = _SECTIONS.get((cls, field.name))
-        if sub is not None:
-            value = _build(sub, value)
-        elif isinstance(value, list):
-            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
-        kwargs[field.name] = value
-    return cls(**kwargs)
-
-
-_SECTIONS = {
-    (TrainConfig, "data"): DataConfig,
-    (TrainConfig, "model"): ModelConfig,
-    (TrainConfig, "augment"): AugmentConfig,
-    (DataConfig, "source"): SourceConfig,
-    (DataConfig, "faults"): FaultConfig,
-    (DataConfig, "grid"): GridConfig,
-    (FaultConfig, "channel_failure"): ChannelFailureConfig,
-    (FaultConfig, "global_occlusion"): GlobalOcclusionConfig,
-    (FaultConfig, "partial_occlusion"): PartialOcclusionConfig,
-}
+# The shipped model (README: how it was trained and measured).
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "pretrained" / "default"
 
 
 def config_from_json(data: dict) -> TrainConfig:
     """Rebuilds the :class:`TrainConfig` saved as ``config.json`` by a run."""
-    return _build(TrainConfig, data)
+    return from_json(TrainConfig, data)
 
 
 @dataclasses.dataclass
@@ -202,5 +171,5 @@ def load_predictor(path: str | os.PathLike) -> Predictor:
     """Restores a predictor from a run, checkpoint or shipped model folder."""
     config_path, checkpoint = locate_checkpoint(path)
     config = config_from_json(json.loads(config_path.read_text()))
-    graphdef, params, rest, meta = restore_params(checkpoint, config)
+    graphdef, params, rest, meta = restore_weights(checkpoint, config.model)
     return Predictor(config, params, rest, meta, make_predict(graphdef))

@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxfault.config import DEFAULT_BOX
+
 __all__ = [
     "DEFAULT_BOX",
     "distance_sample",
@@ -26,7 +28,6 @@ __all__ = [
 ]
 
 # ((x_min, x_max), (y_min, y_max), (z_min, z_max)) in metres, sensor frame.
-DEFAULT_BOX = ((-50.0, 50.0), (-50.0, 50.0), (-3.0, 3.0))
 
 
 def range_filter(

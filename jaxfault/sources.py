@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxfault.config import SourceConfig
 from jaxfault.io import PointCloud, PointCloudError, infer_format, read_points
-from jaxfault.sim import FAMILIES, PRESETS, SensorConfig, at_rate, simulate_scan
 
 __all__ = [
     "SkippedScan",
@@ -36,52 +36,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-KINDS = ("sim", "directory")
-
-
-@dataclasses.dataclass(frozen=True)
-class SourceConfig:
-    """Where normal scans come from.
-
-    Attributes:
-      kind: ``sim`` or ``directory``.
-      path: the directory for ``directory``.
-      families: scene families the simulator cycles through.
-      sensors: simulator presets (keys of :data:`jaxfault.sim.PRESETS`); each scan takes one,
-        drawn from its id.
-      rotation_hz: spin rate without `randomize` (the preset's firing rate is kept, so 20 Hz
-        halves the firings per turn).
-      randomize: draw every scan's unit at random (domain randomisation): spin rate
-        U(`rotation_hz_range`), mounting height U(`height_range`) m, pitch and roll
-        U(-`tilt_deg`, `tilt_deg`), the ego body on or off (off below 1.2 m), range noise
-        U[0.01, 0.04] m, per-beam dropout U[0, 0.05], gap runs U[0, 0.005] per firing,
-        near-range loss U[0, 0.5], 0-3 weak beams; half the scans lose their ``ring`` field,
-        so that rings estimated from elevation are seen in training too.
-      rotation_hz_range, height_range, tilt_deg: ranges of `randomize`.
-    """
-
-    kind: str = "sim"
-    path: str | None = None
-    families: tuple[str, ...] = FAMILIES
-    sensors: tuple[str, ...] = ("hdl32e",)
-    rotation_hz: float = 10.0
-    randomize: bool = False
-    rotation_hz_range: tuple[float, float] = (5.0, 20.0)
-    height_range: tuple[float, float] = (0.5, 2.5)
-    tilt_deg: float = 3.0
-
-    def __post_init__(self):
-        if self.kind not in KINDS:
-            raise ValueError(f"source kind must be one of {KINDS}, got {self.kind!r}")
-        if self.kind == "directory" and not self.path:
-            raise ValueError("a directory source needs a path")
-        unknown = set(self.families) - set(FAMILIES)
-        if unknown:
-            raise ValueError(f"unknown scene families {sorted(unknown)}; known: {FAMILIES}")
-        unknown = set(self.sensors) - set(PRESETS)
-        if unknown or not self.sensors:
-            raise ValueError(f"unknown sensors {sorted(unknown)}; known: {sorted(PRESETS)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,6 +80,8 @@ def load_scan(config: SourceConfig, scan_id: str) -> PointCloud:
       PointCloudError: the file is malformed or holds no finite point.
     """
     if config.kind == "sim":
+        from jaxfault.sim import simulate_scan
+
         _, family, index = scan_id.split("/")
         sensor, keep_ring = scan_sensor(config, scan_id)
         cloud = simulate_scan(int(index), family, sensor=sensor)
@@ -160,9 +116,11 @@ def scan_seed(scan_id: str) -> int:
     return int.from_bytes(hashlib.sha256(scan_id.encode()).digest()[:4], "little")
 
 
-def scan_sensor(config: SourceConfig, scan_id: str) -> tuple[SensorConfig, bool]:
-    """The simulated unit of one scan and whether its cloud keeps the ``ring`` field; a pure
-    function of the config and the id."""
+def scan_sensor(config: SourceConfig, scan_id: str):
+    """The simulated unit (a :class:`jaxfault.sim.SensorConfig`) of one scan and whether its
+    cloud keeps the ``ring`` field; a pure function of the config and the id."""
+    from jaxfault.sim import PRESETS, at_rate
+
     rng = np.random.default_rng(np.random.SeedSequence([scan_seed(scan_id), 23]))
     base = PRESETS[config.sensors[int(rng.integers(len(config.sensors)))]]
     if not config.randomize:

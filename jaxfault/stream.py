@@ -40,8 +40,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "pretrained" / "default"
-
 
 @dataclasses.dataclass(frozen=True)
 class StreamFrame:
@@ -456,6 +454,12 @@ def _frames_from_args(args) -> Iterator[StreamFrame]:
     return pcap_frames(args.path, model=args.lidar_model)
 
 
+def _default_model():
+    from jaxfault.predict import DEFAULT_MODEL
+
+    return DEFAULT_MODEL
+
+
 def main(argv=None) -> int:
     from jaxfault.verifier import Verifier, VerifierConfig
 
@@ -485,7 +489,7 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--rotation-hz", type=float, default=10.0, help="sim: 10 or 20")
     parser.add_argument(
-        "--model", default=str(DEFAULT_MODEL),
+        "--model", default=str(_default_model()),
         help="model folder (default: the shipped pretrained/default); 'none' skips the model",
     )  # fmt: skip
     parser.add_argument("--diagnostic", action="store_true", help="print DiagnosticStatus dicts")

@@ -33,80 +33,24 @@ from jax.sharding import PartitionSpec as P
 from tqdm import tqdm
 
 import jaxfault
-from jaxfault.data import DataConfig, build_dataset, load_split
-from jaxfault.models import ModelConfig, create_model, param_count, split_model
+from jaxfault.checkpoint import locate_checkpoint, restore_weights
+from jaxfault.config import RESUMABLE_FIELDS, AugmentConfig, TrainConfig, load_config
+from jaxfault.data import build_dataset, load_split
+from jaxfault.models import create_model, param_count, split_model
 
-__all__ = ["AugmentConfig", "TrainConfig", "TrainState", "train_and_evaluate", "train_step"]
+__all__ = [
+    "AugmentConfig",
+    "TrainConfig",
+    "TrainState",
+    "load_config",
+    "train_and_evaluate",
+    "train_step",
+]
 
 logger = logging.getLogger(__name__)
 
 
-@dataclasses.dataclass(frozen=True)
-class AugmentConfig:
-    """Online augmentation inside the jitted step (paper: rotations, translations, noise).
-
-    Attributes:
-      rotation_deg: rotation about z drawn from U[-rotation_deg, rotation_deg].
-      translation: per-cloud shift, Gaussian sigma in metres (x, y, z).
-      jitter: per-point Gaussian noise sigma, metres.
-    """
-
-    rotation_deg: float = 180.0
-    translation: tuple[float, float, float] = (0.2, 0.2, 0.05)
-    jitter: float = 0.01
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """Everything a run needs.
-
-    Attributes:
-      data: dataset to build or reuse; model: architecture.
-      data_dir: dataset cache directory (default ``<workdir>/data``).
-      batch_size: global batch, divisible by the device count (paper: 16).
-      learning_rate: Adam step size (paper: 1e-3); epochs: passes over train (paper: 100).
-      lr_schedule, warmup_epochs: ``constant`` (paper) or ``cosine`` (see
-        :func:`make_optimizer`); a cosine run resumed with other ``epochs`` follows the new
-        schedule from where it stands.
-      max_steps: stop after this many steps (tests); None for all epochs.
-      eval_batch_size: batch for validation and test.
-      seed: model init, epoch order and every step key.
-      build_workers: dataset build processes (default: all CPUs).
-      distributed: call ``jax.distributed.initialize()`` first (multi-host).
-      init: fine-tune: a run, checkpoint or shipped model folder (``pretrained/default``)
-        whose weights (params and batch statistics) start this run; the optimiser state is
-        fresh and the run has its own workdir. Its model config must equal this one's.
-    """
-
-    data: DataConfig = DataConfig()
-    model: ModelConfig = ModelConfig()
-    augment: AugmentConfig = AugmentConfig()
-    data_dir: str | None = None
-    batch_size: int = 16
-    learning_rate: float = 1e-3
-    lr_schedule: str = "constant"
-    warmup_epochs: float = 0.0
-    epochs: int = 100
-    max_steps: int | None = None
-    eval_batch_size: int = 32
-    seed: int = 0
-    build_workers: int | None = None
-    distributed: bool = False
-    init: str | None = None
-
-    def to_json(self) -> dict:
-        return json.loads(json.dumps(dataclasses.asdict(self)))
-
-
-# Fields that may change when a run is resumed (they do not change what was trained so far).
-_RESUMABLE_FIELDS = (
-    "epochs",
-    "max_steps",
-    "eval_batch_size",
-    "build_workers",
-    "data_dir",
-    "distributed",
-)
+_RESUMABLE_FIELDS = RESUMABLE_FIELDS
 
 
 class TrainState(NamedTuple):
@@ -114,78 +58,6 @@ class TrainState(NamedTuple):
     rest: typing.Any
     opt_state: typing.Any
     step: jax.Array
-
-
-# --- config files and command-line overrides ------------------------------------------------
-
-
-def load_config(path: str | os.PathLike, overrides: list[str] = ()) -> TrainConfig:
-    """Runs ``get_config()`` of a config file, then applies ``key.sub=value`` overrides."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("jaxfault_config", path)
-    if spec is None or not Path(path).is_file():
-        raise FileNotFoundError(f"config file {path} not found")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    config = module.get_config()
-    tree: dict = {}
-    for item in overrides:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ValueError(f"override {item!r} is not of the form key=value")
-        *sections, name = key.split(".")
-        node = tree
-        for section in sections:
-            node = node.setdefault(section, {})
-            if not isinstance(node, dict):
-                raise ValueError(f"cannot set {key}: {section} is a value, not a section")
-        node[name] = value
-    return _override(config, tree, "")
-
-
-def _override(obj, tree: dict, prefix: str):
-    """`obj` with the fields of `tree` (name -> text, or name -> subtree for a section)
-    replaced, one section at a time: fields that are only valid together (a directory
-    source's kind and path) are set together."""
-    if not dataclasses.is_dataclass(obj):
-        raise ValueError(f"cannot set {prefix.rstrip('.')}: not a config section")
-    fields = {f.name for f in dataclasses.fields(obj)}
-    changes = {}
-    for name, value in tree.items():
-        if name not in fields:
-            raise ValueError(f"unknown config field '{prefix}{name}'; known: {sorted(fields)}")
-        current = getattr(obj, name)
-        if isinstance(value, dict):
-            changes[name] = _override(current, value, f"{prefix}{name}.")
-        else:
-            changes[name] = _parse_value(value, current, name)
-    return dataclasses.replace(obj, **changes)
-
-
-def _parse_value(text: str, current, name: str):
-    if text in ("None", "none", "null"):
-        return None
-    if isinstance(current, bool):
-        if text.lower() not in ("true", "false", "1", "0"):
-            raise ValueError(f"{name} takes true or false, got {text!r}")
-        return text.lower() in ("true", "1")
-    if isinstance(current, tuple):
-        parts = [p for p in text.strip("()[] ").split(",") if p.strip()]
-        kind = type(current[0]) if current else float
-        return tuple(kind(p.strip()) for p in parts)
-    if isinstance(current, (int, float)):
-        try:
-            return type(current)(text)
-        except ValueError:
-            return float(text) if "." in text or "e" in text else int(text)
-    if current is None:  # untyped default: numbers when they parse, else text
-        for kind in (int, float):
-            try:
-                return kind(text)
-            except ValueError:
-                pass
-    return text
 
 
 # --- the jitted steps -----------------------------------------------------------------------
@@ -482,20 +354,6 @@ def make_optimizer(config: TrainConfig, steps_per_epoch: int) -> optax.GradientT
     return optax.adam(schedule)
 
 
-def locate_checkpoint(path: str | os.PathLike) -> tuple[Path, Path]:
-    """(config.json, checkpoint folder) of a run directory (its best checkpoint), a checkpoint
-    manager folder, one step folder inside it, or a shipped model folder."""
-    path = Path(path)
-    if (path / "checkpoints" / "best").is_dir():
-        return path / "config.json", path / "checkpoints" / "best"
-    if (path / "checkpoint").is_dir():
-        return path / "config.json", path / "checkpoint"
-    for parent in (path, *path.parents[:3]):
-        if (parent / "config.json").is_file():
-            return parent / "config.json", path
-    raise FileNotFoundError(f"no config.json found for the checkpoint at {path}")
-
-
 def init_weights(path: str | os.PathLike, config: TrainConfig):
     """``(params, rest)`` of the checkpoint at `path` for fine-tuning a run of `config`.
 
@@ -512,30 +370,5 @@ def init_weights(path: str | os.PathLike, config: TrainConfig):
             f"--init {path}: its model config differs from this run's in {diff}; fine-tuning "
             "needs the same architecture"
         )
-    _, params, rest, _ = restore_params(checkpoint, config)
+    params, rest, _ = restore_weights(checkpoint, config.model)
     return params, rest
-
-
-def restore_params(checkpoint_dir: str | os.PathLike, config: TrainConfig):
-    """Restores ``(graphdef, params, rest, meta)`` from a latest/ or best/ manager folder, or
-    a single step folder inside one."""
-    tx = make_optimizer(config, 1)  # the schedule's length does not change the state's shape
-    graphdef, state, _ = init_state(config, tx)
-    path = Path(checkpoint_dir).resolve()
-    if (path / "state").is_dir():
-        step_dir = path
-    else:
-        steps = sorted((p for p in path.iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
-        if not steps:
-            raise FileNotFoundError(f"no checkpoint in {path}")
-        step_dir = steps[-1]
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, dict(state._asdict()))
-    with ocp.Checkpointer(ocp.CompositeCheckpointHandler()) as ckpt:
-        restored = ckpt.restore(
-            step_dir,
-            args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()
-            ),
-        )
-    s = restored["state"]
-    return graphdef, s["params"], s["rest"], restored["meta"]

@@ -39,7 +39,7 @@ from collections.abc import Callable
 import numpy as np
 
 from jaxfault import CLASSES
-from jaxfault.data import DataConfig
+from jaxfault.config import DataConfig
 from jaxfault.predict import check_sweep, prepare
 
 __all__ = [

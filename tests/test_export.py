@@ -12,9 +12,8 @@ import pytest
 from jaxfault import CLASSES
 from jaxfault import export as jexport
 from jaxfault.io import PointCloud
-from jaxfault.predict import load_predictor
+from jaxfault.predict import DEFAULT_MODEL, load_predictor
 from jaxfault.sim import simulate_scan
-from jaxfault.stream import DEFAULT_MODEL
 
 LOADER = textwrap.dedent(
     """

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxfault.config import SCENE_FAMILIES
 from jaxfault.sim.raycast import Boxes, Cylinders, Ellipsoids, Ground, Scene, material_id
 
 __all__ = ["FAMILIES", "make_scene"]
 
-FAMILIES = ("highway", "urban", "rural", "campus")
+FAMILIES = SCENE_FAMILIES  # one list of names, shared with the configs
 
 
 class _Builder:

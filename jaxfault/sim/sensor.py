@@ -16,6 +16,8 @@ import functools
 
 import numpy as np
 
+from jaxfault.config import SENSOR_PRESETS
+
 __all__ = [
     "HDL32E_10HZ",
     "HDL32E_20HZ",
@@ -173,6 +175,8 @@ PRESETS: dict[str, SensorConfig] = {
         "OS1-128", _uniform(128, -21.2, 21.2), 1024, firing_period_s=0.0, max_range=120.0
     ),
 }
+if tuple(PRESETS) != SENSOR_PRESETS:  # the configs validate sensor names against this list
+    raise RuntimeError(f"presets {tuple(PRESETS)} differ from config.SENSOR_PRESETS")
 
 
 def at_rate(sensor: SensorConfig, rotation_hz: float) -> SensorConfig:

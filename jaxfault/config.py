@@ -1,0 +1,585 @@
+"""Every configuration of the package, how a config file is loaded, overridden and saved.
+
+The frozen dataclasses of every stage live here (they are re-exported by the modules that use
+them: ``jaxfault.data.DataConfig``, ``jaxfault.models.ModelConfig``, ...), so that anything
+that only *reads* a saved configuration, the predictor and the verifier among them, needs
+neither the training code nor the simulator:
+
+* :func:`load_config` runs ``get_config()`` of a config file, then applies dotted overrides
+  (``model.name=gcn3d``); each value is parsed against the field's type hint
+  (:func:`parse_value`: literals with :func:`ast.literal_eval`, strings as they are).
+* :func:`to_json` / :func:`from_json` are the JSON round trip of ``config.json``, driven by the
+  dataclasses' type hints: nested sections rebuild as their dataclass, lists as tuples.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import importlib.util
+import json
+import math
+import os
+import types
+import typing
+from pathlib import Path
+
+from jaxfault import CLASSES
+
+__all__ = [
+    "AugmentConfig",
+    "ChannelFailureConfig",
+    "DataConfig",
+    "FaultConfig",
+    "GlobalOcclusionConfig",
+    "GridConfig",
+    "ModelConfig",
+    "PartialOcclusionConfig",
+    "SourceConfig",
+    "TrainConfig",
+    "from_json",
+    "load_config",
+    "parse_value",
+    "to_json",
+]
+
+# ((x_min, x_max), (y_min, y_max), (z_min, z_max)) in metres, sensor frame.
+DEFAULT_BOX = ((-50.0, 50.0), (-50.0, 50.0), (-3.0, 3.0))
+# The simulator's scene families and sensor presets, by name (jaxfault.sim checks at import
+# that it defines exactly these).
+SCENE_FAMILIES = ("highway", "urban", "rural", "campus")
+SENSOR_PRESETS = ("hdl32e", "hdl32e_20hz", "vlp16", "vlp32c", "hdl64e", "os1_64", "os1_128")
+KINDS = ("sim", "directory")
+MODELS = ("hybrid", "gcn3d", "pointnet2", "pointnext", "cnn")
+
+
+def _check_range(name, value, low=-math.inf, high=math.inf):
+    if len(value) != 2 or not low <= value[0] <= value[1] <= high:
+        raise ValueError(f"{name} must be a (low, high) pair within [{low}, {high}], got {value}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ChannelFailureConfig:
+    """Channel failure.
+
+    Attributes:
+      method: ``clusters`` (the paper's), ``rings`` (whole laser channels, jittable) or
+        ``mixed`` (each draw picks one of the two with even odds, from its key: a channel
+        failure on a real sensor is dead lasers as often as it is lost structures).
+      z_band: the dense band ``[z_min^K, z_max^K]`` in metres, sensor frame. The paper gives no
+        numbers; for an HDL-32E about 1.84 m above the road the ground lies near z = -1.84, and
+        most returns of a sweep lie on it, so the default band is the ground +- 0.6 m (road,
+        curbs, kerb-side clutter). Everything above it (walls, vehicles, trees) is "sparse".
+      n_kmeans: KMeans clusters on z inside the band (paper: 50).
+      kmeans_fit_points: KMeans is fitted on an evenly strided subset of at most this many band
+        points, then every band point is assigned to its nearest centre (same clusters on 1-D
+        data, a fraction of the time).
+      dbscan_eps, dbscan_min_samples: DBSCAN on xyz outside the band (paper: 0.5 m, 5).
+        DBSCAN noise points belong to no cluster and are never removed: channel failure stays a
+        removal of whole structures, unlike global occlusion's point-by-point removal.
+      p_drop: range of the fraction of clusters (or of the cloud's channels) removed
+        (paper: U[0.3, 0.8]).
+      n_rings: laser channels assumed by the jittable :func:`ring_failure_mask` when called
+        directly; :func:`channel_failure` uses the cloud's own ring count (its ``ring`` field,
+        or rings estimated from elevation by :func:`jaxfault.grid.estimate_rings`).
+      band_around_ground: centre the dense band on the cloud's ground, the mode of the z
+        histogram (0.1 m bins) of the points within 20 m horizontally, +- `band_half_width`;
+        `z_band` is then unused. Mounting heights differ between vehicles, and a fixed band
+        would miss the ground of a sensor 0.5 m or 2.5 m above it. False uses `z_band`.
+      band_half_width: half height of that band, metres.
+    """
+
+    method: str = "clusters"
+    z_band: tuple[float, float] = (-2.44, -1.24)
+    n_kmeans: int = 50
+    kmeans_fit_points: int = 8192
+    dbscan_eps: float = 0.5
+    dbscan_min_samples: int = 5
+    p_drop: tuple[float, float] = (0.3, 0.8)
+    n_rings: int = 32
+    band_around_ground: bool = True
+    band_half_width: float = 0.6
+
+    def __post_init__(self):
+        if self.method not in ("clusters", "rings", "mixed"):
+            raise ValueError(
+                f"channel failure method must be clusters, rings or mixed, got {self.method!r}"
+            )
+        _check_range("p_drop", self.p_drop, 0.0, 1.0)
+        _check_range("z_band", self.z_band)
+
+
+@dataclasses.dataclass(frozen=True)
+class GlobalOcclusionConfig:
+    """Global occlusion: each point removed independently with p_remove ~ U[range] (paper)."""
+
+    p_remove: tuple[float, float] = (0.3, 0.5)
+
+    def __post_init__(self):
+        _check_range("p_remove", self.p_remove, 0.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class PartialOcclusionConfig:
+    """Partial occlusion: K cylindrical sectors, points inside removed with probability r_del.
+
+    Attributes:
+      n_sectors: K ~ U{low..high} (paper: 1..4).
+      width_deg: sector azimuth width ~ U[range] (paper: 25-45 degrees); centre ~ U[0, 360).
+      rho_mask: sector radius limit ~ U[range], metres. The paper gives no distribution; 10 m is
+        a nearby obstacle or a smear on the window that still lets far returns through, 50 m
+        (the range box) blocks the whole sector.
+      z_low, z_high: the sector's vertical range, each ~ U[range] in metres (sensor frame). The
+        paper gives none; the defaults always reach below the ground (z < -1.84) half of the time
+        or more and up to between 0.5 m and the top of the box.
+      r_del: deletion probability inside a sector ~ U[range] (paper: 0.5-1.0).
+    """
+
+    n_sectors: tuple[int, int] = (1, 4)
+    width_deg: tuple[float, float] = (25.0, 45.0)
+    rho_mask: tuple[float, float] = (10.0, 50.0)
+    z_low: tuple[float, float] = (-3.0, -2.0)
+    z_high: tuple[float, float] = (0.5, 3.0)
+    r_del: tuple[float, float] = (0.5, 1.0)
+
+    def __post_init__(self):
+        if not 1 <= self.n_sectors[0] <= self.n_sectors[1]:
+            raise ValueError(f"n_sectors must satisfy 1 <= low <= high, got {self.n_sectors}")
+        for name in ("width_deg", "rho_mask", "z_low", "z_high"):
+            _check_range(name, getattr(self, name))
+        _check_range("r_del", self.r_del, 0.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class FaultConfig:
+    channel_failure: ChannelFailureConfig = ChannelFailureConfig()
+    global_occlusion: GlobalOcclusionConfig = GlobalOcclusionConfig()
+    partial_occlusion: PartialOcclusionConfig = PartialOcclusionConfig()
+
+
+@dataclasses.dataclass(frozen=True)
+class GridConfig:
+    """Shape of the occupancy grid.
+
+    Attributes:
+      sectors: azimuth sectors (36 of 10 degrees by default).
+      ring_groups: rings are grouped in elevation order into this many bands, so that a
+        16-beam and a 128-beam sensor give grids of one shape.
+    """
+
+    sectors: int = 36
+    ring_groups: int = 8
+
+    def __post_init__(self):
+        if self.sectors < 1 or self.ring_groups < 1:
+            raise ValueError("sectors and ring_groups must be positive")
+
+
+@dataclasses.dataclass(frozen=True)
+class SourceConfig:
+    """Where normal scans come from.
+
+    Attributes:
+      kind: ``sim`` or ``directory``.
+      path: the directory for ``directory``.
+      families: scene families the simulator cycles through.
+      sensors: simulator presets (keys of :data:`jaxfault.sim.PRESETS`); each scan takes one,
+        drawn from its id.
+      rotation_hz: spin rate without `randomize` (the preset's firing rate is kept, so 20 Hz
+        halves the firings per turn).
+      randomize: draw every scan's unit at random (domain randomisation): spin rate
+        U(`rotation_hz_range`), mounting height U(`height_range`) m, pitch and roll
+        U(-`tilt_deg`, `tilt_deg`), the ego body on or off (off below 1.2 m), range noise
+        U[0.01, 0.04] m, per-beam dropout U[0, 0.05], gap runs U[0, 0.005] per firing,
+        near-range loss U[0, 0.5], 0-3 weak beams; half the scans lose their ``ring`` field,
+        so that rings estimated from elevation are seen in training too.
+      rotation_hz_range, height_range, tilt_deg: ranges of `randomize`.
+    """
+
+    kind: str = "sim"
+    path: str | None = None
+    families: tuple[str, ...] = SCENE_FAMILIES
+    sensors: tuple[str, ...] = ("hdl32e",)
+    rotation_hz: float = 10.0
+    randomize: bool = False
+    rotation_hz_range: tuple[float, float] = (5.0, 20.0)
+    height_range: tuple[float, float] = (0.5, 2.5)
+    tilt_deg: float = 3.0
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"source kind must be one of {KINDS}, got {self.kind!r}")
+        if self.kind == "directory" and not self.path:
+            raise ValueError("a directory source needs a path")
+        unknown = set(self.families) - set(SCENE_FAMILIES)
+        if unknown:
+            raise ValueError(f"unknown scene families {sorted(unknown)}; known: {SCENE_FAMILIES}")
+        unknown = set(self.sensors) - set(SENSOR_PRESETS)
+        if unknown or not self.sensors:
+            raise ValueError(f"unknown sensors {sorted(unknown)}; known: {SENSOR_PRESETS}")
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """What to build.
+
+    Attributes:
+      source: where normal scans come from.
+      num_scans: source scans to use (the simulator needs it; a directory uses all when None).
+      n_input: points per example after sampling (paper: 12,000).
+      sampling: ``distance`` (the paper's: closest points) or ``fps``.
+      stride: distance sampling keeps every stride-th of the ``n_input * stride`` closest
+        points (1 = the paper's; see :func:`jaxfault.preprocess.distance_sample`).
+      box: range-filter box, metres; min_range: minimum range, metres.
+      faults: fault parameter ranges.
+      grid: shape of the firing-grid occupancy stored with every example.
+      split: train/val/test fractions of the source scans.
+      seed: fixes the split, every fault and FPS start points.
+      scans_per_shard: source scans per shard file (4 examples each).
+    """
+
+    source: SourceConfig = SourceConfig()
+    num_scans: int | None = 400
+    n_input: int = 2048
+    sampling: str = "distance"
+    stride: int = 1
+    box: tuple = DEFAULT_BOX
+    min_range: float = 1.0
+    faults: FaultConfig = FaultConfig()
+    grid: GridConfig = GridConfig()
+    split: tuple[float, float, float] = (0.7, 0.15, 0.15)
+    seed: int = 0
+    scans_per_shard: int = 32
+
+    def __post_init__(self):
+        if self.sampling not in ("distance", "fps"):
+            raise ValueError(f"sampling must be distance or fps, got {self.sampling!r}")
+        if self.n_input < 1 or self.scans_per_shard < 1:
+            raise ValueError("n_input and scans_per_shard must be positive")
+        if len(self.split) != 3 or abs(sum(self.split) - 1) > 1e-6 or min(self.split) < 0:
+            raise ValueError(
+                f"split must be three non-negative fractions summing to 1, got {self.split}"
+            )
+
+    def to_json(self) -> dict:
+        return to_json(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """Architecture choices; the defaults are the paper configuration.
+
+    Attributes:
+      name: one of :data:`MODELS`.
+      k: neighbours of the kNN graph (paper: 16).
+      support_num: support directions per deformable kernel.
+      dim, num_heads, mlp_dim, num_layers: hybrid surface-conv width = Transformer width,
+        heads, MLP width, encoder layers (paper: 2). 256 / 4 / 512 give 1,115,396 parameters
+        (heads do not change the count; fewer heads mean less softmax work per attention).
+      gcn_width, gcn_layers: hybrid graph-convolution width F and depth L (paper: 64, 4).
+      token_set: ``all`` (every point attends to every point, as in the paper) or ``pooled``
+        (keys/values restricted to 1 / token_stride of the points).
+      query_chunk: attention queries per chunk (bounds attention memory).
+      gcn3d_widths, gcn3d_pool: the 3D-GCN baseline's conv widths and pooling rate.
+      sa_npoints, sa_radii, sa_nsamples: PointNet++ SSG set abstraction (radii in metres).
+      next_width, next_channels, next_radii, next_blocks, next_expansion, next_head: PointNeXt
+        stem width, stage widths, radii (m), inverted-residual blocks per stage, their MLP
+        expansion, head widths; the defaults give 749,700 parameters (the paper lists 0.80 M).
+      cnn_image, cnn_channels: CNN range-image size (rows, columns) and stage widths.
+      cnn_elevation_deg: the elevations (low, high) the image rows span, degrees; the
+        HDL-32E's by default, set to the sensor's field of view for another.
+      dropout: head dropout of the baselines.
+      point_features: hybrid only; adds a learned embedding of each point's scale-carrying
+        features (range, height, log mean neighbour spacing) to the surface-conv output. The
+        paper's layers see only unit offset directions, so they are blind to point density and
+        extent, the very things global occlusion and channel failure change (not in the
+        paper; off in its configuration).
+      pool: hybrid only; ``max`` (paper), ``maxmean`` (max and mean over the points
+        concatenated before the classifier) or ``sectors`` (the global max plus a max per
+        azimuth sector, sorted per channel across sectors so that a rotation of the cloud
+        changes nothing but the sector boundaries: the head sees the weakest sectors, where a
+        blocked sector shows).
+      sectors: azimuth sectors of ``pool="sectors"``.
+      gcn_norm: hybrid only; a LayerNorm on every point's features after the surface conv and
+        after each graph convolution, before the ReLU (not in the paper; it speeds training).
+      occupancy: hybrid only; an occupancy branch beside the point layers: two circular
+        convolutions over the azimuth sectors of the firing-grid occupancy ``grid[B, G, S, 4]``
+        (ring groups x channels as features), then max and mean over the sectors, concatenated
+        to the pooled point features before the classifier. Circular convolution and pooling
+        over all sectors make it invariant to rotating the sweep by whole sectors. The grid
+        measures returns against the sensor's own firing slots, so it reads the same on any
+        spin rate, beam count or mounting (not in the paper; off in its configuration).
+      occupancy_groups: ring groups G of that grid (``DataConfig.grid.ring_groups``).
+      occupancy_width: channels of the occupancy branch.
+    """
+
+    name: str = "hybrid"
+    num_classes: int = len(CLASSES)
+    k: int = 16
+    support_num: int = 1
+    dim: int = 256
+    num_heads: int = 4
+    mlp_dim: int = 512
+    num_layers: int = 2
+    gcn_width: int = 64
+    gcn_layers: int = 4
+    token_set: str = "all"
+    token_stride: int = 4
+    query_chunk: int = 2048
+    gcn3d_widths: tuple[int, ...] = (32, 64, 128, 256, 1024)
+    gcn3d_pool: int = 4
+    sa_npoints: tuple[int, int] = (512, 128)
+    sa_radii: tuple[float, float] = (1.0, 2.0)
+    sa_nsamples: tuple[int, int] = (32, 64)
+    next_width: int = 32
+    next_channels: tuple[int, ...] = (64, 128, 256, 512)
+    next_radii: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+    next_blocks: tuple[int, ...] = (1, 1, 1, 0)
+    next_expansion: int = 2
+    next_head: tuple[int, ...] = (256,)
+    cnn_image: tuple[int, int] = (32, 512)
+    cnn_elevation_deg: tuple[float, float] = (-31.33, 11.33)
+    cnn_channels: tuple[int, ...] = (64, 128, 256, 384)
+    dropout: float = 0.4
+    point_features: bool = False
+    pool: str = "max"
+    sectors: int = 12
+    gcn_norm: bool = False
+    occupancy: bool = False
+    occupancy_groups: int = 8
+    occupancy_width: int = 32
+
+    def __post_init__(self):
+        if self.name not in MODELS:
+            raise ValueError(f"model name must be one of {MODELS}, got {self.name!r}")
+        if self.token_set not in ("all", "pooled"):
+            raise ValueError(f"token_set must be all or pooled, got {self.token_set!r}")
+        if self.pool not in ("max", "maxmean", "sectors"):
+            raise ValueError(f"pool must be max, maxmean or sectors, got {self.pool!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class AugmentConfig:
+    """Online augmentation inside the jitted step (paper: rotations, translations, noise).
+
+    Attributes:
+      rotation_deg: rotation about z drawn from U[-rotation_deg, rotation_deg].
+      translation: per-cloud shift, Gaussian sigma in metres (x, y, z).
+      jitter: per-point Gaussian noise sigma, metres.
+    """
+
+    rotation_deg: float = 180.0
+    translation: tuple[float, float, float] = (0.2, 0.2, 0.05)
+    jitter: float = 0.01
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything a run needs.
+
+    Attributes:
+      data: dataset to build or reuse; model: architecture.
+      data_dir: dataset cache directory (default ``<workdir>/data``).
+      batch_size: global batch, divisible by the device count (paper: 16).
+      learning_rate: Adam step size (paper: 1e-3); epochs: passes over train (paper: 100).
+      lr_schedule, warmup_epochs: ``constant`` (paper) or ``cosine`` (see
+        :func:`make_optimizer`); a cosine run resumed with other ``epochs`` follows the new
+        schedule from where it stands.
+      max_steps: stop after this many steps (tests); None for all epochs.
+      eval_batch_size: batch for validation and test.
+      seed: model init, epoch order and every step key.
+      build_workers: dataset build processes (default: all CPUs).
+      distributed: call ``jax.distributed.initialize()`` first (multi-host).
+      init: fine-tune: a run, checkpoint or shipped model folder (``pretrained/default``)
+        whose weights (params and batch statistics) start this run; the optimiser state is
+        fresh and the run has its own workdir. Its model config must equal this one's.
+    """
+
+    data: DataConfig = DataConfig()
+    model: ModelConfig = ModelConfig()
+    augment: AugmentConfig = AugmentConfig()
+    data_dir: str | None = None
+    batch_size: int = 16
+    learning_rate: float = 1e-3
+    lr_schedule: str = "constant"
+    warmup_epochs: float = 0.0
+    epochs: int = 100
+    max_steps: int | None = None
+    eval_batch_size: int = 32
+    seed: int = 0
+    build_workers: int | None = None
+    distributed: bool = False
+    init: str | None = None
+
+    def to_json(self) -> dict:
+        return to_json(self)
+
+
+# Fields of a TrainConfig that may change when a run is resumed (they do not change what was
+# trained so far).
+RESUMABLE_FIELDS = ("epochs", "max_steps", "eval_batch_size", "build_workers", "data_dir",
+                    "distributed")  # fmt: skip
+
+
+# --- JSON round trip ----------------------------------------------------------------------
+
+
+def to_json(config) -> dict:
+    """A config dataclass as plain JSON types (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def from_json(cls, data: dict):
+    """Rebuilds dataclass `cls` from :func:`to_json`'s dict: sections by their type hints,
+    sequences as tuples. Fields missing from `data` keep their defaults (configs saved before
+    the field existed); unknown keys are an error."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no field(s) {unknown}")
+    kwargs = {}
+    for name, value in data.items():
+        hint = hints[name]
+        if dataclasses.is_dataclass(hint) and isinstance(value, dict):
+            kwargs[name] = from_json(hint, value)
+        else:
+            kwargs[name] = _tuples(value)
+    return cls(**kwargs)
+
+
+def _tuples(value):
+    if isinstance(value, list):
+        return tuple(_tuples(v) for v in value)
+    return value
+
+
+# --- config files and overrides -----------------------------------------------------------
+
+
+def load_config(path: str | os.PathLike, overrides: list[str] = ()) -> TrainConfig:
+    """Runs ``get_config()`` of a config file, then applies ``key.sub=value`` overrides; all
+    overrides of one section are applied together.
+
+    Raises:
+      FileNotFoundError: no such config file (the message lists ``configs/``).
+      ValueError: a malformed override, an unknown field or a value of the wrong type.
+    """
+    path = Path(path)
+    if not path.is_file():
+        known = sorted(p.name for p in path.parent.glob("*.py")) if path.parent.is_dir() else []
+        hint = f"; {path.parent} holds {', '.join(known)}" if known else ""
+        raise FileNotFoundError(f"config file {path} not found{hint}")
+    spec = importlib.util.spec_from_file_location("jaxfault_config", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    config = module.get_config()
+    tree: dict = {}
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"override {item!r} is not of the form key=value")
+        *sections, name = key.split(".")
+        node = tree
+        for section in sections:
+            node = node.setdefault(section, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"cannot set {key}: {section} is a value, not a section")
+        node[name] = value
+    return _override(config, tree, "")
+
+
+def _override(obj, tree: dict, prefix: str):
+    if not dataclasses.is_dataclass(obj):
+        raise ValueError(f"cannot set {prefix.rstrip('.')}: not a config section")
+    hints = typing.get_type_hints(type(obj))
+    fields = {f.name for f in dataclasses.fields(obj)}
+    changes = {}
+    for name, value in tree.items():
+        if name not in fields:
+            raise ValueError(f"unknown config field '{prefix}{name}'; known: {sorted(fields)}")
+        if isinstance(value, dict):
+            changes[name] = _override(getattr(obj, name), value, f"{prefix}{name}.")
+        else:
+            changes[name] = parse_value(value, hints[name], f"{prefix}{name}")
+    return dataclasses.replace(obj, **changes)
+
+
+def parse_value(text: str, hint, name: str = "value"):
+    """`text` parsed as the type `hint` says.
+
+    ``str`` fields take the text as it is; ``bool`` takes true/false/1/0; numbers, tuples and
+    ``None`` are Python literals (:func:`ast.literal_eval`), checked against the hint
+    (``((-40, 40), (-40, 40), (-3, 3))`` for a box; an int where a float is asked is a float).
+
+    Raises:
+      ValueError: the text is not a value of that type, with the field's name.
+    """
+    options = _options(hint)
+    if text in ("None", "none", "null") and type(None) in options:
+        return None
+    errors = []
+    for option in options:
+        if option is type(None):
+            continue
+        try:
+            return _parse_as(text, option)
+        except (ValueError, SyntaxError, TypeError) as exc:
+            errors.append(str(exc))
+    wanted = " or ".join(_name(o) for o in options)
+    raise ValueError(f"{name} takes {wanted}, got {text!r}")
+
+
+def _options(hint) -> tuple:
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        return typing.get_args(hint)
+    return (hint,)
+
+
+def _name(hint) -> str:
+    return getattr(hint, "__name__", str(hint))
+
+
+def _parse_as(text: str, hint):
+    if hint is str:
+        return text
+    if hint is bool:
+        if text.lower() in ("true", "1"):
+            return True
+        if text.lower() in ("false", "0"):
+            return False
+        raise ValueError("not a boolean")
+    value = ast.literal_eval(text)
+    return _check(value, hint)
+
+
+def _check(value, hint):
+    origin = typing.get_origin(hint) or hint
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise TypeError("not a number")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TypeError("not an integer")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (tuple, list)):
+            raise TypeError("not a tuple")
+        args = typing.get_args(hint)
+        if not args:  # bare tuple: nested literals as tuples
+            return _tuples(list(value))
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_check(v, args[0]) for v in value)
+        if len(args) != len(value):
+            raise TypeError(f"needs {len(args)} items")
+        return tuple(_check(v, a) for v, a in zip(value, args, strict=True))
+    if hint is str:
+        if not isinstance(value, str):
+            raise TypeError("not a string")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise TypeError("not a boolean")
+        return value
+    raise TypeError(f"cannot parse a {_name(hint)}")

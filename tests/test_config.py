@@ -1,0 +1,91 @@
+"""Configs: overrides parsed against the fields' types, the JSON round trip, and inference
+that does not import training."""
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from jaxfault.config import (
+    DataConfig,
+    FaultConfig,
+    ModelConfig,
+    SourceConfig,
+    TrainConfig,
+    from_json,
+    load_config,
+    parse_value,
+    to_json,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT = ROOT / "configs" / "default.py"
+
+
+def test_values_are_parsed_against_the_field_type():
+    config = load_config(
+        DEFAULT,
+        [
+            "data.box=((-40,40),(-40,40),(-3,3))",
+            "data_dir=3",
+            "data.num_scans=None",
+            "learning_rate=1",
+            "model.gcn_norm=false",
+            "data.source.families=('urban','campus')",
+        ],
+    )
+    assert config.data.box == ((-40, 40), (-40, 40), (-3, 3))
+    assert config.data_dir == "3"  # a str field keeps the text
+    assert config.data.num_scans is None
+    assert config.learning_rate == 1.0 and isinstance(config.learning_rate, float)
+    assert config.model.gcn_norm is False
+    assert config.data.source.families == ("urban", "campus")
+    for bad, match in (
+        ("batch_size=3.5", "batch_size takes int"),
+        ("batch_size=abc", "batch_size takes int"),
+        ("model.gcn_norm=maybe", "gcn_norm takes bool"),
+        ("augment.translation=(0.1, 0.1)", "translation takes tuple"),
+        ("data.split=0.5", "split takes tuple"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            load_config(DEFAULT, [bad])
+    assert parse_value("(1, 2)", tuple[float, float]) == (1.0, 2.0)
+
+
+def test_overrides_of_one_section_apply_together():
+    config = load_config(
+        DEFAULT, ["data.source.kind=directory", "data.source.path=/data/scans", "init=runs/x"]
+    )
+    assert config.data.source == dataclasses.replace(
+        config.data.source, kind="directory", path="/data/scans"
+    )
+    assert config.init == "runs/x"
+
+
+def test_missing_config_file_names_the_configs():
+    with pytest.raises(FileNotFoundError, match="default.py"):
+        load_config(ROOT / "configs" / "nonexistent.py")
+
+
+@pytest.mark.parametrize("name", ["default.py", "paper.py", "test.py"])
+def test_json_round_trip(name):
+    config = load_config(ROOT / "configs" / name)
+    assert from_json(TrainConfig, to_json(config)) == config
+    for cls in (DataConfig, ModelConfig, SourceConfig, FaultConfig):
+        assert from_json(cls, to_json(cls())) == cls()
+    with pytest.raises(ValueError, match="no field"):
+        from_json(ModelConfig, {"nmae": "hybrid"})
+
+
+def test_inference_imports_no_training_code():
+    # flax.nnx itself imports optax (nnx.Optimizer), so optax cannot be checked here.
+    code = (
+        "import sys, jaxfault.verifier\n"
+        "bad = [m for m in ('sklearn', 'tqdm', 'jaxfault.training', 'jaxfault.sim',\n"
+        "       'jaxfault.data', 'jaxfault.faults', 'jaxfault.sources') if m in sys.modules]\n"
+        "print(bad)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
