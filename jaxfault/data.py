@@ -50,10 +50,10 @@ from jaxfault.faults import (
 )
 from jaxfault.grid import grid_features
 from jaxfault.preprocess import (
-    distance_sample,
+    distance_sample_host,
     farthest_point_sample,
     pad_to_bucket,
-    range_filter,
+    range_filter_host,
 )
 from jaxfault.sources import SkippedScan, SourceConfig, iter_scans, list_scans, scan_seed
 
@@ -78,16 +78,6 @@ def assign_splits(scan_ids: list[str], config: DataConfig) -> dict[str, list[str
     return {name: sorted(part) for name, part in zip(SPLITS, parts, strict=True)}
 
 
-@functools.partial(jax.jit, static_argnames=("box", "min_range"))
-def _filter(points, valid, box, min_range):
-    return range_filter(points, valid, box, min_range)
-
-
-@functools.partial(jax.jit, static_argnames=("n", "stride"))
-def _distance(points, valid, n, stride):
-    return distance_sample(points, valid, n, stride)
-
-
 @functools.partial(jax.jit, static_argnames="n")
 def _fps(points, valid, n, key):
     return farthest_point_sample(points, valid, n, key)
@@ -100,17 +90,15 @@ def _example_key(config: DataConfig, scan_id: str, class_id: int) -> jax.Array:
 
 def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
     """The four examples (normal + each fault) of one source scan, preprocessed."""
-    points, valid = pad_to_bucket(cloud.xyz)
-    keep = np.asarray(_filter(points, valid, tuple(map(tuple, config.box)), config.min_range))
-    boxed = cloud.select(keep[: len(cloud)])
+    boxed = cloud.select(range_filter_host(cloud.xyz, config.box, config.min_range))
     examples = []
     for class_id in range(len(CLASSES)):
         key = _example_key(config, scan_id, class_id)
         faulted, info = apply_fault(class_id, boxed, key, config.faults)
-        padded, pvalid = pad_to_bucket(faulted.xyz)
         if config.sampling == "distance":
-            out, out_valid = _distance(padded, pvalid, n=config.n_input, stride=config.stride)
+            out, out_valid = distance_sample_host(faulted.xyz, None, config.n_input, config.stride)
         else:
+            padded, pvalid = pad_to_bucket(faulted.xyz)
             out, out_valid = _fps(padded, pvalid, config.n_input, jax.random.fold_in(key, 99))
         examples.append(
             {

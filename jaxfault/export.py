@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxfault import CLASSES, __version__
-from jaxfault.graph import auto_method
+from jaxfault.models import make_predict
 from jaxfault.preprocess import distance_sample, range_filter
 
 __all__ = ["export_predictor", "min_points"]
@@ -60,19 +60,23 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
 
     uses_grid = getattr(predictor, "uses_grid", False)
 
+    # Its own jitted function with the XLA kNN: the predictor's (KD-tree callback, already
+    # traced when the predictor has run) cannot be serialized.
+    logits_fn = make_predict(predictor.graphdef, knn_method="blocked")
+
     def detect(xyz, valid, *grid):
         keep = range_filter(xyz, valid, data.box, data.min_range)
         points, sampled = distance_sample(xyz, keep, data.n_input, data.stride)
         extra = (grid[0][None],) if grid else ()
-        return predictor.predict(points[None], sampled[None], *extra)[0]
+        logits = logits_fn(predictor.params, predictor.rest, points[None], sampled[None], *extra)
+        return jax.nn.softmax(logits, axis=-1)[0]
 
     (n,) = jax.export.symbolic_shape("n", constraints=(f"n >= {min_points(predictor)}",))
     args = (jax.ShapeDtypeStruct((n, 3), jnp.float32), jax.ShapeDtypeStruct((n,), jnp.bool_))
     grid_shape = (data.grid.ring_groups, data.grid.sectors, 4)
     if uses_grid:
         args += (jax.ShapeDtypeStruct(grid_shape, jnp.float32),)
-    with auto_method("blocked"):
-        exported = jax.export.export(jax.jit(detect), platforms=tuple(platforms))(*args)
+    exported = jax.export.export(jax.jit(detect), platforms=tuple(platforms))(*args)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     artifact = out / ARTIFACT

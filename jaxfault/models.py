@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from jaxfault.config import MODELS, ModelConfig
-from jaxfault.graph import gather_neighbours, knn
+from jaxfault.graph import auto_method, gather_neighbours, knn
 from jaxfault.nn.gcn import GraphConv, Pool, SurfaceConv
 from jaxfault.nn.sampling import select_subset
 from jaxfault.nn.setabstraction import InvResMLP, SetAbstraction, SharedMLP
@@ -334,12 +334,26 @@ def split_model(model: nnx.Module):
     return nnx.split(model, nnx.Param, ...)
 
 
-def make_predict(graphdef):
+def make_predict(graphdef, knn_method: str = "auto"):
     """The pure evaluation function ``predict(params, rest, points, valid, grid=None) ->
-    logits``, jitted: it compiles once per input shape."""
+    logits``, jitted: it compiles once per input shape.
+
+    Args:
+      graphdef: the model's structure (:func:`split_model`).
+      knn_method: the neighbour search every kNN of the model uses (``auto``, ``tree`` or
+        ``blocked``, see :mod:`jaxfault.graph`). It is fixed for the returned function, so
+        what it computes never depends on what was traced before (a serialized artifact
+        needs ``blocked``: a KD-tree callback cannot be exported).
+    """
+    if knn_method not in ("auto", "tree", "blocked"):
+        raise ValueError(f"knn_method must be auto, tree or blocked, got {knn_method!r}")
 
     @jax.jit
     def predict(params, rest, points, valid, grid=None):
-        return nnx.merge(graphdef, params, rest)(points, valid, grid)
+        model = nnx.merge(graphdef, params, rest)
+        if knn_method == "auto":
+            return model(points, valid, grid)
+        with auto_method(knn_method):
+            return model(points, valid, grid)
 
     return predict

@@ -26,8 +26,10 @@ from jaxfault.io import PointCloud
 from jaxfault.models import make_predict
 from jaxfault.preprocess import (
     distance_sample,
+    distance_sample_host,
     farthest_point_sample,
     range_filter,
+    range_filter_host,
 )
 
 __all__ = [
@@ -59,6 +61,7 @@ class Predictor:
     params: object
     rest: object
     meta: dict
+    graphdef: object = dataclasses.field(repr=False, default=None)
     _logits: object = dataclasses.field(repr=False, default=None)
 
     classes = CLASSES
@@ -138,19 +141,8 @@ def prepare(xyz, data: DataConfig) -> tuple[np.ndarray, np.ndarray, int]:
     xyz = check_sweep(xyz).astype(np.float32, copy=False)
     if data.sampling != "distance":
         raise ValueError("prepare supports distance sampling only (the deployed model's)")
-    keep = range_filter(xyz, None, data.box, data.min_range)
-    index = np.flatnonzero(keep)
-    window = data.n_input * data.stride
-    range_sq = np.sum(np.square(xyz[index]), axis=-1)
-    if len(index) > window:  # keep all candidates up to the window's range, ties included
-        kth = np.partition(range_sq, window - 1)[window - 1]
-        near = range_sq <= kth
-        index, range_sq = index[near], range_sq[near]
-    order = np.lexsort((index, range_sq))[: window : data.stride]
-    points = np.zeros((data.n_input, 3), np.float32)
-    valid = np.zeros(data.n_input, bool)
-    points[: len(order)] = xyz[index[order]]
-    valid[: len(order)] = True
+    keep = range_filter_host(xyz, data.box, data.min_range)
+    points, valid = distance_sample_host(xyz, keep, data.n_input, data.stride)
     return points, valid, int(np.count_nonzero(keep))
 
 
@@ -158,7 +150,7 @@ def sweep_grid(xyz, ring, data: DataConfig) -> np.ndarray:
     """The firing-grid occupancy (G, S, 4) of one raw sweep after the range filter, as the
     dataset builder computes it for its examples."""
     xyz = check_sweep(xyz).astype(np.float32, copy=False)
-    keep = np.asarray(range_filter(xyz, None, data.box, data.min_range))
+    keep = range_filter_host(xyz, data.box, data.min_range)
     if ring is not None:
         ring = np.asarray(ring)
         if ring.shape != (len(xyz),):
@@ -172,4 +164,4 @@ def load_predictor(path: str | os.PathLike) -> Predictor:
     config_path, checkpoint = locate_checkpoint(path)
     config = config_from_json(json.loads(config_path.read_text()))
     graphdef, params, rest, meta = restore_weights(checkpoint, config.model)
-    return Predictor(config, params, rest, meta, make_predict(graphdef))
+    return Predictor(config, params, rest, meta, graphdef, make_predict(graphdef))

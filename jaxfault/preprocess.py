@@ -12,6 +12,8 @@ no-return points that nuScenes stores near the origin and the returns from the e
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -21,13 +23,13 @@ from jaxfault.config import DEFAULT_BOX
 __all__ = [
     "DEFAULT_BOX",
     "distance_sample",
+    "distance_sample_host",
+    "range_filter_host",
     "farthest_point_indices",
     "farthest_point_sample",
     "pad_to_bucket",
     "range_filter",
 ]
-
-# ((x_min, x_max), (y_min, y_max), (z_min, z_max)) in metres, sensor frame.
 
 
 def range_filter(
@@ -105,6 +107,49 @@ def distance_sample(
     out_valid = valid[order]
     out_points = jnp.where(out_valid[:, None], points[order], 0.0)
     return out_points, out_valid
+
+
+# --- the host path: one definition for the builder, the predictor and the stream ----------
+#
+# Every path that chooses points from a sweep runs the same jitted XLA functions on the same
+# bucketed shapes (pad_to_bucket), so the squared ranges are rounded the same way and ties are
+# broken the same way (lower index first) as in the exported artifact, which holds these very
+# functions. A NumPy re-implementation chose different points on sweeps with many equal ranges.
+
+
+@functools.partial(jax.jit, static_argnames=("box", "min_range"))
+def _range_filter_jit(points, valid, box, min_range):
+    return range_filter(points, valid, box, min_range)
+
+
+@functools.partial(jax.jit, static_argnames=("n", "stride"))
+def _distance_sample_jit(points, valid, n, stride):
+    return distance_sample(points, valid, n, stride)
+
+
+def _static_box(box) -> tuple:
+    return tuple(tuple(float(v) for v in axis) for axis in box)
+
+
+def range_filter_host(xyz, box=DEFAULT_BOX, min_range: float = 1.0) -> np.ndarray:
+    """:func:`range_filter` of a host sweep (N, 3) of any size: bool (N,) in NumPy, compiled
+    once per size bucket."""
+    xyz = np.asarray(xyz, np.float32).reshape(-1, 3)
+    points, valid = pad_to_bucket(xyz)
+    keep = _range_filter_jit(points, valid, _static_box(box), float(min_range))
+    return np.asarray(keep)[: len(xyz)]
+
+
+def distance_sample_host(xyz, keep, n: int, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`distance_sample` of a host sweep (N, 3) with mask `keep` (N,) (or None), in
+    NumPy: ``(points[n, 3], valid[n])``, the same points the jitted function and the exported
+    artifact choose."""
+    xyz = np.asarray(xyz, np.float32).reshape(-1, 3)
+    points, valid = pad_to_bucket(xyz)
+    if keep is not None:
+        valid[: len(xyz)] &= np.asarray(keep, bool)
+    out, out_valid = _distance_sample_jit(points, valid, int(n), int(stride))
+    return np.asarray(out), np.asarray(out_valid)
 
 
 def farthest_point_indices(

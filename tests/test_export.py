@@ -48,6 +48,9 @@ LOADER = textwrap.dedent(
 def exported(tmp_path_factory):
     out = tmp_path_factory.mktemp("exported")
     predictor = load_predictor(DEFAULT_MODEL)
+    # Run the predictor first (as Verifier.warmup does): its KD-tree kNN is traced, and the
+    # export must still serialize (it once raised "serialization of host_callbacks").
+    predictor.predict_cloud(simulate_scan(1, "urban"))
     return predictor, jexport.export_predictor(predictor, out, platforms=("cpu",)), out
 
 
@@ -103,3 +106,31 @@ def test_cli_writes_artifact(tmp_path, capsys):
     assert (tmp_path / jexport.ARTIFACT).stat().st_size > 10_000
     assert "wrote" in capsys.readouterr().out
     assert jexport.main(["--model", str(tmp_path / "missing"), "--out", str(tmp_path)]) == 2
+
+
+def test_artifact_matches_the_predictor_on_every_real_sweep(exported, realdata):
+    from jaxfault.io import read_points
+
+    predictor, artifact, _ = exported
+    detect = jax.export.deserialize(artifact.read_bytes())
+    data = predictor.config.data
+    files = sorted(p for p in realdata.iterdir() if p.suffix in (".bin", ".pcd", ".npz"))
+    worst = {}
+    for path in files:
+        cloud = read_points(path)
+        xyz, n = cloud.xyz, len(cloud.xyz)
+        # One selection: the host path picks the very points the in-graph sampling picks.
+        points, valid, _ = predictor.prepare(xyz)
+        graph_points, graph_valid = predictor.preprocess(cloud)  # unpadded, as in the graph
+        np.testing.assert_array_equal(valid, np.asarray(graph_valid))
+        np.testing.assert_array_equal(points, np.asarray(graph_points))
+        pad = max(0, jexport.min_points(predictor) - n)
+        padded = np.concatenate([xyz, np.zeros((pad, 3), np.float32)])
+        mask = np.arange(n + pad) < n
+        grid = predictor.grid(xyz, cloud.ring)
+        extra = () if grid is None else (grid,)
+        outside = np.asarray(detect.call(padded, mask, *extra))
+        reference = predictor.predict_sweep(xyz, cloud.ring)[0]
+        worst[path.name] = float(np.max(np.abs(outside - reference)))
+    assert max(worst.values()) <= 1e-5, worst
+    assert data.sampling == "distance"
