@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import sys
 from pathlib import Path
 
 from jaxfault.data import build_dataset
@@ -24,7 +26,18 @@ from jaxfault.table1 import run_table1
 from jaxfault.training import load_config
 
 
-def main(argv=None):
+def main(argv=None) -> int:
+    try:
+        _main(argv)
+    except (FileNotFoundError, ValueError) as exc:
+        if os.environ.get("JAXFAULT_DEBUG"):
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _main(argv=None):
     parser = argparse.ArgumentParser(description="Evaluate a lidar fault detector.")
     parser.add_argument(
         "--workdir",
@@ -68,4 +81,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

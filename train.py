@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import sys
 
 from jaxfault.training import load_config, train_and_evaluate
 
@@ -37,10 +39,17 @@ def main(argv=None):
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.init is not None:
         overrides.append(f"init={args.init}")
-    config = load_config(args.config, overrides)
-    result = train_and_evaluate(config, args.workdir, progress=not args.no_progress)
+    try:
+        config = load_config(args.config, overrides)
+        result = train_and_evaluate(config, args.workdir, progress=not args.no_progress)
+    except (FileNotFoundError, ValueError) as exc:
+        if os.environ.get("JAXFAULT_DEBUG"):
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps(result, indent=2))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

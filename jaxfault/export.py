@@ -5,7 +5,7 @@
 writes ``detector.jaxexport`` and ``detector.json`` into the output folder. The artifact is
 ``detect(xyz float32[N, 3], valid bool[N]) -> probabilities float32[4]`` for one raw sweep,
 with the range filter, distance sampling and the network inside and the weights baked in; N
-is symbolic (any N >= n_input * stride: pad a smaller sweep with rows marked invalid). It
+is symbolic (any N >= 1: the artifact pads a small sweep with invalid rows itself). It
 needs only ``jax`` to run, not this package::
 
     import jax, numpy as np
@@ -35,14 +35,15 @@ from jaxfault import CLASSES, __version__
 from jaxfault.models import make_predict
 from jaxfault.preprocess import distance_sample, range_filter
 
-__all__ = ["export_predictor", "min_points"]
+__all__ = ["export_predictor", "sampling_window"]
 
 ARTIFACT = "detector.jaxexport"
 METADATA = "detector.json"
 
 
-def min_points(predictor) -> int:
-    """The smallest raw sweep length the artifact accepts."""
+def sampling_window(predictor) -> int:
+    """The sampling window, ``n_input * stride`` points; the artifact takes sweeps of any
+    size (it pads smaller ones with invalid rows itself)."""
     data = predictor.config.data
     return data.n_input * data.stride
 
@@ -64,14 +65,19 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
     # traced when the predictor has run) cannot be serialized.
     logits_fn = make_predict(predictor.graphdef, knn_method="blocked")
 
+    window = sampling_window(predictor)
+
     def detect(xyz, valid, *grid):
+        # Padded inside: a sweep smaller than the sampling window is as valid as any.
+        xyz = jnp.concatenate([xyz, jnp.zeros((window, 3), xyz.dtype)])
+        valid = jnp.concatenate([valid, jnp.zeros((window,), bool)])
         keep = range_filter(xyz, valid, data.box, data.min_range)
         points, sampled = distance_sample(xyz, keep, data.n_input, data.stride)
         extra = (grid[0][None],) if grid else ()
         logits = logits_fn(predictor.params, predictor.rest, points[None], sampled[None], *extra)
         return jax.nn.softmax(logits, axis=-1)[0]
 
-    (n,) = jax.export.symbolic_shape("n", constraints=(f"n >= {min_points(predictor)}",))
+    (n,) = jax.export.symbolic_shape("n")
     args = (jax.ShapeDtypeStruct((n, 3), jnp.float32), jax.ShapeDtypeStruct((n,), jnp.bool_))
     grid_shape = (data.grid.ring_groups, data.grid.sectors, 4)
     if uses_grid:
@@ -84,7 +90,7 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
     inputs = {
         "xyz": {"shape": ["N", 3], "dtype": "float32", "unit": "m, sensor frame"},
         "valid": {"shape": ["N"], "dtype": "bool"},
-        "min_points": min_points(predictor),
+        "sampling_window": sampling_window(predictor),
     }
     if uses_grid:
         inputs["grid"] = {

@@ -34,10 +34,13 @@ from jaxfault.grid import estimate_rings
 from jaxfault.io import PointCloud
 from jaxfault.preprocess import pad_to_bucket
 
+CLASS_ID = {name: i for i, name in enumerate(CLASSES)}
+
 __all__ = [
     "ChannelFailureConfig",
     "FaultConfig",
     "FaultInfo",
+    "GENERATORS",
     "GlobalOcclusionConfig",
     "PartialOcclusionConfig",
     "apply_fault",
@@ -207,16 +210,16 @@ def _to_python(params: dict) -> dict:
     return {k: np.asarray(v).tolist() for k, v in params.items()}
 
 
-def _finish(cloud: PointCloud, class_id: int, removed: np.ndarray, params: dict):
+def _finish(cloud: PointCloud, name: str, removed: np.ndarray, params: dict):
     removed = np.asarray(removed)[: len(cloud)]
-    return cloud.select(~removed), FaultInfo(class_id, _to_python(params), removed)
+    return cloud.select(~removed), FaultInfo(CLASS_ID[name], _to_python(params), removed)
 
 
 def global_occlusion(cloud, key_or_seed, config: GlobalOcclusionConfig = GlobalOcclusionConfig()):
     """Removes each point independently with probability p_remove ~ U[config.p_remove]."""
     _, valid, _ = _padded(cloud)
     removed, params = _global_jit(_as_key(key_or_seed), valid, config)
-    return _finish(cloud, CLASSES.index("global_occlusion"), removed, params)
+    return _finish(cloud, "global_occlusion", removed, params)
 
 
 def partial_occlusion(
@@ -225,12 +228,11 @@ def partial_occlusion(
     """Removes points inside K random cylindrical sectors (see :func:`partial_occlusion_mask`)."""
     points, valid, _ = _padded(cloud)
     removed, params = _partial_jit(_as_key(key_or_seed), points, valid, config)
-    return _finish(cloud, CLASSES.index("partial_occlusion"), removed, params)
+    return _finish(cloud, "partial_occlusion", removed, params)
 
 
 def channel_failure(cloud, key_or_seed, config: ChannelFailureConfig = ChannelFailureConfig()):
     """Removes a fraction p_drop of the cloud's clusters (``clusters``) or channels (``rings``)."""
-    class_id = CLASSES.index("channel_failure")
     key = _as_key(key_or_seed)
     if config.method == "mixed":
         k_method, key = jax.random.split(key)
@@ -243,9 +245,9 @@ def channel_failure(cloud, key_or_seed, config: ChannelFailureConfig = ChannelFa
         removed, params = _rings_jit(
             key, ring_p, valid, dataclasses.replace(config, n_rings=max(n_rings, 1))
         )
-        return _finish(cloud, class_id, removed, params)
+        return _finish(cloud, "channel_failure", removed, params)
     removed, params = _cluster_failure(cloud.xyz, key, config)
-    return _finish(cloud, class_id, removed, params)
+    return _finish(cloud, "channel_failure", removed, params)
 
 
 def cluster_labels(xyz: np.ndarray, config: ChannelFailureConfig, seed: int):
@@ -295,16 +297,24 @@ def _cluster_failure(xyz: np.ndarray, key: jax.Array, config: ChannelFailureConf
     return removed, params
 
 
+# Class name -> generator; a fault's FaultConfig section has the same name.
+GENERATORS = {
+    "channel_failure": channel_failure,
+    "global_occlusion": global_occlusion,
+    "partial_occlusion": partial_occlusion,
+}
+if tuple(GENERATORS) != CLASSES[1:]:
+    raise RuntimeError(f"fault generators {tuple(GENERATORS)} do not match {CLASSES[1:]}")
+
+
 def apply_fault(
     class_id: int, cloud: PointCloud, key_or_seed, config: FaultConfig = FaultConfig()
 ) -> tuple[PointCloud, FaultInfo]:
-    """Applies the fault of label `class_id` (0 = normal leaves the cloud as it is)."""
-    if class_id == 0:
+    """Applies the fault of label `class_id` (0 = normal leaves the cloud as it is), looked up
+    by its class name in :data:`GENERATORS`."""
+    if not 0 <= class_id < len(CLASSES):
+        raise ValueError(f"class_id must be 0..{len(CLASSES) - 1}, got {class_id}")
+    name = CLASSES[class_id]
+    if name == "normal":
         return cloud, FaultInfo(0, {}, np.zeros(len(cloud), bool))
-    if class_id == 1:
-        return channel_failure(cloud, key_or_seed, config.channel_failure)
-    if class_id == 2:
-        return global_occlusion(cloud, key_or_seed, config.global_occlusion)
-    if class_id == 3:
-        return partial_occlusion(cloud, key_or_seed, config.partial_occlusion)
-    raise ValueError(f"class_id must be 0..{len(CLASSES) - 1}, got {class_id}")
+    return GENERATORS[name](cloud, key_or_seed, getattr(config, name))

@@ -147,8 +147,10 @@ def read_points(
     Raises:
       PointCloudError: the file is missing, empty, truncated or otherwise malformed.
     """
-    fmt = _check_format(path, format)
     path = Path(path)
+    if path.is_dir():
+        raise PointCloudError(path, "is a directory, not a point-cloud file")
+    fmt = _check_format(path, format)
     if not path.is_file():
         raise PointCloudError(path, "no such file")
     if path.stat().st_size == 0:
@@ -167,14 +169,14 @@ def read_points(
 
 
 def _read_records(path: Path, width: int) -> np.ndarray:
-    data = np.fromfile(path, dtype="<f4")
-    if data.size % width:
+    # The byte size, not the float count: np.fromfile silently drops a partial float.
+    if path.stat().st_size % (4 * width):
         raise PointCloudError(
             path,
             f"size {path.stat().st_size} bytes is not a multiple of the {4 * width}-byte record "
             f"({width} float32 per point); the file is truncated or not this format",
         )
-    return data.reshape(-1, width)
+    return np.fromfile(path, dtype="<f4").reshape(-1, width)
 
 
 def _load_numpy(path: Path, loader, what: str):
@@ -234,7 +236,11 @@ def _read_pcd(path: Path) -> PointCloud:
         with path.open("rb") as f:
             pcd = pypcd4.PointCloud.from_fileobj(f)
     except Exception as error:  # pypcd4 raises bare ValueError/KeyError/struct.error alike
-        raise PointCloudError(path, f"malformed PCD: {type(error).__name__}: {error}") from error
+        # Its pydantic errors span a dozen lines with links: keep the first line.
+        first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+        raise PointCloudError(
+            path, f"malformed PCD (not a PCL PCD v0.7 file?): {type(error).__name__}: {first}"
+        ) from error
     meta = pcd.metadata
     data = np.atleast_1d(pcd.pc_data)  # numpy's ascii reader returns a 0-d array for one row
     if len(data) != meta.points:

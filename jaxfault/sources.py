@@ -59,6 +59,8 @@ def list_scans(config: SourceConfig, num_scans: int | None = None) -> list[str]:
         fams = config.families
         return [f"sim/{fams[i % len(fams)]}/{i:06d}" for i in range(num_scans)]
     root = Path(config.path)
+    if root.is_file():
+        raise ValueError(f"{root} is a file, not a scan directory")
     if not root.is_dir():
         raise ValueError(f"scan directory {root} does not exist")
     ids = []

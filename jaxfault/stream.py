@@ -317,6 +317,8 @@ def parse_fault(spec: str) -> tuple[str, int, int | None]:
         raise ValueError(f"fault spec must be class@start[:stop], got {spec!r}") from None
     if name not in CLASSES[1:]:
         raise ValueError(f"unknown fault class {name!r}; one of {CLASSES[1:]}")
+    if parsed[1] < 0 or (parsed[2] is not None and parsed[2] <= parsed[1]):
+        raise ValueError(f"fault spec {spec!r}: need 0 <= START < STOP")
     return parsed
 
 
@@ -448,6 +450,8 @@ def _frames_from_args(args) -> Iterator[StreamFrame]:
     if args.path is None:
         raise ValueError(f"--source {args.source} needs --path")
     if args.source == "directory":
+        if not args.rate > 0:
+            raise ValueError(f"--rate must be a positive frame rate in Hz, got {args.rate}")
         return directory_frames(args.path, rate=args.rate, timestamps=args.timestamps)
     if args.source == "rosbag":
         return rosbag_frames(args.path, topic=args.topic)

@@ -86,19 +86,24 @@ def test_artifact_runs_without_jaxfault_and_matches(exported, tmp_path):
     np.testing.assert_allclose(outside, reference, atol=1e-5)
     meta = json.loads((out / jexport.METADATA).read_text())
     assert meta["output"]["classes"] == list(CLASSES)
-    assert meta["inputs"]["min_points"] == jexport.min_points(predictor)
+    assert meta["inputs"]["sampling_window"] == jexport.sampling_window(predictor)
     assert meta["platforms"] == ["cpu"]
 
 
-def test_artifact_rejects_too_small_sweep(exported):
+def test_artifact_takes_a_sweep_smaller_than_its_window(exported):
     predictor, artifact, _ = exported
     detect = jax.export.deserialize(artifact.read_bytes())
-    n = jexport.min_points(predictor) - 1
-    data = predictor.config.data
-    grid = np.zeros((data.grid.ring_groups, data.grid.sectors, 4), np.float32)
-    extra = (grid,) if predictor.uses_grid else ()
-    with pytest.raises(Exception, match="shape"):  # the constraint n >= min_points fails
-        detect.call(np.zeros((n, 3), np.float32), np.ones(n, bool), *extra)
+    cloud = simulate_scan(2, "urban")
+    n = 3000  # fewer points than the 12,288-point window
+    assert n < jexport.sampling_window(predictor)
+    xyz = cloud.xyz[:n]
+    grid = predictor.grid(xyz, cloud.ring[:n])
+    extra = () if grid is None else (grid,)
+    small = np.asarray(detect.call(xyz, np.ones(n, bool), *extra))
+    padded = np.concatenate([xyz, np.full((500, 3), 7.0, np.float32)])
+    mask = np.arange(n + 500) < n
+    np.testing.assert_allclose(small, np.asarray(detect.call(padded, mask, *extra)), atol=1e-6)
+    np.testing.assert_allclose(small, predictor.predict_sweep(xyz, cloud.ring[:n])[0], atol=1e-5)
 
 
 def test_cli_writes_artifact(tmp_path, capsys):
@@ -124,12 +129,9 @@ def test_artifact_matches_the_predictor_on_every_real_sweep(exported, realdata):
         graph_points, graph_valid = predictor.preprocess(cloud)  # unpadded, as in the graph
         np.testing.assert_array_equal(valid, np.asarray(graph_valid))
         np.testing.assert_array_equal(points, np.asarray(graph_points))
-        pad = max(0, jexport.min_points(predictor) - n)
-        padded = np.concatenate([xyz, np.zeros((pad, 3), np.float32)])
-        mask = np.arange(n + pad) < n
         grid = predictor.grid(xyz, cloud.ring)
         extra = () if grid is None else (grid,)
-        outside = np.asarray(detect.call(padded, mask, *extra))
+        outside = np.asarray(detect.call(xyz, np.ones(n, bool), *extra))
         reference = predictor.predict_sweep(xyz, cloud.ring)[0]
         worst[path.name] = float(np.max(np.abs(outside - reference)))
     assert max(worst.values()) <= 1e-5, worst

@@ -121,6 +121,29 @@ def test_size_not_multiple_of_record(tmp_path, name, width):
         read_points(tmp_path / name)
 
 
+@pytest.mark.parametrize("name, width", [("t.bin", 4), ("t.pcd.bin", 5)])
+def test_stray_bytes_after_the_last_record(tmp_path, name, width):
+    # 1,001 records and 3 stray bytes: np.fromfile would drop the partial float silently.
+    data = np.zeros(1001 * width, np.float32).tobytes() + b"\x00\x00\x00"
+    (tmp_path / name).write_bytes(data)
+    with pytest.raises(PointCloudError, match=f"{len(data)} bytes"):
+        read_points(tmp_path / name)
+
+
+def test_a_directory_is_not_a_file(tmp_path):
+    (tmp_path / "scans.pcd").mkdir()
+    for path in (tmp_path, tmp_path / "scans.pcd"):
+        with pytest.raises(PointCloudError, match="is a directory"):
+            read_points(path)
+
+
+def test_text_file_named_pcd_gives_one_line(tmp_path):
+    (tmp_path / "scan.pcd").write_text("this is a note, not a point cloud\n")
+    with pytest.raises(PointCloudError, match="malformed PCD") as info:
+        read_points(tmp_path / "scan.pcd")
+    assert "\n" not in str(info.value) and "http" not in str(info.value)
+
+
 def test_kitti_file_read_as_nuscenes_is_rejected(tmp_path):
     # 4 points x 4 floats = 16 floats: not a multiple of 5, so no silent mis-parse.
     np.zeros(16, np.float32).tofile(tmp_path / "k.pcd.bin")

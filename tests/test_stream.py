@@ -350,3 +350,16 @@ def test_simulated_sweep_passes_default_count_threshold():
     for hz, sensor in ((20, HDL32E_20HZ),):
         cloud = simulate_scan(0, "highway", sensor=sensor)
         assert prepare(cloud.xyz, DataConfig())[2] > VerifierConfig().n_thresh, hz
+
+
+def test_cli_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
+    small_file(tmp_path / "a.bin", 0)
+    cases = [
+        (["--source", "directory", "--path", str(tmp_path), "--rate", "0"], "--rate"),
+        (["--source", "sim", "--fault", "partial_occlusion@5:2"], "START < STOP"),
+        (["--source", "directory", "--path", str(tmp_path / "a.bin")], "is a file"),
+    ]
+    for argv, message in cases:
+        assert stream.main([*argv, "--model", "none"]) == 2
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err and err.count("\n") == 1

@@ -223,3 +223,30 @@ def test_cosine_schedule_warms_up_and_decays():
     assert isinstance(constant, optax.GradientTransformation)
     with pytest.raises(ValueError, match="lr_schedule"):
         make_optimizer(dataclasses.replace(config, lr_schedule="step"), 10)
+
+
+def _entry_point(name):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_cli_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
+    evaluate, train = _entry_point("evaluate"), _entry_point("train")
+
+    cases = [
+        (evaluate.main, ["--checkpoint", str(tmp_path / "nonexistent")], "does not exist"),
+        (train.main, ["--config", str(ROOT / "configs/nope.py"), "--workdir", "x"], "not found"),
+        (
+            train.main,
+            ["--config", str(TEST_CONFIG), "--workdir", str(tmp_path), "--config.batchsize=3"],
+            "unknown config field 'batchsize'",
+        ),
+    ]
+    for main, argv, message in cases:
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err
