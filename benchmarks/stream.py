@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from jaxfault import CLASSES
+from jaxfault import CLASSES, scoring
 from jaxfault.predict import DEFAULT_MODEL, load_predictor
 from jaxfault.stream import sim_frames
 from jaxfault.verifier import FrameObservation, Verifier, VerifierConfig, init, update
@@ -80,17 +80,21 @@ def _lidar(verdict):
     )
 
 
+def _episode(concluded):
+    """The fault episode of one recorded drive (fault from ONSET to the end), scored by
+    :mod:`jaxfault.scoring` as the stream CLI scores it."""
+    labels = ["normal"] * ONSET + ["fault"] * (len(concluded) - ONSET)
+    (episode,) = scoring.episodes(labels, [latched for latched, _ in concluded])
+    return episode
+
+
 def _frames_to_alarm(concluded):
     """Frames from the onset to the first latched lidar fault (None if missed or early)."""
-    if any(latched for latched, _ in concluded[:ONSET]):
-        return None
-    hit = next((i for i, (latched, _) in enumerate(concluded) if latched), None)
-    return None if hit is None else hit - ONSET + 1
+    return _episode(concluded).frames_to_alarm
 
 
 def _in_time(frames_to_alarm, config):
-    """Whether an episode met the target: concluded within l_counter_thresh + 2 frames."""
-    return frames_to_alarm is not None and frames_to_alarm <= config.l_counter_thresh + 2
+    return scoring.in_time(frames_to_alarm, config.l_counter_thresh)
 
 
 def replay(episodes, normal, config):

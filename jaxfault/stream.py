@@ -24,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxfault import CLASSES
+from jaxfault import CLASSES, scoring
 from jaxfault.io import PointCloudError, read_points
+from jaxfault.ros import decode_pointcloud2, pointcloud2_xyz, time_span
 from jaxfault.sources import SourceConfig, list_scans
 
 __all__ = [
@@ -65,14 +66,6 @@ class StreamFrame:
     label: str | None = None
     origin: str = ""
     ring: np.ndarray | None = None
-
-
-def _duration(time_column) -> float | None:
-    if time_column is None or len(time_column) == 0:
-        return None
-    t = np.asarray(time_column, dtype=np.float64)
-    t = t[np.isfinite(t)]
-    return float(t.max() - t.min()) if len(t) else None
 
 
 def _empty_error(xyz) -> str | None:
@@ -125,68 +118,13 @@ def directory_frames(
             yield StreamFrame(index, stamp, None, duration, exc.reason, origin=scan_id)
             continue
         if duration is None:
-            duration = _duration(cloud.time)
+            duration = time_span(cloud.time)
         yield StreamFrame(
             index, stamp, cloud.xyz, duration, _empty_error(cloud.xyz), origin=scan_id
         )
 
 
 # --- ROS bags ---------------------------------------------------------------------------
-
-_PF_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
-_TIME_FIELDS = (("time", 1.0), ("timestamp", 1.0), ("time_stamp", 1.0), ("t", 1e-9))
-
-
-def pointcloud2_xyz(msg) -> tuple[np.ndarray, float | None]:
-    """``(xyz float32 (N, 3), duration s or None)`` from a ``sensor_msgs/PointCloud2``.
-
-    The duration is the span of a per-point time field (``time`` or ``timestamp`` in seconds,
-    or ``t`` in nanoseconds) when present.
-
-    Raises:
-      PointCloudError: missing or non-float x/y/z fields, an unknown datatype, a point step or
-        data buffer too small for the declared fields and size.
-    """
-    fields = {}
-    for f in msg.fields:
-        if f.datatype not in _PF_DTYPES:
-            raise PointCloudError(None, f"field {f.name!r} has unknown datatype {f.datatype}")
-        fields[f.name] = (np.dtype(_PF_DTYPES[f.datatype]), int(f.offset), max(int(f.count), 1))
-    missing = [n for n in "xyz" if n not in fields]
-    if missing:
-        raise PointCloudError(None, f"PointCloud2 lacks field(s) {', '.join(missing)}")
-    order = ">" if msg.is_bigendian else "<"
-    step, n = int(msg.point_step), int(msg.width) * int(msg.height)
-    for name, (dtype, offset, count) in fields.items():
-        if offset + dtype.itemsize * count > step:
-            raise PointCloudError(None, f"field {name!r} ends beyond point_step {step}")
-    for name in "xyz":
-        if fields[name][0].kind != "f":
-            raise PointCloudError(None, f"field {name!r} is {fields[name][0]}, not a float")
-    data = np.asarray(msg.data, dtype=np.uint8)
-    if n and int(msg.row_step) * int(msg.height) > len(data) or step * n > len(data):
-        raise PointCloudError(
-            None, f"PointCloud2 data holds {len(data)} bytes, needs {step * n} ({n} points)"
-        )
-    rows = np.frombuffer(data.tobytes(), np.uint8)
-    if msg.height > 1:
-        rows = rows.reshape(msg.height, -1)[:, : step * msg.width].reshape(-1)
-    records = rows[: step * n].reshape(n, step) if n else np.zeros((0, step), np.uint8)
-
-    def column(name):
-        dtype, offset, _ = fields[name]
-        raw = np.ascontiguousarray(records[:, offset : offset + dtype.itemsize])
-        return raw.view(dtype.newbyteorder(order)).reshape(-1)
-
-    xyz = np.stack([column(a) for a in "xyz"], axis=-1).astype(np.float32)
-    xyz = xyz[np.all(np.isfinite(xyz), axis=-1)]  # dense=False clouds hold NaN placeholders
-    duration = None
-    for name, scale in _TIME_FIELDS:
-        if name in fields:
-            span = _duration(column(name))
-            duration = None if span is None else span * scale
-            break
-    return xyz, duration
 
 
 def rosbag_frames(path: str, *, topic: str | None = None) -> Iterator[StreamFrame]:
@@ -222,7 +160,7 @@ def rosbag_frames(path: str, *, topic: str | None = None) -> Iterator[StreamFram
             try:
                 msg = reader.deserialize(raw, conn.msgtype)
                 stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 or stamp
-                xyz, duration = pointcloud2_xyz(msg)
+                xyz, duration, ring = decode_pointcloud2(msg)
             except PointCloudError as exc:
                 yield StreamFrame(index, stamp, None, None, exc.reason, origin=conn.topic)
                 continue
@@ -230,7 +168,9 @@ def rosbag_frames(path: str, *, topic: str | None = None) -> Iterator[StreamFram
                 why = f"message cannot be decoded: {type(exc).__name__}: {exc}"
                 yield StreamFrame(index, stamp, None, None, why, origin=conn.topic)
                 continue
-            yield StreamFrame(index, stamp, xyz, duration, _empty_error(xyz), origin=conn.topic)
+            yield StreamFrame(
+                index, stamp, xyz, duration, _empty_error(xyz), origin=conn.topic, ring=ring
+            )
     finally:
         reader.close()
 
@@ -269,7 +209,7 @@ def pcap_frames(path: str, *, port: int = 2368, model: str = "HDL32E") -> Iterat
         errors = [f"{bad} truncated data packet(s)"] if bad else []
         if len(xyz) == 0:
             errors.append("empty sweep (no points)")
-        duration = _duration(points[:, 4]) if len(points) else None
+        duration = time_span(points[:, 4]) if len(points) else None
         out = StreamFrame(
             index, float(pair.host), xyz, duration, "; ".join(errors) or None,
             origin=f"packets at {stamps[0]:.6f}..{stamps[-1]:.6f} s" if stamps else "",
@@ -358,7 +298,7 @@ def sim_frames(
                     label = name
                     break
             yield StreamFrame(
-                index, sim_frame.timestamp, cloud.xyz, _duration(cloud.time), label=label,
+                index, sim_frame.timestamp, cloud.xyz, time_span(cloud.time), label=label,
                 origin=f"sim/{family}/{seed + first // segment}",
             )  # fmt: skip
 
@@ -374,7 +314,7 @@ def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
 
     latencies, faults, malformed = [], [], 0
     levels = {level.name: 0 for level in Level}
-    onsets, previous_label, alarms_on_normal = [], "normal", 0
+    labels, latched, new_lidar, indices = [], [], [], []
 
     def emit(line: str):
         if out is not None:
@@ -396,17 +336,11 @@ def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
         latencies.append(latency)
         levels[verdict.level.name] += 1
         malformed += verdict.error is not None
-        for fault in verdict.new_faults:
-            faults.append(fault.to_dict())
-            if frame.label == "normal":
-                alarms_on_normal += 1
-        if frame.label is not None:
-            if frame.label != previous_label and frame.label != "normal":
-                onsets.append({"class": frame.label, "onset": frame.index, "alarm": None})
-            if onsets and onsets[-1]["alarm"] is None and frame.label == onsets[-1]["class"]:
-                if any(f.kind == "lidar_fault" for f in verdict.faults):
-                    onsets[-1]["alarm"] = frame.index
-            previous_label = frame.label
+        faults.extend(fault.to_dict() for fault in verdict.new_faults)
+        labels.append(frame.label)
+        latched.append(any(f.kind == "lidar_fault" for f in verdict.faults))
+        new_lidar.append(any(f.kind == "lidar_fault" for f in verdict.new_faults))
+        indices.append(frame.index)
         if diagnostic:
             emit(json.dumps(verdict.to_diagnostic(verifier.config)))
         else:
@@ -431,12 +365,15 @@ def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
             "max": float(lat.max()),
         },
     }
-    if onsets or previous_label != "normal" or alarms_on_normal:
-        for onset in onsets:
-            alarm = onset["alarm"]
-            onset["frames_to_alarm"] = None if alarm is None else alarm - onset["onset"] + 1
+    if any(label is not None for label in labels):  # a labelled (simulated) stream
+        onsets = []
+        for episode in scoring.episodes(labels, latched):
+            row = episode.to_dict()
+            row["onset"] = indices[episode.onset]
+            row["alarm"] = None if episode.alarm is None else indices[episode.alarm]
+            onsets.append(row)
         summary["onsets"] = onsets
-        summary["alarms_on_normal_frames"] = alarms_on_normal
+        summary["alarms_on_normal_frames"] = scoring.false_alarms(labels, new_lidar)
     return summary
 
 

@@ -303,7 +303,14 @@ def test_run_stream_counts_onsets_and_stale(tmp_path):
     assert summary["frames"] == 8 and summary["levels"]["STALE"] == 1
     assert [line["level"] for line in lines].count("STALE") == 1
     assert summary["onsets"] == [
-        {"class": "partial_occlusion", "onset": 3, "alarm": 4, "frames_to_alarm": 2}
+        {
+            "fault_class": "partial_occlusion",
+            "onset": 3,
+            "length": 3,
+            "alarm": 4,
+            "early": False,
+            "frames_to_alarm": 2,
+        }
     ]
     assert summary["alarms_on_normal_frames"] == 0
     assert all("latency_ms" in line for line in lines if line["level"] != "STALE")
