@@ -40,6 +40,8 @@ from jaxfault.models import create_model, param_count, split_model
 
 __all__ = [
     "AugmentConfig",
+    "make_eval_logits",
+    "make_train_step",
     "TrainConfig",
     "TrainState",
     "load_config",
@@ -178,21 +180,31 @@ def _read_metrics(path: Path, up_to_step: int) -> list[dict]:
     return [r for r in rows if r["step"] <= up_to_step]
 
 
-def train_and_evaluate(
-    config: TrainConfig, workdir: str | os.PathLike, *, progress: bool = True
-) -> dict:
-    """Trains (or resumes) a run in `workdir`; returns the final validation metrics."""
-    if config.distributed:
-        jax.distributed.initialize()
-    workdir = Path(workdir)
-    _check_workdir(workdir, config)
-    data_dir = Path(config.data_dir) if config.data_dir else workdir / "data"
-    if not (data_dir / "manifest.json").exists():
-        logger.info("building the dataset in %s", data_dir)
-    build_dataset(data_dir, config.data, workers=config.build_workers, progress=progress)
-    train, val = load_split(data_dir, "train"), load_split(data_dir, "val")
+def make_train_step(graphdef, tx, config: TrainConfig, mesh: Mesh):
+    """:func:`train_step` jitted for `mesh`: the batch sharded over its ``data`` axis, the
+    state replicated and donated. ``step(state, batch, key) -> (state, measurements)``."""
+    batch, replicated = NamedSharding(mesh, P("data")), NamedSharding(mesh, P())
+    return jax.jit(
+        functools.partial(train_step, graphdef=graphdef, tx=tx, augment_config=config.augment),
+        in_shardings=(replicated, batch, replicated),
+        out_shardings=(replicated, replicated),
+        donate_argnums=(0,),
+    )
 
-    mesh = _mesh()
+
+def make_eval_logits(graphdef, mesh: Mesh):
+    """:func:`eval_logits` jitted for `mesh`: ``(params, rest, points, valid, grid) ->
+    logits``, batch sharded."""
+    batch, replicated = NamedSharding(mesh, P("data")), NamedSharding(mesh, P())
+    return jax.jit(
+        functools.partial(eval_logits, graphdef=graphdef),
+        in_shardings=(replicated, replicated, batch, batch, batch),
+        out_shardings=batch,
+    )
+
+
+def _check_batches(config: TrainConfig, mesh: Mesh, n_train: int) -> int:
+    """Steps per epoch, after checking that the batches fit the devices and the data."""
     n_dev = mesh.devices.size
     for name, size in (
         ("batch_size", config.batch_size),
@@ -200,14 +212,19 @@ def train_and_evaluate(
     ):
         if size % n_dev:
             raise ValueError(f"{name} {size} is not divisible by the {n_dev} devices")
-    batch_sharding = NamedSharding(mesh, P("data"))
-    replicated = NamedSharding(mesh, P())
+    steps_per_epoch = n_train // config.batch_size
+    if steps_per_epoch == 0:
+        raise ValueError(
+            f"the train split has {n_train} examples, fewer than one batch of {config.batch_size}"
+        )
+    return steps_per_epoch
 
-    tx = make_optimizer(config, -(-len(train["label"]) // config.batch_size))
+
+def _restore_or_init(config: TrainConfig, tx, latest, replicated):
+    """``(graphdef, state, n_params, first epoch)``: the last checkpoint of the run if there
+    is one, else fresh weights (or the weights of ``config.init``) and optimiser state."""
     graphdef, state, n_params = init_state(config, tx)
     state = jax.device_put(state, replicated)
-    latest, best = checkpoint_managers(workdir)
-    start_epoch = 0
     if latest.latest_step() is not None:
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, state)
         restored = latest.restore(
@@ -220,34 +237,96 @@ def train_and_evaluate(
         state = jax.device_put(TrainState(**restored["state"]), replicated)
         start_epoch = restored["meta"]["epoch"] + 1
         logger.info("resumed from step %d (epoch %d)", int(state.step), start_epoch)
-    elif config.init is not None:
+        return graphdef, state, n_params, start_epoch
+    if config.init is not None:
         params, rest = init_weights(config.init, config)
         state = jax.device_put(state._replace(params=params, rest=rest), replicated)
         logger.info("fine-tuning from the weights of %s (fresh optimiser state)", config.init)
+    return graphdef, state, n_params, 0
 
-    step_fn = jax.jit(
-        functools.partial(train_step, graphdef=graphdef, tx=tx, augment_config=config.augment),
-        in_shardings=(replicated, batch_sharding, replicated),
-        out_shardings=(replicated, replicated),
-        donate_argnums=(0,),
+
+def _train_epoch(state, train, step_fn, key, epoch, config, total, sharding, bar):
+    """One pass over the shuffled train split (stopping at `total` steps); returns
+    ``(state, mean measurements, finished)``, `finished` False when `total` cut it short."""
+    rng = np.random.default_rng([config.seed, epoch])
+    sums, count = {}, 0
+    for idx in _batches(len(train["label"]), config.batch_size, rng):
+        if int(state.step) >= total:
+            return state, {}, False
+        batch = {k: jax.device_put(train[k][idx], sharding) for k in ("points", "valid", "grid")}
+        batch["label"] = jax.device_put(train["label"][idx].astype(np.int32), sharding)
+        state, measured = step_fn(state, batch, key)
+        for k, v in measured.items():
+            sums[k] = sums.get(k, 0.0) + float(v)
+        count += 1
+        bar.update(1)
+        bar.set_postfix(loss=f"{float(measured['loss']):.3f}", epoch=epoch)
+    return state, {k: v / max(count, 1) for k, v in sums.items()}, True
+
+
+def _record(result: dict, metrics_path: Path, writer) -> None:
+    with metrics_path.open("a") as f:
+        f.write(json.dumps(result) + "\n")
+    if writer is not None:
+        for k, v in result.items():
+            if k not in ("step", "epoch"):
+                writer.add_scalar(k, v, result["step"])
+        writer.flush()
+
+
+def _save(latest, best, state, epoch: int, val_acc: float, n_params: int) -> None:
+    host = jax.device_get(state)
+    items = dict(
+        state=ocp.args.StandardSave(dict(host._asdict())),
+        meta=ocp.args.JsonSave(
+            {
+                "epoch": epoch,
+                "val_accuracy": val_acc,
+                "params": n_params,
+                "version": jaxfault.__version__,
+            }
+        ),
     )
-    logits_fn = jax.jit(
-        functools.partial(eval_logits, graphdef=graphdef),
-        in_shardings=(replicated, replicated, batch_sharding, batch_sharding, batch_sharding),
-        out_shardings=batch_sharding,
+    latest.save(int(state.step), args=ocp.args.Composite(**items))
+    best.save(int(state.step), args=ocp.args.Composite(**items), metrics={"val_accuracy": val_acc})
+    latest.wait_until_finished()
+    best.wait_until_finished()
+
+
+def train_and_evaluate(
+    config: TrainConfig, workdir: str | os.PathLike, *, progress: bool = True
+) -> dict:
+    """Trains (or resumes) a run in `workdir`; returns the final validation metrics.
+
+    Phases: check the workdir, build (or resume) the dataset, restore or initialise the state,
+    then per epoch: train, evaluate on the validation split, record, checkpoint.
+    """
+    if config.distributed:
+        jax.distributed.initialize()
+    workdir = Path(workdir)
+    _check_workdir(workdir, config)
+    data_dir = Path(config.data_dir) if config.data_dir else workdir / "data"
+    if not (data_dir / "manifest.json").exists():
+        logger.info("building the dataset in %s", data_dir)
+    build_dataset(data_dir, config.data, workers=config.build_workers, progress=progress)
+    train, val = load_split(data_dir, "train"), load_split(data_dir, "val")
+
+    mesh = _mesh()
+    steps_per_epoch = _check_batches(config, mesh, len(train["label"]))
+    batch_sharding = NamedSharding(mesh, P("data"))
+    tx = make_optimizer(config, -(-len(train["label"]) // config.batch_size))
+    latest, best = checkpoint_managers(workdir)
+    graphdef, state, n_params, epoch = _restore_or_init(
+        config, tx, latest, NamedSharding(mesh, P())
     )
+    step_fn = make_train_step(graphdef, tx, config, mesh)
+    logits_fn = make_eval_logits(graphdef, mesh)
+
     key = jax.random.key(config.seed)
     metrics_path = workdir / "metrics.jsonl"
     history = _read_metrics(metrics_path, int(state.step))
     metrics_path.write_text("".join(json.dumps(r) + "\n" for r in history))
     writer = _tensorboard(workdir)
-
-    steps_per_epoch = len(train["label"]) // config.batch_size
-    if steps_per_epoch == 0:
-        raise ValueError(
-            f"the train split has {len(train['label'])} examples, fewer than one "
-            f"batch of {config.batch_size}"
-        )
     total = config.epochs * steps_per_epoch
     if config.max_steps is not None:
         total = min(total, config.max_steps)
@@ -260,27 +339,12 @@ def train_and_evaluate(
         file=sys.stderr,
     )
     result = history[-1] if history else {}
-    epoch = start_epoch
     while epoch < config.epochs and int(state.step) < total:
-        rng = np.random.default_rng([config.seed, epoch])
-        sums, count, started = {}, 0, time.perf_counter()
-        interrupted = False
-        for idx in _batches(len(train["label"]), config.batch_size, rng):
-            if int(state.step) >= total:
-                interrupted = True
-                break
-            batch = {
-                k: jax.device_put(train[k][idx], batch_sharding)
-                for k in ("points", "valid", "grid")
-            }
-            batch["label"] = jax.device_put(train["label"][idx].astype(np.int32), batch_sharding)
-            state, measured = step_fn(state, batch, key)
-            for k, v in measured.items():
-                sums[k] = sums.get(k, 0.0) + float(v)
-            count += 1
-            bar.update(1)
-            bar.set_postfix(loss=f"{float(measured['loss']):.3f}", epoch=epoch)
-        if interrupted:  # max_steps ended the run inside an epoch: nothing to record
+        started = time.perf_counter()
+        state, means, finished = _train_epoch(
+            state, train, step_fn, key, epoch, config, total, batch_sharding, bar
+        )
+        if not finished:  # max_steps ended the run inside an epoch: nothing to record
             break
         val_logits = predict_split(
             logits_fn, state.params, state.rest, val, config.eval_batch_size, batch_sharding
@@ -289,35 +353,12 @@ def train_and_evaluate(
         result = {
             "step": int(state.step),
             "epoch": epoch,
-            **{f"train_{k}": v / max(count, 1) for k, v in sums.items()},
+            **{f"train_{k}": v for k, v in means.items()},
             "val_accuracy": val_acc,
             "epoch_seconds": time.perf_counter() - started,
         }
-        with metrics_path.open("a") as f:
-            f.write(json.dumps(result) + "\n")
-        if writer is not None:
-            for k, v in result.items():
-                if k not in ("step", "epoch"):
-                    writer.add_scalar(k, v, result["step"])
-            writer.flush()
-        host = jax.device_get(state)
-        items = dict(
-            state=ocp.args.StandardSave(dict(host._asdict())),
-            meta=ocp.args.JsonSave(
-                {
-                    "epoch": epoch,
-                    "val_accuracy": val_acc,
-                    "params": n_params,
-                    "version": jaxfault.__version__,
-                }
-            ),
-        )
-        latest.save(int(state.step), args=ocp.args.Composite(**items))
-        best.save(
-            int(state.step), args=ocp.args.Composite(**items), metrics={"val_accuracy": val_acc}
-        )
-        latest.wait_until_finished()
-        best.wait_until_finished()
+        _record(result, metrics_path, writer)
+        _save(latest, best, state, epoch, val_acc, n_params)
         epoch += 1
     bar.close()
     if writer is not None:

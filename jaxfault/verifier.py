@@ -273,11 +273,8 @@ def _checked_probabilities(probabilities) -> tuple[np.ndarray | None, str | None
     return p, None
 
 
-def update(
-    state: VerifierState, obs: FrameObservation, config: VerifierConfig = VerifierConfig()
-) -> tuple[VerifierState, Verdict]:
-    """Applies the three stages to one frame; returns the new state and the frame's verdict."""
-    frame = state.frame + 1
+def _frame_checks(state: VerifierState, obs: FrameObservation, config: VerifierConfig):
+    """``(timestamp or None, error or None, notes)``: a frame's own validity."""
     notes = []
     error = obs.error
     timestamp = obs.timestamp if _finite(obs.timestamp) else None
@@ -289,82 +286,104 @@ def update(
         and timestamp - state.last_timestamp > config.stale_timeout
     ):
         notes.append(f"{timestamp - state.last_timestamp:.3f} s since the previous frame")
+    return timestamp, error, notes
 
-    # 1. Point count, against the sensor's own reference once it is learnt.
+
+def _count_stage(state, obs, config) -> dict:
+    """Stage 1: point count, against the sensor's own reference once it is learnt."""
     n_thresh = count_threshold(state, config)
-    count_flag = obs.n_points < n_thresh
-    stages = {"point_count": {"flag": count_flag, "value": obs.n_points, "threshold": n_thresh}}
-    # 2. Acquisition time (a malformed frame counts as a timer flag).
+    return {"flag": obs.n_points < n_thresh, "value": obs.n_points, "threshold": n_thresh}
+
+
+def _timer_stage(state, obs, config, error) -> tuple[dict, int]:
+    """Stage 2: acquisition time (a malformed frame counts as a timer flag; an unknown
+    duration neither sets nor clears it). Returns the stage and the new timer counter."""
     duration = obs.duration if obs.duration is not None and _finite(obs.duration) else None
     if error is not None:
-        timer_flag = True
+        flag = True
     elif duration is None:
-        timer_flag = None
+        flag = None
     else:
-        timer_flag = duration >= config.t_thresh
-    stages["acquisition_time"] = {
-        "flag": timer_flag,
-        "value": duration,
-        "threshold": config.t_thresh,
-    }
-    timer_counter = state.timer_counter + 1 if timer_flag else 0
-    if timer_flag is None:
-        timer_counter = state.timer_counter
-    # 3. Model confidence (skipped when the count check failed).
+        flag = duration >= config.t_thresh
+    counter = state.timer_counter if flag is None else (state.timer_counter + 1 if flag else 0)
+    return {"flag": flag, "value": duration, "threshold": config.t_thresh}, counter
+
+
+def _model_stage(obs, config, count_flag) -> tuple[dict, np.ndarray | None, str | None]:
+    """Stage 3: model confidence (skipped when the count check failed). Returns the stage,
+    the checked probabilities and an error about them."""
     p, p_error = _checked_probabilities(None if count_flag else obs.probabilities)
-    if p_error is not None:
-        error = error or p_error
     if p is None:
-        c_model, model_flag = None, None
+        c_model, flag = None, None
     else:
         c_model = float(1.0 - p[0])
-        model_flag = c_model >= config.c_thresh
-    stages["model_confidence"] = {
-        "flag": model_flag,
-        "value": c_model,
-        "threshold": config.c_thresh,
-    }
-    lidar_flag = bool(count_flag or model_flag)
-    if lidar_flag:
-        lidar_counter = state.lidar_counter + 1
-        votes = (
-            np.asarray(state.class_votes) if state.lidar_counter else np.zeros(len(FAULT_CLASSES))
-        )
-        if p is not None:
-            votes = votes + p[1:]
-    else:
-        lidar_counter, votes = 0, np.zeros(len(FAULT_CLASSES))
+        flag = c_model >= config.c_thresh
+    return {"flag": flag, "value": c_model, "threshold": config.c_thresh}, p, p_error
 
-    # Conclusions and latching.
-    latched = list(state.latched)
+
+def _lidar_counter(state, lidar_flag: bool, p) -> tuple[int, np.ndarray]:
+    """The consecutive lidar-fault flags and the class votes summed over them."""
+    if not lidar_flag:
+        return 0, np.zeros(len(FAULT_CLASSES))
+    votes = np.asarray(state.class_votes) if state.lidar_counter else np.zeros(len(FAULT_CLASSES))
+    if p is not None:
+        votes = votes + p[1:]
+    return state.lidar_counter + 1, votes
+
+
+def _conclusions(latched, timer_counter, lidar_counter, votes, frame, ts, config, error):
+    """Faults concluded at this frame (each kind once while latched)."""
     kinds = {f.kind for f in latched}
     new = []
-    ts = timestamp
     if timer_counter > config.t_counter_thresh and "acquisition_error" not in kinds:
         why = error or f"acquisition took >= {config.t_thresh} s"
-        new.append(
-            ConcludedFault(
-                "acquisition_error",
-                None,
-                frame,
-                ts,
-                f"data acquisition error: {timer_counter} consecutive timer flags ({why})",
-            )
-        )
+        message = f"data acquisition error: {timer_counter} consecutive timer flags ({why})"
+        new.append(ConcludedFault("acquisition_error", None, frame, ts, message))
     if lidar_counter > config.l_counter_thresh and "lidar_fault" not in kinds:
         fault_class = FAULT_CLASSES[int(np.argmax(votes))] if np.any(votes > 0) else None
         named = fault_class or "too few points"
-        new.append(
-            ConcludedFault(
-                "lidar_fault",
-                fault_class,
-                frame,
-                ts,
-                f"lidar fault ({named}): {lidar_counter} consecutive flagged frames",
-            )
-        )
+        message = f"lidar fault ({named}): {lidar_counter} consecutive flagged frames"
+        new.append(ConcludedFault("lidar_fault", fault_class, frame, ts, message))
+    return new
+
+
+def _level(latched, clean, cleared, clean_counter, stages, error) -> tuple[Level, str]:
+    if latched:
+        message = latched[0].message
+        if len(latched) > 1:
+            message += "; " + "; ".join(f.message for f in latched[1:])
+        return Level.ERROR, message
+    if not clean:
+        return Level.WARN, _warn_message(stages, error)
+    if cleared:
+        return Level.OK, f"ok: cleared after {clean_counter} clean frames"
+    return Level.OK, "ok"
+
+
+def update(
+    state: VerifierState, obs: FrameObservation, config: VerifierConfig = VerifierConfig()
+) -> tuple[VerifierState, Verdict]:
+    """Applies the three stages to one frame; returns the new state and the frame's verdict.
+
+    Phases: the frame's own checks, the three stages, the lidar-fault counter, conclusions,
+    latching and clearing, the reference of clean point counts, the level and message.
+    """
+    frame = state.frame + 1
+    timestamp, error, notes = _frame_checks(state, obs, config)
+    count = _count_stage(state, obs, config)
+    timer, timer_counter = _timer_stage(state, obs, config, error)
+    model, p, p_error = _model_stage(obs, config, count["flag"])
+    error = error or p_error
+    stages = {"point_count": count, "acquisition_time": timer, "model_confidence": model}
+    lidar_flag = bool(count["flag"] or model["flag"])
+    lidar_counter, votes = _lidar_counter(state, lidar_flag, p)
+
+    latched = list(state.latched)
+    new = _conclusions(
+        latched, timer_counter, lidar_counter, votes, frame, timestamp, config, error
+    )
     latched += new
-    clean = not (lidar_flag or timer_flag or error)
+    clean = not (lidar_flag or timer["flag"] or error)
     clean_counter = state.clean_counter + 1 if clean else 0
     cleared = ()
     if latched and clean_counter >= config.clear_frames:
@@ -383,17 +402,7 @@ def update(
         latched=tuple(latched),
         reference=reference,
     )
-    if latched:
-        level, message = Level.ERROR, latched[0].message
-        if len(latched) > 1:
-            message += "; " + "; ".join(f.message for f in latched[1:])
-    elif not clean:
-        level = Level.WARN
-        message = _warn_message(stages, error)
-    else:
-        level, message = Level.OK, "ok"
-        if cleared:
-            message = f"ok: cleared after {clean_counter} clean frames"
+    level, message = _level(latched, clean, cleared, clean_counter, stages, error)
     if notes:
         message += f" ({'; '.join(notes)})"
     probabilities = None if p is None else dict(zip(CLASSES, map(float, p), strict=True))

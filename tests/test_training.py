@@ -1,7 +1,6 @@
 """train.py / evaluate.py end to end on configs/test.py: train, checkpoint, resume, evaluate."""
 
 import dataclasses
-import functools
 import json
 from pathlib import Path
 
@@ -16,12 +15,11 @@ from jaxfault.data import build_dataset, load_split
 from jaxfault.evaluation import evaluate_predictor
 from jaxfault.predict import load_predictor
 from jaxfault.training import (
-    AugmentConfig,
     TrainConfig,
     init_state,
     load_config,
+    make_train_step,
     train_and_evaluate,
-    train_step,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -150,6 +148,7 @@ def test_two_devices_same_loss_as_one(data_dir):
     batch = {
         "points": train["points"][:4],
         "valid": train["valid"][:4],
+        "grid": train["grid"][:4],
         "label": train["label"][:4].astype(np.int32),
     }
     tx = optax.adam(config.learning_rate)
@@ -158,11 +157,7 @@ def test_two_devices_same_loss_as_one(data_dir):
         mesh = Mesh(np.array(devices), ("data",))
         shard, rep = NamedSharding(mesh, P("data")), NamedSharding(mesh, P())
         graphdef, state, _ = init_state(config, tx)
-        step = jax.jit(
-            functools.partial(train_step, graphdef=graphdef, tx=tx, augment_config=AugmentConfig()),
-            in_shardings=(rep, shard, rep),
-            out_shardings=(rep, rep),
-        )
+        step = make_train_step(graphdef, tx, config, mesh)  # the loop's own factory
         state = jax.device_put(state, rep)
         for _ in range(2):
             state, measured = step(state, jax.device_put(batch, shard), jax.random.key(0))
