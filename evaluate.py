@@ -13,17 +13,22 @@ checkpoint's own data config when --data does not hold it (same config, same spl
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
 import sys
 from pathlib import Path
 
+from jaxfault.config import overrides_help
 from jaxfault.data import build_dataset
 from jaxfault.evaluation import evaluate_predictor
 from jaxfault.predict import load_predictor
+from jaxfault.sources import SourceConfig
 from jaxfault.table1 import run_table1
 from jaxfault.training import load_config
+
+logger = logging.getLogger("evaluate")
 
 
 def main(argv=None) -> int:
@@ -38,19 +43,39 @@ def main(argv=None) -> int:
 
 
 def _main(argv=None):
-    parser = argparse.ArgumentParser(description="Evaluate a lidar fault detector.")
+    parser = argparse.ArgumentParser(
+        description="Evaluate a lidar fault detector on a test split: report.json (accuracy, "
+        "per-class precision / recall / F1, confusion matrix, parameters, latency) and "
+        "confusion.png. Without --data the test split is rebuilt from the model's own data "
+        "config (minutes for hundreds of simulated scans; reused on the next run).",
+        epilog=overrides_help(Path(__file__).resolve().parent / "configs"),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument(
         "--workdir",
         help="a run directory (its best checkpoint); with --table1, the grid's directory",
     )
-    parser.add_argument("--checkpoint", help="a checkpoint or shipped model folder")
-    parser.add_argument("--data", help="dataset directory (default: the run's data)")
+    parser.add_argument(
+        "--checkpoint", help="a checkpoint or shipped model folder (pretrained/default)"
+    )
+    parser.add_argument(
+        "--data",
+        help="a built dataset, or a folder of your own normal sweeps (faults are synthesised "
+        "on them and their test split evaluated); default: the run's data",
+    )
     parser.add_argument("--out", help="where to write the report (default: workdir or ./eval)")
     parser.add_argument("--split", default="test", choices=("train", "val", "test"))
-    parser.add_argument("--table1", action="store_true", help="train and evaluate the grid")
+    parser.add_argument(
+        "--table1",
+        action="store_true",
+        help="train and evaluate the paper's Table I grid (models x samplings) at the size of "
+        "--config, writing table1.md in --workdir",
+    )
     parser.add_argument("--config", help="base config for --table1")
-    parser.add_argument("--models", default="hybrid,gcn3d,pointnet2,pointnext,cnn")
-    parser.add_argument("--samplings", default="distance,fps")
+    parser.add_argument(
+        "--models", default="hybrid,gcn3d,pointnet2,pointnext,cnn", help="--table1 models"
+    )
+    parser.add_argument("--samplings", default="distance,fps", help="--table1 samplings")
     args, rest = parser.parse_known_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.table1:
@@ -72,12 +97,32 @@ def _main(argv=None):
     source = Path(args.workdir or args.checkpoint)
     predictor = load_predictor(source)
     config = predictor.config
-    data = Path(args.data or config.data_dir or (source / "data" if args.workdir else "eval/data"))
-    build_dataset(data, config.data, workers=config.build_workers)  # no-op when complete
     out = Path(args.out or (source if args.workdir else "eval"))
+    data_config = config.data
+    data = Path(args.data or config.data_dir or (source / "data" if args.workdir else out / "data"))
+    if args.data and not (data / "manifest.json").exists() and _has_scans(data):
+        # A folder of the user's own normal sweeps: build its examples with the model's data
+        # config (faults synthesised on them, split by scan), beside the report.
+        scans = SourceConfig(kind="directory", path=str(data))
+        data_config = dataclasses.replace(config.data, source=scans, num_scans=None)
+        data = out / "data"
+    if not (data / "manifest.json").exists():
+        what = data_config.source.path or f"{data_config.num_scans} simulated scans"
+        logger.info(
+            "building the evaluation data in %s from %s (range filter, fault synthesis, "
+            "sampling: minutes for hundreds of scans; reused on the next run)",
+            data,
+            what,
+        )
+    build_dataset(data, data_config, workers=config.build_workers)  # no-op when complete
     report = evaluate_predictor(predictor, data, out, split=args.split)
     print(json.dumps(report, indent=2))
     print(f"wrote {out / 'report.json'} and {out / 'confusion.png'}")
+
+
+def _has_scans(folder: Path) -> bool:
+    suffixes = (".bin", ".pcd", ".npy", ".npz")
+    return folder.is_dir() and any(p.suffix in suffixes for p in folder.rglob("*") if p.is_file())
 
 
 if __name__ == "__main__":

@@ -16,14 +16,23 @@ import json
 import logging
 import os
 import sys
+from pathlib import Path
 
+from jaxfault.config import overrides_help
 from jaxfault.training import load_config, train_and_evaluate
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description="Train a lidar fault detector.")
+    parser = argparse.ArgumentParser(
+        description="Train a lidar fault detector: build (or reuse) the dataset, train with "
+        "checkpoints every epoch, resume when run again with the same command.",
+        epilog=overrides_help(Path(__file__).resolve().parent / "configs"),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--config", required=True, help="config file with get_config()")
-    parser.add_argument("--workdir", required=True, help="run directory (resumed if present)")
+    parser.add_argument(
+        "--workdir", required=True, help="run directory: data, checkpoints, metrics (resumed)"
+    )
     parser.add_argument(
         "--init",
         help="fine-tune: start from this run's or shipped model's weights (fresh optimiser); "

@@ -583,3 +583,23 @@ def _check(value, hint):
             raise TypeError("not a boolean")
         return value
     raise TypeError(f"cannot parse a {_name(hint)}")
+
+
+def overrides_help(folder: str | os.PathLike) -> str:
+    """Help text naming the config files of `folder` (with the first line of their
+    docstrings) and explaining ``--config.FIELD=VALUE`` overrides."""
+    lines = ["config files:"]
+    for path in sorted(Path(folder).glob("*.py")):
+        doc = ast.get_docstring(ast.parse(path.read_text())) or ""
+        name = f"{Path(folder).name}/{path.name}"
+        lines.append(f"  {name:20s} {doc.splitlines()[0] if doc else ''}")
+    lines += [
+        "",
+        "overrides: --config.FIELD=VALUE sets any field of the config, sections with dots",
+        "  (--config.batch_size=32, --config.model.name=gcn3d, --config.data.n_input=2048,",
+        "  --config.data.box='((-40,40),(-40,40),(-3,3))', --config.data.source.kind=directory",
+        "  --config.data.source.path=DIR); values are parsed against the field's type and a",
+        "  misspelt field is an error. Set JAXFAULT_DEBUG=1 for tracebacks instead of one-line",
+        "  errors.",
+    ]
+    return "\n".join(lines)
