@@ -1,7 +1,7 @@
 """Side-by-side bird's-eye views of a simulated and a real HDL-32E sweep.
 
     python examples/bev_compare.py [--real ../shared/realdata/nuscenes_hdl32e.pcd.bin]
-        [--seed 0] [--scene urban] [--out bev_compare.png]
+        [--seed 0] [--scene urban] [--out out/bev_compare.png]
 
 Points are coloured by height; no-returns (within 1 m) are left out. The nuScenes sweep is
 rotated into the simulator's frame (x forward, y left) so the two read the same way.
@@ -25,12 +25,14 @@ DEFAULT_REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     parser.add_argument("--real", default=str(DEFAULT_REAL / "nuscenes_hdl32e.pcd.bin"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scene", default="urban")
     parser.add_argument("--extent", type=float, default=40.0, help="half width of the view, m")
-    parser.add_argument("--out", default="bev_compare.png")
+    parser.add_argument("--out", default="out/bev_compare.png", help="figure to write")
     args = parser.parse_args()
 
     simulated = simulate_scan(args.seed, args.scene, sensor=HDL32E_20HZ).xyz
@@ -51,6 +53,7 @@ def main():
         ax.set_title(f"{title}: {len(xyz):,} returns")
         ax.set_xlabel("x forward (m)")
         ax.set_ylabel("y left (m)")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=110)
     print(f"wrote {args.out}")
 

@@ -19,7 +19,9 @@ from jaxfault.stream import PCAP_MODELS, pcap_frames
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     parser.add_argument("--pcap", required=True)
     parser.add_argument("--out", required=True)
     parser.add_argument("--lidar-model", default="HDL32E", choices=sorted(PCAP_MODELS))
