@@ -270,23 +270,25 @@ def sim_frames(
     scene: str | tuple[str, ...] = "urban",
     rotation_hz: float = 10.0,
     segment: int = 100,
+    sensor: str = "hdl32e",
 ) -> Iterator[StreamFrame]:
     """A simulated drive of `num_frames` sweeps: a new scene every `segment` frames (seeds
     ``seed``, ``seed + 1``, ...; families taken in turn from `scene`), with each fault
     ``(class, start, stop)`` applied from frame start up to (not including) stop. One key per
     fault fixes its parameters, so a blocked sector or a dead set of channels stays the same
-    while the fault lasts."""
+    while the fault lasts. `sensor` is a preset of :data:`jaxfault.sim.PRESETS`, spun at
+    `rotation_hz`."""
     from jaxfault.faults import apply_fault
-    from jaxfault.sim import simulate_sequence
-    from jaxfault.sim.sensor import sensor_preset
+    from jaxfault.sim import PRESETS, at_rate, simulate_sequence
 
-    sensor = sensor_preset(rotation_hz)
+    unit = PRESETS[sensor]
+    unit = unit if unit.rotation_hz == rotation_hz else at_rate(unit, rotation_hz)
     scenes = (scene,) if isinstance(scene, str) else tuple(scene)
     for first in range(0, num_frames, segment):
         count = min(segment, num_frames - first)
         family = scenes[first // segment % len(scenes)]
         drive = simulate_sequence(
-            seed + first // segment, count, family, sensor=sensor, start_time=first / rotation_hz
+            seed + first // segment, count, family, sensor=unit, start_time=first / rotation_hz
         )
         for sim_frame in drive:
             index = first + sim_frame.index
@@ -299,7 +301,7 @@ def sim_frames(
                     break
             yield StreamFrame(
                 index, sim_frame.timestamp, cloud.xyz, time_span(cloud.time), label=label,
-                origin=f"sim/{family}/{seed + first // segment}",
+                origin=f"sim/{family}/{seed + first // segment}", ring=cloud.ring,
             )  # fmt: skip
 
 
@@ -379,10 +381,16 @@ def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
 
 def _frames_from_args(args) -> Iterator[StreamFrame]:
     if args.source == "sim":
+        from jaxfault.config import SENSOR_PRESETS
+
+        if args.sensor not in SENSOR_PRESETS:
+            raise ValueError(f"unknown --sensor {args.sensor!r}; known: {SENSOR_PRESETS}")
+        if not args.rotation_hz > 0:
+            raise ValueError(f"--rotation-hz must be positive, got {args.rotation_hz}")
         faults = tuple(parse_fault(s) for s in args.fault)
         return sim_frames(
             args.frames, faults=faults, seed=args.seed, scene=tuple(args.scene.split(",")),
-            rotation_hz=args.rotation_hz,
+            rotation_hz=args.rotation_hz, sensor=args.sensor,
         )  # fmt: skip
     if args.path is None:
         raise ValueError(f"--source {args.source} needs --path")
@@ -428,7 +436,10 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--scene", default="urban", help="sim: scene families, comma-separated, one per 100 frames"
     )
-    parser.add_argument("--rotation-hz", type=float, default=10.0, help="sim: 10 or 20")
+    parser.add_argument("--rotation-hz", type=float, default=10.0, help="sim: spin rate, Hz")
+    parser.add_argument(
+        "--sensor", default="hdl32e", help="sim: a sensor preset (jaxfault.sim.PRESETS)"
+    )
     parser.add_argument(
         "--model", default=str(_default_model()),
         help="model folder (default: the shipped pretrained/default); 'none' skips the model",

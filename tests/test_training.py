@@ -245,3 +245,21 @@ def test_cli_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err
+
+
+def test_fine_tune_starts_from_the_checkpoint_weights(trained, tmp_path):
+    from jaxfault.checkpoint import restore_weights
+    from jaxfault.training import init_weights
+
+    config, workdir, _ = trained
+    _, params, rest, _ = restore_weights(workdir / "checkpoints" / "best", config.model)
+    tuned_config = dataclasses.replace(config, init=str(workdir), epochs=1)
+    got, got_rest = init_weights(workdir, tuned_config)
+    for a, b in zip(jax.tree.leaves((params, rest)), jax.tree.leaves((got, got_rest)), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    result = train_and_evaluate(tuned_config, tmp_path / "tuned", progress=False)
+    # Fresh optimiser state and step counter: one epoch from step 0, in its own workdir.
+    assert result["epoch"] == 0 and result["step"] == _metrics(workdir)[0]["step"]
+    other = dataclasses.replace(tuned_config, model=dataclasses.replace(config.model, k=4))
+    with pytest.raises(ValueError, match="model config differs"):
+        init_weights(workdir, other)
