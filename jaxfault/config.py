@@ -47,7 +47,7 @@ __all__ = [
 DEFAULT_BOX = ((-50.0, 50.0), (-50.0, 50.0), (-3.0, 3.0))
 # The simulator's scene families and sensor presets, by name (jaxfault.sim checks at import
 # that it defines exactly these).
-SCENE_FAMILIES = ("highway", "urban", "rural", "campus")
+SCENE_FAMILIES = ("highway", "urban", "rural", "campus", "indoor")
 SENSOR_PRESETS = ("hdl32e", "hdl32e_20hz", "vlp16", "vlp32c", "hdl64e", "os1_64", "os1_128")
 KINDS = ("sim", "directory")
 MODELS = ("hybrid", "gcn3d", "pointnet2", "pointnext", "cnn")

@@ -57,7 +57,9 @@ def estimate_rings(xyz: np.ndarray, ring: np.ndarray | None = None) -> tuple[np.
     Returns:
       ``(ring int32 (N,), n_rings)``. Without a ring field, lasers are found as peaks of the
       elevation histogram of points beyond 3 m horizontally (near points spread in elevation
-      by the lasers' offsets from the optical centre), and every point joins the nearest peak.
+      by the lasers' offsets from the optical centre), and every point joins the nearest peak;
+      a gap between peaks wider than 1.8 times its narrower neighbour counts as dead lasers
+      (ring ids without points).
     """
     n = len(xyz)
     if ring is not None:
@@ -85,7 +87,18 @@ def estimate_rings(xyz: np.ndarray, ring: np.ndarray | None = None) -> tuple[np.
     keep = np.concatenate([[True], np.diff(centres) > _MIN_RING_SEP_DEG])
     centres = centres[keep]
     boundaries = (centres[1:] + centres[:-1]) / 2.0
-    return np.searchsorted(boundaries, elevation).astype(np.int32), len(centres)
+    ring = np.searchsorted(boundaries, elevation).astype(np.int32)
+    # A dead laser leaves no peak, only a wider gap between its neighbours: a gap more than
+    # 1.8 times the narrower of the two next to it holds round(gap / that) - 1 missing rings,
+    # which get ring ids (and no points), so that the grid sees them as dead.
+    spacing = np.diff(centres)
+    missing = np.zeros(len(centres), np.int64)  # missing rings just above each peak
+    for i in range(1, len(spacing) - 1):
+        reference = min(spacing[i - 1], spacing[i + 1])
+        if spacing[i] > 1.8 * reference:
+            missing[i] = int(round(spacing[i] / reference)) - 1
+    shift = np.concatenate([[0], np.cumsum(missing)[:-1]])
+    return (ring + shift[ring]).astype(np.int32), len(centres) + int(missing.sum())
 
 
 def firing_step(azimuth: np.ndarray, ring: np.ndarray) -> float:

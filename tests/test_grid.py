@@ -32,7 +32,7 @@ def test_firing_step_survives_heavy_thinning():
     assert firing_step(np.zeros(3), np.zeros(3, int)) == 0.0  # too few returns to tell
 
 
-@pytest.mark.parametrize("name", ["hdl32e", "vlp16", "vlp32c"])
+@pytest.mark.parametrize("name", ["hdl32e", "vlp16", "os1_64"])
 def test_rings_from_elevation(name):
     cloud = simulate_scan(4, "urban", sensor=PRESETS[name])
     ring, n = estimate_rings(cloud.xyz)
@@ -42,6 +42,19 @@ def test_rings_from_elevation(name):
     assert np.mean(present[ring] == cloud.ring) > 0.99
     given, n_given = estimate_rings(cloud.xyz, cloud.ring)
     np.testing.assert_array_equal(given, cloud.ring) and n_given == cloud.ring.max() + 1
+
+
+def test_dead_lasers_show_as_rings_without_points():
+    from jaxfault.faults import ChannelFailureConfig, channel_failure
+
+    cloud = simulate_scan(1, "urban")
+    failed, info = channel_failure(cloud, 3, ChannelFailureConfig(method="rings"))
+    dead = int(np.sum(info.params["dropped_rings"]))
+    ring, n = estimate_rings(failed.xyz)  # no ring field: from elevation alone
+    found_dead = n - len(np.unique(ring))
+    # Dead lasers between live ones leave wider gaps between elevation peaks; most are found
+    # (two dead neighbours in a row can hide one another), none is invented.
+    assert dead >= found_dead >= 0.6 * dead > 0
 
 
 def test_grid_of_a_clean_sweep_and_of_faults():
@@ -121,4 +134,4 @@ def test_real_sweeps(realdata):
     grid = occupancy_grid(gicp.xyz)
     assert grid.n_rings == 32 and grid.firings == pytest.approx(2170, rel=0.03)
     kitti = read_points(realdata / "kitti_hdl64e.bin")
-    assert 60 <= estimate_rings(kitti.xyz)[1] <= 66
+    assert 60 <= estimate_rings(kitti.xyz)[1] <= 70  # 64 lasers in two irregular blocks

@@ -318,6 +318,51 @@ def _campus(s: _Builder):
     return _ground(rng, 0.03, rng.uniform(3.0, 8.0), "concrete", "asphalt")
 
 
+def _indoor(s: _Builder):
+    """A hall, garage, warehouse or lab: floor, four walls with doorways, a ceiling 2.5-8 m
+    up, pillars, shelving, parked cars or crates, people. Lidars are run and tested indoors
+    as well as on roads: returns come back from all round, the ceiling cuts off the upper
+    beams, and the nearest wall may be a few metres away."""
+    rng = s.rng
+    lo, hi = s.x_range
+    half_y = rng.uniform(3.0, 20.0)
+    height = rng.uniform(2.5, 8.0)
+    x0 = max(lo, s.ego_path[0] - rng.uniform(3.0, 30.0))
+    x1 = min(hi, s.ego_path[1] + rng.uniform(3.0, 30.0))
+    centre, length = 0.5 * (x0 + x1), x1 - x0
+    material = rng.choice(["concrete", "building"])
+    for side in (-1, 1):  # long walls, with a doorway or two
+        door = rng.uniform(x0, x1)
+        for a, b in ((x0, door - 1.0), (door + 1.0, x1)):
+            if b > a:
+                s.box(0.5 * (a + b), side * (half_y + 0.15), 0.0, b - a, 0.3, height, 0.0, material)
+        s.box(centre + side * (length / 2 + 0.15), 0.0, 0.0, 0.3, 2 * half_y, height, 0.0, material)
+    s.box(centre, 0.0, height, length + 0.6, 2 * half_y + 0.6, 0.3, 0.0, "concrete")  # ceiling
+    for x in s.along(6, 15):  # pillars
+        if x0 < x < x1:
+            for y in (-half_y / 2, half_y / 2):
+                if abs(y) > 2.0:
+                    s.cylinder(x, y, rng.uniform(0.2, 0.4), 0.0, height, "concrete")
+    for side in (-1, 1):
+        if rng.random() < 0.6:  # shelving along a wall
+            depth = rng.uniform(0.5, 1.2)
+            s.box(centre, side * (half_y - depth / 2 - 0.2), 0.0, length * 0.7, depth,
+                  rng.uniform(1.5, min(4.0, height)), 0.0, "metal")  # fmt: skip
+        for x in s.along(3, 12):  # cars (a garage) or crates
+            y = side * rng.uniform(2.0, max(2.5, half_y - 1.5))
+            if not x0 < x < x1 or (s.ego_path[0] - 3 < x < s.ego_path[1] + 3 and abs(y) < 2.5):
+                continue
+            if rng.random() < 0.4:
+                s.vehicle(x, y, rng.normal(0, 0.1))
+            else:
+                size = rng.uniform(0.4, 1.5)
+                s.box(x, y, 0.0, size, size, rng.uniform(0.4, 2.0), rng.uniform(0, 3.14), "metal")
+        for x in s.along(4, 15):
+            if x0 < x < x1:
+                s.pedestrian(x, side * rng.uniform(1.5, max(2.0, half_y - 0.5)))
+    return _ground(rng, 0.005, half_y, "concrete", "concrete")
+
+
 def make_scene(
     seed: int,
     family: str = "urban",
@@ -337,6 +382,8 @@ def make_scene(
         build = _rural
     elif family == "campus":
         build = _campus
+    elif family == "indoor":
+        build = _indoor
     else:
         raise ValueError(f"scene family must be one of {FAMILIES}, got {family!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), FAMILIES.index(family)]))
