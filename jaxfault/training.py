@@ -411,5 +411,5 @@ def init_weights(path: str | os.PathLike, config: TrainConfig):
             f"--init {path}: its model config differs from this run's in {diff}; fine-tuning "
             "needs the same architecture"
         )
-    params, rest, _ = restore_weights(checkpoint, config.model)
+    _, params, rest, _ = restore_weights(checkpoint, config.model)
     return params, rest

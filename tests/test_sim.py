@@ -24,8 +24,8 @@ from jaxfault.sim.raycast import material_id
 from jaxfault.sim.realism import sweep_statistics
 from jaxfault.sim.sensor import LASER_RING
 
-# Families with a road and traffic on it (the campus family has none).
-ROAD_FAMILIES = tuple(f for f in FAMILIES if f != "campus")
+# Families with a road and traffic on it (campus and indoor scenes have none).
+ROAD_FAMILIES = tuple(f for f in FAMILIES if f not in ("campus", "indoor"))
 
 
 def test_laser_table_and_firing_order():

@@ -116,7 +116,8 @@ def test_evaluate_and_predictor(trained, data_dir, tmp_path):
     _, workdir, _ = trained
     predictor = load_predictor(workdir)
     test = load_split(data_dir, "test")
-    probs = np.asarray(predictor.predict(test["points"][:3], test["valid"][:3]))
+    first = (test["points"][:3], test["valid"][:3], test["grid"][:3])
+    probs = np.asarray(predictor.predict(*first))
     assert probs.shape == (3, 4)
     np.testing.assert_allclose(probs.sum(axis=1), 1.0, rtol=1e-5)
     report = evaluate_predictor(predictor, data_dir, tmp_path, latency_samples=3)
@@ -132,13 +133,11 @@ def test_evaluate_and_predictor(trained, data_dir, tmp_path):
     assert report["latency"]["p95_ms"] >= report["latency"]["mean_ms"] * 0.5 > 0
     assert (tmp_path / "confusion.png").stat().st_size > 1000
     assert json.loads((tmp_path / "report.json").read_text())["accuracy"] == report["accuracy"]
-    for other in (workdir / "checkpoints" / "best", workdir / "checkpoints" / "latest"):
-        np.testing.assert_allclose(
-            load_predictor(other).predict(test["points"][:3], test["valid"][:3]),
-            probs,
-            rtol=1e-5,
-            atol=1e-6,
-        )
+    # The run folder means its best checkpoint; the latest one loads as well.
+    best = load_predictor(workdir / "checkpoints" / "best").predict(*first)
+    np.testing.assert_allclose(best, probs, rtol=1e-5, atol=1e-6)
+    latest = np.asarray(load_predictor(workdir / "checkpoints" / "latest").predict(*first))
+    assert latest.shape == (3, 4) and np.all(np.isfinite(latest))
 
 
 def test_two_devices_same_loss_as_one(data_dir):
@@ -263,3 +262,23 @@ def test_fine_tune_starts_from_the_checkpoint_weights(trained, tmp_path):
     other = dataclasses.replace(tuned_config, model=dataclasses.replace(config.model, k=4))
     with pytest.raises(ValueError, match="model config differs"):
         init_weights(workdir, other)
+
+
+def test_evaluate_a_folder_of_own_sweeps(trained, tmp_path, capsys):
+    from jaxfault.io import write_points
+    from jaxfault.sim import simulate_scan
+
+    _, workdir, _ = trained
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    for i in range(8):
+        write_points(scans / f"{i:03d}.npz", simulate_scan(100 + i, "campus"))
+    evaluate = _entry_point("evaluate")
+    out = tmp_path / "eval"
+    assert (
+        evaluate.main(["--checkpoint", str(workdir), "--data", str(scans), "--out", str(out)]) == 0
+    )
+    report = json.loads((out / "report.json").read_text())
+    manifest = json.loads((out / "data" / "manifest.json").read_text())
+    assert manifest["config"]["source"] == {**manifest["config"]["source"], "kind": "directory"}
+    assert sum(manifest["counts"]["test"].values()) == report["examples"] > 0
