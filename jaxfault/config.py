@@ -191,7 +191,9 @@ class SourceConfig:
         U(`rotation_hz_range`), mounting height U(`height_range`) m, pitch and roll
         U(-`tilt_deg`, `tilt_deg`), the ego body on or off (off below 1.2 m), range noise
         U[0.01, 0.04] m, per-beam dropout U[0, 0.05], gap runs U[0, 0.005] per firing,
-        near-range loss U[0, 0.5], 0-3 weak beams; half the scans lose their ``ring`` field,
+        near-range loss U[0, 0.5], 0-3 weak beams, and for a third of the units a mount that
+        hides the lowest 5-40 % of the field of view over 60-360 degrees of azimuth (a table,
+        tripod or bracket closer than the minimum range); half the scans lose their ``ring`` field,
         so that rings estimated from elevation are seen in training too.
       rotation_hz_range, height_range, tilt_deg: ranges of `randomize`.
     """

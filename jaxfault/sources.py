@@ -118,6 +118,15 @@ def scan_seed(scan_id: str) -> int:
     return int.from_bytes(hashlib.sha256(scan_id.encode()).digest()[:4], "little")
 
 
+def _mount_block(base, rng) -> float | None:
+    """A third of the units stand on a mount that hides their lowest beams: up to the lowest
+    40 % of the field of view."""
+    if rng.random() >= 1 / 3:
+        return None
+    low, high = min(base.elevations_deg), max(base.elevations_deg)
+    return float(low + rng.uniform(0.05, 0.4) * (high - low))
+
+
 def scan_sensor(config: SourceConfig, scan_id: str):
     """The simulated unit (a :class:`jaxfault.sim.SensorConfig`) of one scan and whether its
     cloud keeps the ``ring`` field; a pure function of the config and the id."""
@@ -142,5 +151,7 @@ def scan_sensor(config: SourceConfig, scan_id: str):
         near_loss=float(rng.uniform(0.0, 0.5)),
         weak_beams=int(rng.choice([0, 0, 1, 2, 3])),
         unit_seed=int(rng.integers(2**31)),
+        mount_block_deg=_mount_block(base, rng),
+        mount_block_azimuth=(float(rng.uniform(0, 360)), float(rng.uniform(60, 360))),
     )
     return sensor, bool(rng.random() < 0.5)

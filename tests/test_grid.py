@@ -135,3 +135,17 @@ def test_real_sweeps(realdata):
     assert grid.n_rings == 32 and grid.firings == pytest.approx(2170, rel=0.03)
     kitti = read_points(realdata / "kitti_hdl64e.bin")
     assert 60 <= estimate_rings(kitti.xyz)[1] <= 70  # 64 lasers in two irregular blocks
+
+
+def test_a_mount_hides_the_lowest_beams_in_its_window():
+    base = PRESETS["hdl32e"]
+    all_round = dataclasses.replace(base, mount_block_deg=-20.0)
+    cloud = simulate_scan(8, "urban", sensor=all_round)
+    low = np.sort(base.elevations_deg) <= -20.0
+    assert not np.isin(cloud.ring, np.flatnonzero(low)).any()
+    assert np.isin(np.flatnonzero(~low), cloud.ring).all()
+    behind = dataclasses.replace(base, mount_block_deg=-20.0, mount_block_azimuth=(180.0, 90.0))
+    cloud = simulate_scan(8, "urban", sensor=behind)
+    azimuth = np.degrees(_azimuth(cloud.xyz))
+    hidden = np.isin(cloud.ring, np.flatnonzero(low)) & (np.abs(azimuth - 180.0) < 45.0)
+    assert not hidden.any() and np.isin(cloud.ring, np.flatnonzero(low)).any()

@@ -87,6 +87,7 @@ def _sweep(
     noise = 0.25 if night else 0.08
     intensity = np.clip(np.round(255.0 * received * (1 + rng.normal(0, noise, t.shape))), 0, 255)
     ok &= ~_imperfect_losses(sensor, rng, signal, reflectivity, measured)
+    ok &= ~_mount_blocked(sensor)
     xyz = directions * np.where(ok, measured, 0.0)[..., None]
     ring = np.broadcast_to(sensor.laser_ring[None, :], (n_f, n_l))
     intensity = np.where(ok, intensity, 0.0)
@@ -122,6 +123,17 @@ def _imperfect_losses(sensor, rng, signal, reflectivity, measured) -> np.ndarray
             p = sensor.near_loss * np.clip((4.0 - np.nan_to_num(measured, nan=99.0)) / 3.0, 0, 1)
         lost |= rng.random(signal.shape) < p
     return lost
+
+
+def _mount_blocked(sensor: SensorConfig) -> np.ndarray:
+    """(F, L) rays that hit the sensor's own mount (see ``SensorConfig.mount_block_deg``)."""
+    _, azimuth, _ = ray_directions(sensor)
+    if sensor.mount_block_deg is None:
+        return np.zeros((len(azimuth), sensor.n_lasers), bool)
+    low = np.asarray(sensor.elevations_deg) <= sensor.mount_block_deg
+    centre, width = sensor.mount_block_azimuth
+    offset = np.abs((np.degrees(azimuth) - centre + 180.0) % 360.0 - 180.0)
+    return (offset <= width / 2.0)[:, None] & low[None, :]
 
 
 def _is_night(seed: int, night: bool | None) -> bool:

@@ -93,6 +93,10 @@ class SensorConfig:
       weak_beams: beams whose detection threshold is 10 times higher and which lose a further
         30-60 % of their returns.
       unit_seed: fixes one physical unit's per-beam imperfections (the same over a drive).
+      mount_block_deg: lasers at or below this elevation (degrees) hit the sensor's own mount
+        (a table, tripod, roof rack or bracket) closer than the minimum range, within the
+        azimuth window `mount_block_azimuth`: no return. None for a free view.
+      mount_block_azimuth: (centre, width) of that window, degrees (360 = all round).
     """
 
     name: str = "HDL-32E"
@@ -114,6 +118,8 @@ class SensorConfig:
     near_loss: float = 0.0
     weak_beams: int = 0
     unit_seed: int = 0
+    mount_block_deg: float | None = None
+    mount_block_azimuth: tuple[float, float] = (0.0, 360.0)
 
     def __post_init__(self):
         if self.firings_per_rev < 1 or self.rotation_hz <= 0:
