@@ -65,6 +65,25 @@ class _Builder:
 
     # -- composite objects ------------------------------------------------------------------
 
+    def building_row(
+        self, side, x, length, absent, depth, setback, jitter, height, yaw, glass, gap
+    ):
+        """Buildings along one side (`side` +-1) of the x range from `x` on: each of length
+        U(`length`), left out with probability `absent` (a gap), U(`depth`) deep, set back
+        `setback` + U(0, `jitter`) m, U(`height`) high, yaw N(0, `yaw`), glass with
+        probability `glass`; U(`gap`) m between them."""
+        rng = self.rng
+        while x < self.x_range[1]:
+            size = rng.uniform(*length)
+            if rng.random() > absent:
+                d = rng.uniform(*depth)
+                back = setback + rng.uniform(0, jitter)
+                tall = rng.uniform(*height)  # draws in this order: height, yaw, material
+                turn = rng.normal(0, yaw)
+                material = "glass" if rng.random() < glass else "building"
+                self.box(x + size / 2, side * (back + d / 2), 0.0, size, d, tall, turn, material)
+            x += size + rng.uniform(*gap)
+
     def vehicle(self, x, y, yaw):
         kind = self.rng.choice(3, p=[0.7, 0.2, 0.1])
         length, width, height = [(4.5, 1.8, 1.5), (5.2, 2.0, 1.9), (10.0, 2.5, 3.2)][kind]
@@ -169,22 +188,7 @@ def _urban(s: _Builder):
         )  # curb
         # Building fronts with gaps (side streets, driveways).
         x = s.x_range[0] + rng.uniform(0, 10)
-        while x < s.x_range[1]:
-            length = rng.uniform(8, 35)
-            if rng.random() > 0.3:
-                depth = rng.uniform(8, 20)
-                setback = half + walk + rng.uniform(0, 8)
-                s.box(
-                    x + length / 2,
-                    side * (setback + depth / 2),
-                    0.0,
-                    length,
-                    depth,
-                    rng.uniform(4, 20),
-                    rng.normal(0, 0.02),
-                    "glass" if rng.random() < 0.2 else "building",
-                )
-            x += length + rng.uniform(0, 15)
+        s.building_row(side, x, (8, 35), 0.3, (8, 20), half + walk, 8, (4, 20), 0.02, 0.2, (0, 15))
         for x in s.along(6, 25):  # parked cars
             s.vehicle(x, side * (half - 1.1), rng.normal(0, 0.03))
         for x in s.along(8, 30):
@@ -282,22 +286,7 @@ def _campus(s: _Builder):
         # Buildings 3-25 m away along both sides, with wide gaps (open sides of the yard).
         x = lo + rng.uniform(0, 20)
         near = rng.uniform(3.0, 25.0)
-        while x < hi:
-            length = rng.uniform(10, 40)
-            if rng.random() > 0.4:
-                depth = rng.uniform(10, 30)
-                setback = near + rng.uniform(0, 6)
-                s.box(
-                    x + length / 2,
-                    side * (setback + depth / 2),
-                    0.0,
-                    length,
-                    depth,
-                    rng.uniform(3, 15),
-                    rng.normal(0, 0.2),
-                    "glass" if rng.random() < 0.3 else "building",
-                )
-            x += length + rng.uniform(2, 25)
+        s.building_row(side, x, (10, 40), 0.4, (10, 30), near, 6, (3, 15), 0.2, 0.3, (2, 25))
         # Rows of parked cars across the yard, nose in.
         if rng.random() < 0.7:
             row = side * rng.uniform(3.0, max(3.5, near - 2.0))
