@@ -48,7 +48,7 @@ from jaxfault.faults import (
     PartialOcclusionConfig,
     apply_fault,
 )
-from jaxfault.grid import grid_features
+from jaxfault.grid import grid_features, joined
 from jaxfault.preprocess import (
     distance_sample_host,
     farthest_point_sample,
@@ -90,7 +90,10 @@ def _example_key(config: DataConfig, scan_id: str, class_id: int) -> jax.Array:
 
 def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
     """The four examples (normal + each fault) of one source scan, preprocessed."""
-    boxed = cloud.select(range_filter_host(cloud.xyz, config.box, config.min_range))
+    keep = range_filter_host(cloud.xyz, config.box, config.min_range)
+    boxed = cloud.select(keep)
+    # Returns the range filter leaves out still count in the grid (faults act on the box).
+    outside = cloud.select(~keep & (np.linalg.norm(cloud.xyz, axis=1) >= config.grid_min_range))
     examples = []
     for class_id in range(len(CLASSES)):
         key = _example_key(config, scan_id, class_id)
@@ -104,7 +107,7 @@ def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
             {
                 "points": np.asarray(out),
                 "valid": np.asarray(out_valid),
-                "grid": grid_features(faulted.xyz, faulted.ring, config.grid),
+                "grid": grid_features(*joined(faulted, outside), config.grid),
                 "label": class_id,
                 "scan_id": scan_id,
                 "params": json.dumps(info.params, sort_keys=True),

@@ -147,10 +147,10 @@ def prepare(xyz, data: DataConfig) -> tuple[np.ndarray, np.ndarray, int]:
 
 
 def sweep_grid(xyz, ring, data: DataConfig) -> np.ndarray:
-    """The firing-grid occupancy (G, S, 4) of one raw sweep after the range filter, as the
-    dataset builder computes it for its examples."""
+    """The firing-grid occupancy (G, S, 4) of one raw sweep: every return at least
+    ``data.grid_min_range`` from the sensor, as the dataset builder counts them."""
     xyz = check_sweep(xyz).astype(np.float32, copy=False)
-    keep = range_filter_host(xyz, data.box, data.min_range)
+    keep = np.linalg.norm(xyz, axis=1) >= data.grid_min_range
     if ring is not None:
         ring = np.asarray(ring)
         if ring.shape != (len(xyz),):

@@ -3,7 +3,8 @@
 ``check_sweeps(predictor, clouds)`` classifies each real sweep as it is (it must be called
 normal) and with `draws` keyed draws of every fault generator on it (channel failure by
 clusters and by rings, global occlusion, partial occlusion), the faults applied after the
-range filter as the dataset builder applies them. ``benchmarks/real.py`` prints the table of
+range filter and the returns outside it still counted in the occupancy grid, as the dataset
+builder does. ``benchmarks/real.py`` prints the table of
 ``../shared/realdata/``; the tests use the same function on a few sweeps.
 """
 
@@ -17,8 +18,9 @@ import numpy as np
 
 from jaxfault import CLASSES
 from jaxfault.faults import FaultConfig, apply_fault
+from jaxfault.grid import grid_features, joined
 from jaxfault.io import PointCloud
-from jaxfault.preprocess import range_filter
+from jaxfault.preprocess import range_filter_host
 
 __all__ = ["FAULT_VARIANTS", "SweepResult", "check_sweeps", "fault_variants", "summarise"]
 
@@ -64,9 +66,20 @@ class SweepResult:
         return 1.0 - self.probabilities[0]
 
 
-def _boxed(cloud: PointCloud, data) -> PointCloud:
-    keep = np.asarray(range_filter(cloud.xyz, None, data.box, data.min_range))
-    return cloud.select(keep)
+def _split(cloud: PointCloud, data) -> tuple[PointCloud, PointCloud]:
+    """The range-filtered cloud (what faults act on) and the other returns (still counted in
+    the occupancy grid), as the dataset builder splits a sweep."""
+    keep = range_filter_host(cloud.xyz, data.box, data.min_range)
+    far_enough = np.linalg.norm(cloud.xyz, axis=1) >= data.grid_min_range
+    return cloud.select(keep), cloud.select(~keep & far_enough)
+
+
+def _classify(predictor, faulted: PointCloud, outside: PointCloud) -> np.ndarray:
+    points, valid, _ = predictor.prepare(faulted.xyz)
+    extra = ()
+    if predictor.uses_grid:
+        extra = (grid_features(*joined(faulted, outside), predictor.config.data.grid)[None],)
+    return np.asarray(predictor.predict(points[None], valid[None], *extra)[0])
 
 
 def check_sweeps(
@@ -85,14 +98,14 @@ def check_sweeps(
     results = []
     root = jax.random.key(seed)
     for s, (name, cloud) in enumerate(clouds.items()):
-        boxed = _boxed(cloud, data)
-        probs = predictor.predict_cloud(boxed)
+        boxed, outside = _split(cloud, data)
+        probs = _classify(predictor, boxed, outside)
         results.append(SweepResult(name, "normal", -1, 0, int(np.argmax(probs)), _tuple(probs)))
         for v, (variant, class_id, config) in enumerate(fault_variants(data.faults)):
             for i in range(draws):
                 key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, s), v), i)
                 faulted, _ = apply_fault(class_id, boxed, key, config)
-                probs = predictor.predict_cloud(faulted)
+                probs = _classify(predictor, faulted, outside)
                 results.append(
                     SweepResult(name, variant, i, class_id, int(np.argmax(probs)), _tuple(probs))
                 )
