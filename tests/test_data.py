@@ -7,7 +7,10 @@ import pytest
 
 from jaxfault import CLASSES
 from jaxfault.data import SPLITS, DataConfig, assign_splits, build_dataset, load_split, main
+from jaxfault.grid import grid_features
 from jaxfault.io import PointCloud, write_points
+from jaxfault.preprocess import range_filter
+from jaxfault.sim import simulate_scan
 from jaxfault.sources import SourceConfig
 
 SMALL = DataConfig(num_scans=10, n_input=256, scans_per_shard=2)
@@ -146,3 +149,21 @@ def test_cli_build(tmp_path, capsys):
     assert sum(sum(c.values()) for c in printed["counts"].values()) == 12
     with pytest.raises(FileNotFoundError, match="manifest"):
         load_split(tmp_path / "nothing", "train")
+
+
+def test_example_grids_count_every_return_of_the_sweep():
+    from jaxfault.data import make_examples
+    from jaxfault.predict import sweep_grid
+
+    cloud = simulate_scan(3, "urban")
+    config = DataConfig(n_input=128, box=((-20.0, 20.0), (-20.0, 20.0), (-3.0, 1.0)))
+    examples = make_examples("sim/urban/000003", cloud, config)
+    # The normal example's grid is the grid the predictor computes for the raw sweep: the
+    # returns the smaller box leaves out still count as returned.
+    np.testing.assert_array_equal(examples[0]["grid"], sweep_grid(cloud.xyz, cloud.ring, config))
+    inside = cloud.select(np.asarray(range_filter(cloud.xyz, None, config.box, 1.0)))
+    assert (
+        grid_features(inside.xyz, inside.ring)[..., 0].mean() < examples[0]["grid"][..., 0].mean()
+    )
+    # A fault lowers the occupancy only where it acts: inside the box.
+    assert examples[2]["grid"][..., 0].mean() < examples[0]["grid"][..., 0].mean()
