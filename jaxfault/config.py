@@ -235,11 +235,13 @@ class DataConfig:
       box: range-filter box, metres; min_range: minimum range, metres.
       faults: fault parameter ranges.
       grid: shape of the firing-grid occupancy stored with every example.
-      grid_min_range: the grid counts every return at least this far from the sensor, metres,
-        inside the range-filter box or not: a slot that returned is not missing because the
-        model's input leaves it out (a sensor on a bench sees its table within 1 m, a tall
-        building rises above the box). Nearer points are no-return placeholders (nuScenes
-        stores them within about 0.5 m of the origin).
+      grid_min_range: points at least this far from the sensor (metres) are its returns:
+        the faults act on all of them (a dirty window does not know the range filter), the
+        occupancy grid counts all of them (a slot that returned is not missing because the
+        model's input leaves it out: a sensor on a bench sees its table within 1 m, a tall
+        building rises above the box), and the model's points are then range-filtered.
+        Nearer points are no-return placeholders (nuScenes stores them within about 0.5 m of
+        the origin).
       split: train/val/test fractions of the source scans.
       seed: fixes the split, every fault and FPS start points.
       scans_per_shard: source scans per shard file (4 examples each).

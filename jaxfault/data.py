@@ -48,7 +48,7 @@ from jaxfault.faults import (
     PartialOcclusionConfig,
     apply_fault,
 )
-from jaxfault.grid import grid_features, joined
+from jaxfault.grid import grid_features
 from jaxfault.preprocess import (
     distance_sample_host,
     farthest_point_sample,
@@ -90,28 +90,28 @@ def _example_key(config: DataConfig, scan_id: str, class_id: int) -> jax.Array:
 
 def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
     """The four examples (normal + each fault) of one source scan, preprocessed."""
-    keep = range_filter_host(cloud.xyz, config.box, config.min_range)
-    boxed = cloud.select(keep)
-    # Returns the range filter leaves out still count in the grid (faults act on the box).
-    outside = cloud.select(~keep & (np.linalg.norm(cloud.xyz, axis=1) >= config.grid_min_range))
+    # A fault of the sensor acts on every return it gives (a dirty window does not know the
+    # range filter); the model's points are then range-filtered, the grid counts every return.
+    returns = cloud.select(np.linalg.norm(cloud.xyz, axis=1) >= config.grid_min_range)
     examples = []
     for class_id in range(len(CLASSES)):
         key = _example_key(config, scan_id, class_id)
-        faulted, info = apply_fault(class_id, boxed, key, config.faults)
+        faulted, info = apply_fault(class_id, returns, key, config.faults)
+        boxed = faulted.select(range_filter_host(faulted.xyz, config.box, config.min_range))
         if config.sampling == "distance":
-            out, out_valid = distance_sample_host(faulted.xyz, None, config.n_input, config.stride)
+            out, out_valid = distance_sample_host(boxed.xyz, None, config.n_input, config.stride)
         else:
-            padded, pvalid = pad_to_bucket(faulted.xyz)
+            padded, pvalid = pad_to_bucket(boxed.xyz)
             out, out_valid = _fps(padded, pvalid, config.n_input, jax.random.fold_in(key, 99))
         examples.append(
             {
                 "points": np.asarray(out),
                 "valid": np.asarray(out_valid),
-                "grid": grid_features(*joined(faulted, outside), config.grid),
+                "grid": grid_features(faulted.xyz, faulted.ring, config.grid),
                 "label": class_id,
                 "scan_id": scan_id,
                 "params": json.dumps(info.params, sort_keys=True),
-                "n_points": len(faulted),
+                "n_points": len(boxed),
             }
         )
     return examples

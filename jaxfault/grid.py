@@ -33,7 +33,6 @@ __all__ = [
     "estimate_rings",
     "firing_step",
     "grid_features",
-    "joined",
     "occupancy_grid",
     "ring_cells",
 ]
@@ -239,15 +238,6 @@ def _gap_counts(azimuth, rings, n_rings, step, sectors):
         np.add.at(runs, (ring_of, sector), ((missing >= low) & (missing <= high)).astype(float))
         out.append(runs)
     return tuple(out)
-
-
-def joined(*clouds) -> tuple[np.ndarray, np.ndarray | None]:
-    """``(xyz, ring)`` of parts of one sweep (``PointCloud``-like), together; ring None
-    unless every part has one."""
-    xyz = np.concatenate([c.xyz for c in clouds])
-    if any(c.ring is None for c in clouds):
-        return xyz, None
-    return xyz, np.concatenate([c.ring for c in clouds])
 
 
 def grid_features(xyz, ring=None, config: GridConfig = GridConfig()) -> np.ndarray:

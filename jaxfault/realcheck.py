@@ -2,9 +2,9 @@
 
 ``check_sweeps(predictor, clouds)`` classifies each real sweep as it is (it must be called
 normal) and with `draws` keyed draws of every fault generator on it (channel failure by
-clusters and by rings, global occlusion, partial occlusion), the faults applied after the
-range filter and the returns outside it still counted in the occupancy grid, as the dataset
-builder does. ``benchmarks/real.py`` prints the table of
+clusters and by rings, global occlusion, partial occlusion), the faults applied to every
+return of the sweep and the model's points range-filtered afterwards, as the dataset builder
+does. ``benchmarks/real.py`` prints the table of
 ``../shared/realdata/``; the tests use the same function on a few sweeps.
 """
 
@@ -18,9 +18,7 @@ import numpy as np
 
 from jaxfault import CLASSES
 from jaxfault.faults import FaultConfig, apply_fault
-from jaxfault.grid import grid_features, joined
 from jaxfault.io import PointCloud
-from jaxfault.preprocess import range_filter_host
 
 __all__ = ["FAULT_VARIANTS", "SweepResult", "check_sweeps", "fault_variants", "summarise"]
 
@@ -66,20 +64,9 @@ class SweepResult:
         return 1.0 - self.probabilities[0]
 
 
-def _split(cloud: PointCloud, data) -> tuple[PointCloud, PointCloud]:
-    """The range-filtered cloud (what faults act on) and the other returns (still counted in
-    the occupancy grid), as the dataset builder splits a sweep."""
-    keep = range_filter_host(cloud.xyz, data.box, data.min_range)
-    far_enough = np.linalg.norm(cloud.xyz, axis=1) >= data.grid_min_range
-    return cloud.select(keep), cloud.select(~keep & far_enough)
-
-
-def _classify(predictor, faulted: PointCloud, outside: PointCloud) -> np.ndarray:
-    points, valid, _ = predictor.prepare(faulted.xyz)
-    extra = ()
-    if predictor.uses_grid:
-        extra = (grid_features(*joined(faulted, outside), predictor.config.data.grid)[None],)
-    return np.asarray(predictor.predict(points[None], valid[None], *extra)[0])
+def _returns(cloud: PointCloud, data) -> PointCloud:
+    """The sweep's returns, the cloud faults act on (as in the dataset builder)."""
+    return cloud.select(np.linalg.norm(cloud.xyz, axis=1) >= data.grid_min_range)
 
 
 def check_sweeps(
@@ -98,14 +85,14 @@ def check_sweeps(
     results = []
     root = jax.random.key(seed)
     for s, (name, cloud) in enumerate(clouds.items()):
-        boxed, outside = _split(cloud, data)
-        probs = _classify(predictor, boxed, outside)
+        returns = _returns(cloud, data)
+        probs = predictor.predict_cloud(returns)
         results.append(SweepResult(name, "normal", -1, 0, int(np.argmax(probs)), _tuple(probs)))
         for v, (variant, class_id, config) in enumerate(fault_variants(data.faults)):
             for i in range(draws):
                 key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, s), v), i)
-                faulted, _ = apply_fault(class_id, boxed, key, config)
-                probs = _classify(predictor, faulted, outside)
+                faulted, _ = apply_fault(class_id, returns, key, config)
+                probs = predictor.predict_cloud(faulted)
                 results.append(
                     SweepResult(name, variant, i, class_id, int(np.argmax(probs)), _tuple(probs))
                 )
