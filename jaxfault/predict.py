@@ -25,7 +25,6 @@ from jaxfault.grid import grid_features
 from jaxfault.io import PointCloud
 from jaxfault.models import make_predict
 from jaxfault.preprocess import (
-    distance_sample,
     distance_sample_host,
     farthest_point_sample,
     range_filter,
@@ -104,9 +103,9 @@ class Predictor:
         """Range filter and sample one sweep as the dataset builder does: ``(points[N, 3],
         valid[N])`` with N = the config's n_input."""
         data = self.config.data
+        if data.sampling == "distance":  # the one host path (see prepare)
+            return self.prepare(cloud.xyz)[:2]
         keep = range_filter(cloud.xyz, None, data.box, data.min_range)
-        if data.sampling == "distance":
-            return distance_sample(cloud.xyz, keep, data.n_input, data.stride)
         key = jax.random.key(0) if key is None else key
         return farthest_point_sample(cloud.xyz, keep, data.n_input, key)
 

@@ -124,11 +124,6 @@ def test_artifact_matches_the_predictor_on_every_real_sweep(exported, realdata):
     for path in files:
         cloud = read_points(path)
         xyz, n = cloud.xyz, len(cloud.xyz)
-        # One selection: the host path picks the very points the in-graph sampling picks.
-        points, valid, _ = predictor.prepare(xyz)
-        graph_points, graph_valid = predictor.preprocess(cloud)  # unpadded, as in the graph
-        np.testing.assert_array_equal(valid, np.asarray(graph_valid))
-        np.testing.assert_array_equal(points, np.asarray(graph_points))
         grid = predictor.grid(xyz, cloud.ring)
         extra = () if grid is None else (grid,)
         outside = np.asarray(detect.call(xyz, np.ones(n, bool), *extra))
