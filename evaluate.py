@@ -106,6 +106,12 @@ def _main(argv=None):
         scans = SourceConfig(kind="directory", path=str(data))
         data_config = dataclasses.replace(config.data, source=scans, num_scans=None)
         data = out / "data"
+    if args.data and (data / "manifest.json").exists():
+        # A built dataset (perhaps of another model's data config): evaluate it as it is.
+        report = evaluate_predictor(predictor, data, out, split=args.split)
+        print(json.dumps(report, indent=2))
+        print(f"wrote {out / 'report.json'} and {out / 'confusion.png'}")
+        return
     if not (data / "manifest.json").exists():
         what = data_config.source.path or f"{data_config.num_scans} simulated scans"
         logger.info(
