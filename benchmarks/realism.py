@@ -2,7 +2,7 @@
 
     python benchmarks/realism.py [--realdata ../shared/realdata] [--seeds 8]
 
-For every real sweep of ../shared/realdata/ (range-filtered as the dataset builder does) and
+For every real sweep of ../shared/realdata/ (its returns, as the occupancy grid counts them) and
 for simulated sweeps (the clean HDL-32E preset, and domain-randomised units of every preset as
 ``configs/default.py`` draws them), prints the per-ring sector occupancy (5th percentile and
 median over live rings), the runs of missing slots per 1,000 returns and the dead rings between
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxfault.config import DataConfig
 from jaxfault.io import read_points
-from jaxfault.preprocess import DEFAULT_BOX, range_filter
 from jaxfault.sim import FAMILIES, PRESETS, simulate_scan
 from jaxfault.sim.realism import occupancy_statistics
 from jaxfault.sources import SourceConfig, load_scan
@@ -28,7 +28,8 @@ KEYS = ("occupancy_p5", "occupancy_median", "short_runs", "medium_runs", "long_r
 
 
 def _stats(cloud) -> dict:
-    keep = np.asarray(range_filter(cloud.xyz, None, DEFAULT_BOX, 1.0))
+    # What the occupancy grid counts: every return at least grid_min_range out.
+    keep = np.linalg.norm(cloud.xyz, axis=1) >= DataConfig().grid_min_range
     return occupancy_statistics(cloud.xyz[keep], None if cloud.ring is None else cloud.ring[keep])
 
 
@@ -51,11 +52,11 @@ def main() -> None:
     root = Path(args.realdata)
     for path in sorted(p for p in root.iterdir() if p.suffix in (".bin", ".pcd", ".npz")):
         print(_row(f"real {path.name}", [_stats(read_points(path))]))
-    clean = [_stats(simulate_scan(s, FAMILIES[s % 4])) for s in range(args.seeds)]
+    clean = [_stats(simulate_scan(s, FAMILIES[s % len(FAMILIES)])) for s in range(args.seeds)]
     print(_row("sim HDL-32E preset, clean", clean))
     for name in PRESETS:
         source = SourceConfig(sensors=(name,), randomize=True)
-        ids = [f"sim/{FAMILIES[s % 4]}/{s:06d}" for s in range(args.seeds)]
+        ids = [f"sim/{FAMILIES[s % len(FAMILIES)]}/{s:06d}" for s in range(args.seeds)]
         print(_row(f"sim {name}, randomised units", [_stats(load_scan(source, i)) for i in ids]))
 
 
