@@ -187,11 +187,17 @@ def test_table1_grid_tiny(data_dir, tmp_path):
 
 
 def test_shipped_model_loads_and_predicts():
+    from flax import nnx
+
+    from jaxfault.models import create_model, param_count
     from jaxfault.sim import simulate_scan
 
     predictor = load_predictor(ROOT / "pretrained" / "default")
-    assert predictor.config.model.name == "hybrid" and predictor.meta["params"] == 28_324
-    assert predictor.config == load_config(str(ROOT / "configs" / "default.py"))  # reproducible
+    config = load_config(str(ROOT / "configs" / "default.py"))
+    assert predictor.config == config  # the first command of README reproduces it
+    fresh = nnx.eval_shape(lambda: create_model(config.model, rngs=nnx.Rngs(0)))
+    assert predictor.config.model.name == "hybrid" and predictor.uses_grid
+    assert predictor.meta["params"] == param_count(fresh) == 34_852
     probs = predictor.predict_cloud(simulate_scan(123, "urban"))
     assert probs.shape == (4,) and abs(float(probs.sum()) - 1) < 1e-5
 
