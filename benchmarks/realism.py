@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxfault.config import DataConfig
+from jaxfault.grid import returns_mask
 from jaxfault.io import read_points
 from jaxfault.sim import FAMILIES, PRESETS, simulate_scan
 from jaxfault.sim.realism import occupancy_statistics
@@ -29,7 +30,7 @@ KEYS = ("occupancy_p5", "occupancy_median", "short_runs", "medium_runs", "long_r
 
 def _stats(cloud) -> dict:
     # What the occupancy grid counts: every return at least grid_min_range out.
-    keep = np.linalg.norm(cloud.xyz, axis=1) >= DataConfig().grid_min_range
+    keep = returns_mask(cloud.xyz, DataConfig().grid_min_range)
     return occupancy_statistics(cloud.xyz[keep], None if cloud.ring is None else cloud.ring[keep])
 
 

@@ -48,7 +48,7 @@ from jaxfault.faults import (
     PartialOcclusionConfig,
     apply_fault,
 )
-from jaxfault.grid import grid_features
+from jaxfault.grid import grid_features, returns_mask
 from jaxfault.preprocess import (
     distance_sample_host,
     farthest_point_sample,
@@ -92,7 +92,7 @@ def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
     """The four examples (normal + each fault) of one source scan, preprocessed."""
     # A fault of the sensor acts on every return it gives (a dirty window does not know the
     # range filter); the model's points are then range-filtered, the grid counts every return.
-    returns = cloud.select(np.linalg.norm(cloud.xyz, axis=1) >= config.grid_min_range)
+    returns = cloud.select(returns_mask(cloud.xyz, config.grid_min_range))
     examples = []
     for class_id in range(len(CLASSES)):
         key = _example_key(config, scan_id, class_id)

@@ -33,6 +33,7 @@ __all__ = [
     "estimate_rings",
     "firing_step",
     "grid_features",
+    "returns_mask",
     "occupancy_grid",
     "ring_cells",
 ]
@@ -238,6 +239,12 @@ def _gap_counts(azimuth, rings, n_rings, step, sectors):
         np.add.at(runs, (ring_of, sector), ((missing >= low) & (missing <= high)).astype(float))
         out.append(runs)
     return tuple(out)
+
+
+def returns_mask(xyz, min_range: float) -> np.ndarray:
+    """bool (N,): the points at least `min_range` from the sensor, the sweep's returns (nearer
+    ones are no-return placeholders); what faults act on and the grid counts."""
+    return np.linalg.norm(np.asarray(xyz, np.float64).reshape(-1, 3), axis=1) >= min_range
 
 
 def grid_features(xyz, ring=None, config: GridConfig = GridConfig()) -> np.ndarray:

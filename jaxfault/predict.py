@@ -21,7 +21,7 @@ import numpy as np
 from jaxfault import CLASSES
 from jaxfault.checkpoint import locate_checkpoint, restore_weights
 from jaxfault.config import DataConfig, TrainConfig, from_json
-from jaxfault.grid import grid_features
+from jaxfault.grid import grid_features, returns_mask
 from jaxfault.io import PointCloud
 from jaxfault.models import make_predict
 from jaxfault.preprocess import (
@@ -149,7 +149,7 @@ def sweep_grid(xyz, ring, data: DataConfig) -> np.ndarray:
     """The firing-grid occupancy (G, S, 4) of one raw sweep: every return at least
     ``data.grid_min_range`` from the sensor, as the dataset builder counts them."""
     xyz = check_sweep(xyz).astype(np.float32, copy=False)
-    keep = np.linalg.norm(xyz, axis=1) >= data.grid_min_range
+    keep = returns_mask(xyz, data.grid_min_range)
     if ring is not None:
         ring = np.asarray(ring)
         if ring.shape != (len(xyz),):

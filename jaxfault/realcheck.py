@@ -18,6 +18,7 @@ import numpy as np
 
 from jaxfault import CLASSES
 from jaxfault.faults import FaultConfig, apply_fault
+from jaxfault.grid import returns_mask
 from jaxfault.io import PointCloud
 
 __all__ = ["FAULT_VARIANTS", "SweepResult", "check_sweeps", "fault_variants", "summarise"]
@@ -66,7 +67,7 @@ class SweepResult:
 
 def _returns(cloud: PointCloud, data) -> PointCloud:
     """The sweep's returns, the cloud faults act on (as in the dataset builder)."""
-    return cloud.select(np.linalg.norm(cloud.xyz, axis=1) >= data.grid_min_range)
+    return cloud.select(returns_mask(cloud.xyz, data.grid_min_range))
 
 
 def check_sweeps(

@@ -52,9 +52,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 
-_RESUMABLE_FIELDS = RESUMABLE_FIELDS
-
-
 class TrainState(NamedTuple):
     params: typing.Any
     rest: typing.Any
@@ -141,11 +138,11 @@ def _check_workdir(workdir: Path, config: TrainConfig) -> None:
     wanted = config.to_json()
     if record.exists():
         found = json.loads(record.read_text())
-        strip = lambda c: {k: v for k, v in c.items() if k not in _RESUMABLE_FIELDS}  # noqa: E731
+        strip = lambda c: {k: v for k, v in c.items() if k not in RESUMABLE_FIELDS}  # noqa: E731
         if strip(found) != strip(wanted):
             raise ValueError(
                 f"{workdir} holds a run with a different configuration; resume it with the same "
-                f"config (only {', '.join(_RESUMABLE_FIELDS)} may change) or use another "
+                f"config (only {', '.join(RESUMABLE_FIELDS)} may change) or use another "
                 f"--workdir"
             )
     workdir.mkdir(parents=True, exist_ok=True)
