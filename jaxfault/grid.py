@@ -33,9 +33,11 @@ __all__ = [
     "estimate_rings",
     "firing_step",
     "grid_features",
+    "grid_from_cells",
     "returns_mask",
     "occupancy_grid",
     "ring_cells",
+    "RingCells",
 ]
 
 CHANNELS = ("occupancy", "dead", "short_gaps", "medium_gaps")
@@ -152,9 +154,16 @@ def occupancy_grid(
       A :class:`Grid`; an empty or unmeasurable sweep gives an all-zero grid (no slot came
       back), ``firings`` 0.
     """
+    return grid_from_cells(ring_cells(xyz, ring, config.sectors), config)
+
+
+def grid_from_cells(cells: RingCells, config: GridConfig = GridConfig()) -> Grid:
+    """:func:`occupancy_grid` from a sweep's :class:`RingCells` (measured once, shared by the
+    model's input and the verifier's occupancy stage)."""
     g, s = config.ring_groups, config.sectors
     features = np.zeros((g, s, len(CHANNELS)), np.float32)
-    cells = ring_cells(xyz, ring, s)
+    if cells.counts.shape[1:] != (s,) and cells.n_rings:
+        raise ValueError(f"cells have {cells.counts.shape[1]} sectors, the grid {s}")
     if cells.firings == 0:
         return Grid(features, 0, cells.n_rings)
     per_cell = cells.firings / s  # expected slots of one ring in one sector

@@ -21,7 +21,7 @@ import numpy as np
 from jaxfault import CLASSES
 from jaxfault.checkpoint import locate_checkpoint, restore_weights
 from jaxfault.config import DataConfig, TrainConfig, from_json
-from jaxfault.grid import grid_features, returns_mask
+from jaxfault.grid import RingCells, grid_from_cells, returns_mask, ring_cells
 from jaxfault.io import PointCloud
 from jaxfault.models import make_predict
 from jaxfault.preprocess import (
@@ -38,6 +38,7 @@ __all__ = [
     "config_from_json",
     "load_predictor",
     "prepare",
+    "sweep_cells",
     "sweep_grid",
 ]
 
@@ -84,12 +85,13 @@ class Predictor:
         on the host (see :func:`prepare`)."""
         return prepare(xyz, self.config.data)
 
-    def grid(self, xyz, ring=None) -> np.ndarray | None:
+    def grid(self, xyz, ring=None, cells=None) -> np.ndarray | None:
         """The firing-grid occupancy (G, S, 4) of one raw sweep, range-filtered as the dataset
-        builder does, or None for a model without an occupancy branch."""
+        builder does, or None for a model without an occupancy branch; `cells`, the sweep's
+        :func:`sweep_cells` where already measured, saves measuring them again."""
         if not self.uses_grid:
             return None
-        return sweep_grid(xyz, ring, self.config.data)
+        return sweep_grid(xyz, ring, self.config.data, cells)
 
     def predict_sweep(self, xyz, ring=None) -> tuple[np.ndarray, int]:
         """``(probabilities (4,), points in range)`` of one raw sweep (N, 3) with optional
@@ -145,8 +147,8 @@ def prepare(xyz, data: DataConfig) -> tuple[np.ndarray, np.ndarray, int]:
     return points, valid, int(np.count_nonzero(keep))
 
 
-def sweep_grid(xyz, ring, data: DataConfig) -> np.ndarray:
-    """The firing-grid occupancy (G, S, 4) of one raw sweep: every return at least
+def sweep_cells(xyz, ring, data: DataConfig) -> RingCells:
+    """Returns and gap runs per ring and sector of one raw sweep: every return at least
     ``data.grid_min_range`` from the sensor, as the dataset builder counts them."""
     xyz = check_sweep(xyz).astype(np.float32, copy=False)
     keep = returns_mask(xyz, data.grid_min_range)
@@ -155,7 +157,14 @@ def sweep_grid(xyz, ring, data: DataConfig) -> np.ndarray:
         if ring.shape != (len(xyz),):
             raise ValueError(f"ring must be ({len(xyz)},) like the sweep, got {ring.shape}")
         ring = ring[keep]
-    return grid_features(xyz[keep], ring, data.grid)
+    return ring_cells(xyz[keep], ring, data.grid.sectors)
+
+
+def sweep_grid(xyz, ring, data: DataConfig, cells: RingCells | None = None) -> np.ndarray:
+    """The firing-grid occupancy (G, S, 4) of one raw sweep (from its `cells` where they
+    are already measured)."""
+    cells = sweep_cells(xyz, ring, data) if cells is None else cells
+    return grid_from_cells(cells, data.grid).features
 
 
 def load_predictor(path: str | os.PathLike) -> Predictor:

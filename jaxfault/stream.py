@@ -403,6 +403,15 @@ def _frames_from_args(args) -> Iterator[StreamFrame]:
     return pcap_frames(args.path, model=args.lidar_model)
 
 
+def _yes_no(text: str) -> bool:
+    """A boolean option's value: true/false, yes/no, on/off or 1/0."""
+    words = {"true": True, "yes": True, "on": True, "1": True,
+             "false": False, "no": False, "off": False, "0": False}  # fmt: skip
+    if text.lower() not in words:
+        raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+    return words[text.lower()]
+
+
 def _default_model():
     from jaxfault.predict import DEFAULT_MODEL
 
@@ -447,8 +456,9 @@ def main(argv=None) -> int:
     parser.add_argument("--diagnostic", action="store_true", help="print DiagnosticStatus dicts")
     parser.add_argument("--output", help="write the JSON lines here instead of stdout")
     for field in dataclasses.fields(VerifierConfig):
+        kind = _yes_no if isinstance(field.default, bool) else type(field.default)
         parser.add_argument(
-            f"--{field.name.replace('_', '-')}", type=type(field.default), default=field.default,
+            f"--{field.name.replace('_', '-')}", type=kind, default=field.default,
             help=f"verifier {field.name} (default {field.default})",
         )  # fmt: skip
     args = parser.parse_args(argv)

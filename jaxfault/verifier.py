@@ -1,25 +1,34 @@
-"""The stepwise verifier: point count -> acquisition timer -> model confidence, per frame.
+"""The stepwise verifier: point count -> acquisition timer -> occupancy -> model confidence.
 
 The core is pure: :func:`init` gives a small immutable :class:`VerifierState`, and
-:func:`update` ``(state, FrameObservation) -> (state, Verdict)`` applies the paper's stages in
-its order. :func:`tick` reports STALE when frames stop arriving. :class:`Verifier` wraps the
-core for a stream: it preprocesses a sweep, calls the predictor (only when the count check
-passes) and delivers concluded faults to callbacks.
+:func:`update` ``(state, FrameObservation) -> (state, Verdict)`` runs the stages of
+:data:`jaxfault.stages.STAGES` in order (each an ``(init, update)`` pair over its own state,
+see :mod:`jaxfault.stages`), then :func:`conclude` turns their results into counters,
+conclusions, latching and clearing. :func:`tick` reports STALE when frames stop arriving.
+:class:`Verifier` wraps the core for a stream: it measures a sweep (points in range, returns
+per ring and sector), calls the predictor (only when the count check passes) and delivers
+concluded faults to callbacks.
 
 Stages and counters (``c`` is a :class:`VerifierConfig`):
 
 1. Point count. ``n_points < count_threshold(state, c)`` (an empty sweep included) fails the
    frame: a fault is suspected, the model is not run on so sparse a cloud, and the frame counts
-   as a lidar-fault flag. Otherwise the frame goes on. The threshold is relative to the
-   sensor: ``c.n_thresh_fraction`` of the median point count of its first
-   ``c.reference_frames`` clean frames (an absolute floor ``c.n_thresh`` before and after).
+   as a lidar-fault flag. The threshold is relative to the sensor: ``c.n_thresh_fraction`` of
+   the median point count of its first ``c.reference_frames`` clean frames (an absolute floor
+   ``c.n_thresh`` before and after).
 2. Acquisition time. ``duration >= c.t_thresh`` sets a timer flag; a malformed frame (bad
    fields, truncated packets) also sets it, since its data did not arrive whole. More than
    ``c.t_counter_thresh`` consecutive timer flags conclude a data acquisition error. A frame
    without a known duration neither sets nor clears the flag.
-3. Model confidence. ``c_model = 1 - p(normal)``; ``c_model >= c.c_thresh`` sets a lidar-fault
-   flag. More than ``c.l_counter_thresh`` consecutive flags (stage 1 or 3) conclude a lidar
-   fault, named by the most likely fault class over the flagged run.
+3. Occupancy (beyond the paper; ``c.occupancy``). The share of the sensor's firing slots that
+   came back, per ring and 10-degree sector, against the median of its last
+   ``c.occupancy_frames`` clean frames: dead rings, blocked sectors or the whole sweep thinning
+   set a lidar-fault flag and say where (:func:`jaxfault.stages.analyse_occupancy`). It judges
+   nothing until ``c.occupancy_min_frames`` clean frames are known, so a fault present from the
+   first frame is left to stages 1 and 4, which need no history.
+4. Model confidence. ``c_model = 1 - p(normal)``; ``c_model >= c.c_thresh`` sets a lidar-fault
+   flag. More than ``c.l_counter_thresh`` consecutive flags (stage 1, 3 or 4) conclude a lidar
+   fault, named by the class with most votes over the flagged run and located by stage 3.
 
 A frame without a flag resets the counter it would have raised. A concluded fault stays latched
 (level ERROR) until ``c.clear_frames`` consecutive frames pass every stage; then it clears and
@@ -38,12 +47,15 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jaxfault import CLASSES
+from jaxfault import CLASSES, stages
 from jaxfault.config import DataConfig
-from jaxfault.predict import check_sweep, prepare
+from jaxfault.predict import check_sweep, prepare, sweep_cells
 
 __all__ = [
     "ConcludedFault",
+    "conclude",
+    "describe_location",
+    "run_stages",
     "FrameObservation",
     "Level",
     "Verdict",
@@ -94,6 +106,19 @@ class VerifierConfig:
         median of 4 frames (README).
       clear_frames: consecutive clean frames that clear a latched fault.
       stale_timeout: seconds without a frame before the level turns STALE.
+      occupancy: run the occupancy stage (False: the paper's three stages only).
+      occupancy_frames: clean frames whose median occupancy is the baseline (1 s at 10 Hz).
+      occupancy_min_frames: clean frames needed before the stage judges at all.
+      occupancy_max_age_s: a baseline whose newest frame is older than this is dropped and
+        learnt again (the scene has moved on; a fault then rests on the other stages).
+      occupancy_reliable: a cell (ring x sector) is judged only where the baseline returned
+        at least this share of its slots.
+      occupancy_sector_drop: share of a sector's expected returns (over the rings that see
+        the ground all round) lost that flags it as blocked. Partial occlusion deletes 50 % or
+        more within its radius, a passing vehicle returns itself.
+      occupancy_ring_drop: share of a ring's expected returns lost that calls it dead.
+      occupancy_whole_drop: share of the expected returns lost over the whole sweep, spread
+        over 75 % of the sectors, that calls it thinned (global occlusion removes 30-50 %).
       name, hardware_id: the diagnostic's name and hardware id.
     """
 
@@ -106,6 +131,14 @@ class VerifierConfig:
     l_counter_thresh: int = 3
     clear_frames: int = 10
     stale_timeout: float = 0.5
+    occupancy: bool = True
+    occupancy_frames: int = 10
+    occupancy_min_frames: int = 5
+    occupancy_max_age_s: float = 2.0
+    occupancy_reliable: float = 0.75
+    occupancy_sector_drop: float = 0.4
+    occupancy_ring_drop: float = 0.9
+    occupancy_whole_drop: float = 0.2
     name: str = "jaxfault: lidar fault detector"
     hardware_id: str = "lidar"
 
@@ -113,15 +146,21 @@ class VerifierConfig:
         if not 0.0 <= self.n_thresh_fraction < 1.0:
             raise ValueError(f"n_thresh_fraction must lie in [0, 1), got {self.n_thresh_fraction}")
         names = ("n_thresh", "reference_frames", "t_counter_thresh", "l_counter_thresh")
-        for name in (*names, "clear_frames"):
+        for name in (*names, "clear_frames", "occupancy_frames", "occupancy_min_frames"):
             if getattr(self, name) < 0 or getattr(self, name) != int(getattr(self, name)):
                 raise ValueError(
                     f"{name} must be a non-negative integer, got {getattr(self, name)}"
                 )
         if not 0.0 <= self.c_thresh <= 1.0:
             raise ValueError(f"c_thresh must lie in [0, 1], got {self.c_thresh}")
-        if self.t_thresh <= 0 or self.stale_timeout <= 0:
-            raise ValueError("t_thresh and stale_timeout must be positive")
+        if self.t_thresh <= 0 or self.stale_timeout <= 0 or self.occupancy_max_age_s <= 0:
+            raise ValueError("t_thresh, stale_timeout and occupancy_max_age_s must be positive")
+        if not 1 <= self.occupancy_min_frames <= max(self.occupancy_frames, 1):
+            raise ValueError("occupancy_min_frames must lie in [1, occupancy_frames]")
+        for name in ("occupancy_reliable", "occupancy_sector_drop", "occupancy_ring_drop",
+                     "occupancy_whole_drop"):  # fmt: skip
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must lie in (0, 1], got {getattr(self, name)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,6 +174,8 @@ class FrameObservation:
       probabilities: model class probabilities in :data:`jaxfault.CLASSES` order, None when the
         model was not run.
       error: why the frame is malformed, None for a well-formed frame.
+      cells: the sweep's returns per ring and sector (:class:`jaxfault.grid.RingCells`) for
+        the occupancy stage, None when not measured (the stage then does not judge).
     """
 
     timestamp: float
@@ -142,18 +183,23 @@ class FrameObservation:
     duration: float | None = None
     probabilities: tuple[float, ...] | None = None
     error: str | None = None
+    cells: object | None = None
 
 
 @dataclasses.dataclass(frozen=True)
 class ConcludedFault:
     """A concluded fault: ``kind`` is ``lidar_fault`` or ``acquisition_error``; ``fault_class``
-    names the most likely fault class (lidar faults) or None; frame and time of conclusion."""
+    names the most likely fault class (lidar faults) or None; frame and time of conclusion;
+    ``location`` where the returns went missing, from the occupancy stage (None when it found
+    nothing): ``{"kind": "rings" | "sectors" | "whole_sweep", "rings": [...],
+    "azimuth_deg": [[start, end], ...]}``."""
 
     kind: str
     fault_class: str | None
     frame: int
     timestamp: float | None
     message: str
+    location: dict | None = None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -161,7 +207,9 @@ class ConcludedFault:
 
 @dataclasses.dataclass(frozen=True)
 class VerifierState:
-    """The verifier's whole memory between frames."""
+    """The verifier's whole memory between frames: the counters, the class votes and the
+    location of the current run of lidar-fault flags, the latched faults, and each stage's own
+    state (``stages``: ``(name, state)`` pairs in :data:`jaxfault.stages.STAGES` order)."""
 
     frame: int = -1
     last_timestamp: float | None = None
@@ -169,26 +217,34 @@ class VerifierState:
     lidar_counter: int = 0
     clean_counter: int = 0
     class_votes: tuple[float, ...] = (0.0,) * len(FAULT_CLASSES)
+    location: dict | None = None
     latched: tuple[ConcludedFault, ...] = ()
-    reference: tuple[int, ...] = ()  # point counts of the first clean frames
+    stages: tuple[tuple[str, object], ...] = ()
+
+    def stage(self, name: str):
+        """The state of stage `name` (None before the first frame)."""
+        return dict(self.stages).get(name)
+
+    @property
+    def reference(self) -> tuple[int, ...]:
+        """Point counts of the first clean frames (the point-count stage's state)."""
+        return self.stage("point_count") or ()
 
 
 def count_threshold(state: VerifierState, config: VerifierConfig = VerifierConfig()) -> int:
     """The point-count threshold for the next frame: `n_thresh` until `reference_frames`
     clean frames are known, then ``max(n_thresh, n_thresh_fraction * their median)``."""
-    if config.reference_frames == 0 or len(state.reference) < config.reference_frames:
-        return config.n_thresh
-    learnt = int(config.n_thresh_fraction * float(np.median(state.reference)))
-    return max(config.n_thresh, learnt)
+    return stages.count_threshold(state.reference, config)
 
 
 @dataclasses.dataclass(frozen=True)
 class Verdict:
     """The verifier's answer for one frame (or for a STALE tick).
 
-    ``stages`` maps ``point_count``, ``acquisition_time`` and ``model_confidence`` to a dict
-    with ``flag`` (True, False, or None when the stage did not run), the value and the
-    threshold. ``new_faults`` are the faults concluded at this frame, ``faults`` all latched.
+    ``stages`` maps each stage's name (``point_count``, ``acquisition_time``, ``occupancy``,
+    ``model_confidence``) to a dict with ``flag`` (True, False, or None when the stage did not
+    run or could not judge), the value, the threshold and, for some, a ``detail``.
+    ``new_faults`` are the faults concluded at this frame, ``faults`` all latched.
     """
 
     frame: int
@@ -221,7 +277,10 @@ class Verdict:
         }
 
     def to_diagnostic(self, config: VerifierConfig = VerifierConfig()) -> dict:
-        """The verdict as a ``diagnostic_msgs/DiagnosticStatus`` (values are strings)."""
+        """The verdict as a ``diagnostic_msgs/DiagnosticStatus`` (values are strings). A latched
+        lidar fault's location comes as ``fault.location`` (text), and as
+        ``fault.blockage_range_deg`` (``start,end`` of each blocked azimuth range, as
+        Autoware's ``blockage_diag`` reports it) and ``fault.dead_rings`` where known."""
         values = {"frame": self.frame, "timestamp": self.timestamp, "n_points": self.n_points}
         for stage, result in self.stages.items():
             values[f"{stage}.flag"] = result["flag"]
@@ -229,8 +288,16 @@ class Verdict:
         values.update({f"p.{k}": v for k, v in (self.probabilities or {}).items()})
         values.update({f"counter.{k}": v for k, v in self.counters.items()})
         if self.faults:
-            values["fault.kind"] = self.faults[0].kind
-            values["fault.class"] = self.faults[0].fault_class
+            fault = self.faults[0]
+            values["fault.kind"] = fault.kind
+            values["fault.class"] = fault.fault_class
+            if fault.location:
+                values["fault.location"] = describe_location(fault.location)
+                ranges = fault.location.get("azimuth_deg")
+                if ranges:
+                    values["fault.blockage_range_deg"] = ";".join(f"{a:g},{b:g}" for a, b in ranges)
+                if fault.location.get("rings"):
+                    values["fault.dead_rings"] = ",".join(map(str, fault.location["rings"]))
         if self.error:
             values["error"] = self.error
         return {
@@ -242,6 +309,20 @@ class Verdict:
         }
 
 
+def describe_location(location: dict | None) -> str:
+    """A fault location in words: ``rings 3, 7``, ``azimuth 120-160 deg``, ``whole sweep``."""
+    if not location:
+        return "unknown"
+    parts = []
+    if location.get("rings"):
+        parts.append("rings " + ", ".join(map(str, location["rings"])))
+    if location.get("kind") == "whole_sweep":
+        parts.append("whole sweep")
+    for a, b in location.get("azimuth_deg") or ():
+        parts.append(f"azimuth {a:g}-{b:g} deg")
+    return "; ".join(parts) or "unknown"
+
+
 def _str(value) -> str:
     if isinstance(value, float):
         return f"{value:.6g}"
@@ -250,8 +331,7 @@ def _str(value) -> str:
 
 def init(config: VerifierConfig = VerifierConfig()) -> VerifierState:
     """The state before the first frame (its level is STALE)."""
-    del config  # the state does not depend on it; kept for the (init, update) pairing
-    return VerifierState()
+    return VerifierState(stages=tuple((s.name, s.init(config)) for s in stages.STAGES))
 
 
 def _counters(state: VerifierState) -> dict:
@@ -260,17 +340,6 @@ def _counters(state: VerifierState) -> dict:
         "lidar": state.lidar_counter,
         "clean": state.clean_counter,
     }
-
-
-def _checked_probabilities(probabilities) -> tuple[np.ndarray | None, str | None]:
-    if probabilities is None:
-        return None, None
-    p = np.asarray(probabilities, dtype=np.float64)
-    if p.shape != (len(CLASSES),):
-        return None, f"model probabilities have shape {p.shape}, expected ({len(CLASSES)},)"
-    if not np.all(np.isfinite(p)):
-        return None, "model probabilities are not finite"
-    return p, None
 
 
 def _frame_checks(state: VerifierState, obs: FrameObservation, config: VerifierConfig):
@@ -289,72 +358,110 @@ def _frame_checks(state: VerifierState, obs: FrameObservation, config: VerifierC
     return timestamp, error, notes
 
 
-def _count_stage(state, obs, config) -> dict:
-    """Stage 1: point count, against the sensor's own reference once it is learnt."""
-    n_thresh = count_threshold(state, config)
-    return {"flag": obs.n_points < n_thresh, "value": obs.n_points, "threshold": n_thresh}
+def run_stages(
+    state: VerifierState, obs: FrameObservation, error: str | None, config: VerifierConfig
+) -> tuple[tuple[tuple[str, object], ...], dict[str, stages.StageResult]]:
+    """Every stage of :data:`jaxfault.stages.STAGES` in order: their new states and results."""
+    own = dict(state.stages)
+    new_states, results = [], {}
+    for stage in stages.STAGES:
+        frame = stages.StageInput(obs, dict(results), bool(state.latched), error)
+        stage_state = own[stage.name] if stage.name in own else stage.init(config)
+        stage_state, results[stage.name] = stage.update(stage_state, frame, config)
+        new_states.append((stage.name, stage_state))
+    return tuple(new_states), results
 
 
-def _timer_stage(state, obs, config, error) -> tuple[dict, int]:
-    """Stage 2: acquisition time (a malformed frame counts as a timer flag; an unknown
-    duration neither sets nor clears it). Returns the stage and the new timer counter."""
-    duration = obs.duration if obs.duration is not None and _finite(obs.duration) else None
-    if error is not None:
-        flag = True
-    elif duration is None:
-        flag = None
-    else:
-        flag = duration >= config.t_thresh
-    counter = state.timer_counter if flag is None else (state.timer_counter + 1 if flag else 0)
-    return {"flag": flag, "value": duration, "threshold": config.t_thresh}, counter
+def conclude(
+    state: VerifierState,
+    results: dict[str, stages.StageResult],
+    error: str | None,
+    frame: int,
+    timestamp: float | None,
+    config: VerifierConfig,
+) -> tuple[VerifierState, tuple[ConcludedFault, ...], tuple[ConcludedFault, ...], bool]:
+    """Counters, conclusions, latching and clearing over one frame's stage results.
 
+    * A lidar-fault flag is any flag of a stage on the ``lidar`` counter (point count,
+      occupancy, model confidence); more than ``l_counter_thresh`` consecutive ones conclude a
+      lidar fault.
+    * A timer flag (acquisition time, or a malformed frame) feeds the timer counter; more than
+      ``t_counter_thresh`` consecutive ones conclude a data acquisition error. A timer result
+      of None (duration unknown) leaves that counter as it is.
+    * The fault class is the one with the most votes over the run of flags: each flagged
+      frame's model probabilities, plus one vote for the class the occupancy stage names
+      (dead rings: channel failure; the whole sweep thinning: global occlusion; blocked
+      sectors: partial occlusion). Where both speak, a clear occupancy finding (one vote a
+      frame) outweighs an unsure model; a confident model can still outvote it.
+    * The location is the occupancy stage's latest in the run (None if it found none).
+    * A frame with no flag and no error is clean; ``clear_frames`` clean frames in a row clear
+      every latched fault.
 
-def _model_stage(obs, config, count_flag) -> tuple[dict, np.ndarray | None, str | None]:
-    """Stage 3: model confidence (skipped when the count check failed). Returns the stage,
-    the checked probabilities and an error about them."""
-    p, p_error = _checked_probabilities(None if count_flag else obs.probabilities)
-    if p is None:
-        c_model, flag = None, None
-    else:
-        c_model = float(1.0 - p[0])
-        flag = c_model >= config.c_thresh
-    return {"flag": flag, "value": c_model, "threshold": config.c_thresh}, p, p_error
+    Returns:
+      ``(new state without stage states, new faults, cleared faults, clean)``.
+    """
+    lidar_flag = any(r.flag for r in results.values() if r.counter == "lidar")
+    timer_flags = [r.flag for r in results.values() if r.counter == "timer"]
+    timer_flag = any(timer_flags)
+    timer_counter = state.timer_counter
+    if timer_flag:
+        timer_counter += 1
+    elif any(f is not None for f in timer_flags):
+        timer_counter = 0
 
+    votes = np.zeros(len(FAULT_CLASSES))
+    location = None
+    if lidar_flag:
+        if state.lidar_counter:
+            votes, location = np.asarray(state.class_votes), state.location
+        for result in results.values():
+            if result.counter == "lidar" and result.votes is not None and result.flag is not None:
+                votes = votes + np.asarray(result.votes)
+            if result.flag and result.location:
+                location = dict(result.location)
+    lidar_counter = state.lidar_counter + 1 if lidar_flag else 0
 
-def _lidar_counter(state, lidar_flag: bool, p) -> tuple[int, np.ndarray]:
-    """The consecutive lidar-fault flags and the class votes summed over them."""
-    if not lidar_flag:
-        return 0, np.zeros(len(FAULT_CLASSES))
-    votes = np.asarray(state.class_votes) if state.lidar_counter else np.zeros(len(FAULT_CLASSES))
-    if p is not None:
-        votes = votes + p[1:]
-    return state.lidar_counter + 1, votes
-
-
-def _conclusions(latched, timer_counter, lidar_counter, votes, frame, ts, config, error):
-    """Faults concluded at this frame (each kind once while latched)."""
+    latched = list(state.latched)
     kinds = {f.kind for f in latched}
     new = []
     if timer_counter > config.t_counter_thresh and "acquisition_error" not in kinds:
         why = error or f"acquisition took >= {config.t_thresh} s"
         message = f"data acquisition error: {timer_counter} consecutive timer flags ({why})"
-        new.append(ConcludedFault("acquisition_error", None, frame, ts, message))
+        new.append(ConcludedFault("acquisition_error", None, frame, timestamp, message))
     if lidar_counter > config.l_counter_thresh and "lidar_fault" not in kinds:
         fault_class = FAULT_CLASSES[int(np.argmax(votes))] if np.any(votes > 0) else None
         named = fault_class or "too few points"
-        message = f"lidar fault ({named}): {lidar_counter} consecutive flagged frames"
-        new.append(ConcludedFault("lidar_fault", fault_class, frame, ts, message))
-    return new
+        where = f" at {describe_location(location)}" if location else ""
+        message = f"lidar fault ({named}){where}: {lidar_counter} consecutive flagged frames"
+        new.append(ConcludedFault("lidar_fault", fault_class, frame, timestamp, message, location))
+    latched += new
+    clean = not (lidar_flag or timer_flag or error)
+    clean_counter = state.clean_counter + 1 if clean else 0
+    cleared = ()
+    if latched and clean_counter >= config.clear_frames:
+        cleared, latched = tuple(latched), []
+    new_state = dataclasses.replace(
+        state,
+        frame=frame,
+        last_timestamp=timestamp if timestamp is not None else state.last_timestamp,
+        timer_counter=timer_counter,
+        lidar_counter=lidar_counter,
+        clean_counter=clean_counter,
+        class_votes=tuple(float(v) for v in votes),
+        location=location,
+        latched=tuple(latched),
+    )
+    return new_state, tuple(new), cleared, clean
 
 
-def _level(latched, clean, cleared, clean_counter, stages, error) -> tuple[Level, str]:
+def _level(latched, clean, cleared, clean_counter, results, error) -> tuple[Level, str]:
     if latched:
         message = latched[0].message
         if len(latched) > 1:
             message += "; " + "; ".join(f.message for f in latched[1:])
         return Level.ERROR, message
     if not clean:
-        return Level.WARN, _warn_message(stages, error)
+        return Level.WARN, _warn_message(results, error)
     if cleared:
         return Level.OK, f"ok: cleared after {clean_counter} clean frames"
     return Level.OK, "ok"
@@ -363,76 +470,55 @@ def _level(latched, clean, cleared, clean_counter, stages, error) -> tuple[Level
 def update(
     state: VerifierState, obs: FrameObservation, config: VerifierConfig = VerifierConfig()
 ) -> tuple[VerifierState, Verdict]:
-    """Applies the three stages to one frame; returns the new state and the frame's verdict.
+    """Applies every stage to one frame; returns the new state and the frame's verdict.
 
-    Phases: the frame's own checks, the three stages, the lidar-fault counter, conclusions,
-    latching and clearing, the reference of clean point counts, the level and message.
+    Phases: the frame's own checks, the stages (:func:`run_stages`), then counters,
+    conclusions, latching and clearing (:func:`conclude`), then the level and message.
     """
     frame = state.frame + 1
     timestamp, error, notes = _frame_checks(state, obs, config)
-    count = _count_stage(state, obs, config)
-    timer, timer_counter = _timer_stage(state, obs, config, error)
-    model, p, p_error = _model_stage(obs, config, count["flag"])
-    error = error or p_error
-    stages = {"point_count": count, "acquisition_time": timer, "model_confidence": model}
-    lidar_flag = bool(count["flag"] or model["flag"])
-    lidar_counter, votes = _lidar_counter(state, lidar_flag, p)
-
-    latched = list(state.latched)
-    new = _conclusions(
-        latched, timer_counter, lidar_counter, votes, frame, timestamp, config, error
+    stage_states, results = run_stages(state, obs, error, config)
+    error = error or next((r.error for r in results.values() if r.error), None)
+    new_state, new, cleared, clean = conclude(state, results, error, frame, timestamp, config)
+    new_state = dataclasses.replace(new_state, stages=stage_states)
+    level, message = _level(
+        new_state.latched, clean, cleared, new_state.clean_counter, results, error
     )
-    latched += new
-    clean = not (lidar_flag or timer["flag"] or error)
-    clean_counter = state.clean_counter + 1 if clean else 0
-    cleared = ()
-    if latched and clean_counter >= config.clear_frames:
-        cleared, latched = tuple(latched), []
-    reference = state.reference
-    if clean and not latched and len(reference) < config.reference_frames:
-        reference = (*reference, int(obs.n_points))
-
-    new_state = VerifierState(
-        frame=frame,
-        last_timestamp=timestamp if timestamp is not None else state.last_timestamp,
-        timer_counter=timer_counter,
-        lidar_counter=lidar_counter,
-        clean_counter=clean_counter,
-        class_votes=tuple(float(v) for v in votes),
-        latched=tuple(latched),
-        reference=reference,
-    )
-    level, message = _level(latched, clean, cleared, clean_counter, stages, error)
     if notes:
         message += f" ({'; '.join(notes)})"
-    probabilities = None if p is None else dict(zip(CLASSES, map(float, p), strict=True))
+    p = results["model_confidence"]
+    probabilities = None
+    if p.flag is not None:
+        probabilities = dict(zip(CLASSES, map(float, obs.probabilities), strict=True))
     return new_state, Verdict(
         frame=frame,
         timestamp=timestamp,
         level=level,
         message=message,
         n_points=int(obs.n_points),
-        stages=stages,
+        stages={name: r.to_dict() for name, r in results.items()},
         probabilities=probabilities,
         counters=_counters(new_state),
         faults=new_state.latched,
-        new_faults=tuple(new),
+        new_faults=new,
         cleared=cleared,
         error=error,
     )
 
 
-def _warn_message(stages: dict, error: str | None) -> str:
+def _warn_message(results: dict, error: str | None) -> str:
     parts = [f"malformed frame: {error}"] if error else []
-    if stages["point_count"]["flag"]:
-        parts.append(
-            f"too few points ({stages['point_count']['value']} < "
-            f"{stages['point_count']['threshold']})"
-        )
-    if stages["acquisition_time"]["flag"] and stages["acquisition_time"]["value"] is not None:
-        parts.append(f"slow acquisition ({stages['acquisition_time']['value']:.3f} s)")
-    if stages["model_confidence"]["flag"]:
-        parts.append(f"model confidence {stages['model_confidence']['value']:.3f}")
+    count, timer = results["point_count"], results["acquisition_time"]
+    if count.flag:
+        parts.append(f"too few points ({count.value} < {count.threshold})")
+    if timer.flag and timer.value is not None:
+        parts.append(f"slow acquisition ({timer.value:.3f} s)")
+    occupancy = results.get("occupancy")
+    if occupancy is not None and occupancy.flag:
+        parts.append(f"returns missing ({describe_location(occupancy.location)})")
+    model = results["model_confidence"]
+    if model.flag:
+        parts.append(f"model confidence {model.value:.3f}")
     return "suspected fault: " + "; ".join(parts)
 
 
@@ -515,13 +601,13 @@ class Verifier:
         (N,) the per-point laser ring where the source has one, else rings are estimated from
         elevation). A sweep that comes with an `error` (say, a few truncated packets) is still
         counted and classified; the error marks the frame."""
-        n_points, probabilities = 0, None
+        n_points, probabilities, cells = 0, None, None
         if xyz is not None:
             try:
-                n_points, probabilities = self._model(xyz, ring)
+                n_points, probabilities, cells = self._measure(xyz, ring)
             except ValueError as exc:
                 error = error or str(exc)
-        obs = FrameObservation(timestamp, n_points, duration, probabilities, error)
+        obs = FrameObservation(timestamp, n_points, duration, probabilities, error, cells)
         return self.push(obs)
 
     def push(self, obs: FrameObservation) -> Verdict:
@@ -550,18 +636,26 @@ class Verifier:
             inputs += (np.zeros((1, data.grid.ring_groups, data.grid.sectors, 4), np.float32),)
         self.predictor.predict(*inputs)
 
-    def _model(self, xyz, ring=None):
+    def _measure(self, xyz, ring=None):
+        """``(points in range, probabilities or None, cells or None)`` of one sweep: the
+        returns per ring and sector are measured once, for the occupancy stage and the
+        model's grid input alike; the model is not run when the point count fails."""
         xyz = check_sweep(xyz)
+        data = self.predictor.config.data if hasattr(self.predictor, "config") else DataConfig()
+        cells = None
+        needs_grid = getattr(self.predictor, "uses_grid", False)
+        if self.config.occupancy or needs_grid:
+            cells = sweep_cells(xyz, ring, data)
         if self.predictor is None:
-            return prepare(xyz, DataConfig())[2], None
+            return prepare(xyz, data)[2], None, cells
         points, valid, n_points = self.predictor.prepare(xyz)
         if n_points < count_threshold(self.state, self.config):
-            return n_points, None
+            return n_points, None, cells
         inputs = (points[None], valid[None])
-        if getattr(self.predictor, "uses_grid", False):
-            inputs += (self.predictor.grid(xyz, ring)[None],)
+        if needs_grid:
+            inputs += (self.predictor.grid(xyz, ring, cells)[None],)
         probs = np.asarray(self.predictor.predict(*inputs)[0])
-        return n_points, tuple(float(v) for v in probs)
+        return n_points, tuple(float(v) for v in probs), cells
 
 
 def dumps(verdict: Verdict, **extra) -> str:

@@ -27,6 +27,7 @@ from jaxfault.sim.sensor import (
     ray_directions,
     sensor_preset,
 )
+from jaxfault.sim.traffic import Path, Traffic, make_path, make_traffic, with_cross_street
 
 __all__ = [
     "FAMILIES",
@@ -35,6 +36,8 @@ __all__ = [
     "LASER_ELEVATIONS_DEG",
     "PRESETS",
     "Frame",
+    "Path",
+    "Traffic",
     "SensorConfig",
     "at_rate",
     "make_scene",
@@ -51,12 +54,14 @@ _SPEED = {"urban": 8.0, "highway": 25.0, "rural": 15.0}
 
 @dataclasses.dataclass(frozen=True)
 class Frame:
-    """One sweep of a simulated drive: index, timestamp (s), ego x position (m), cloud."""
+    """One sweep of a simulated drive: index, timestamp (s), distance driven (m), cloud, and
+    the ego's pose ``(x, y, yaw)`` in the scene (metres, radians)."""
 
     index: int
     timestamp: float
     position: float
     cloud: PointCloud
+    pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def _sweep(
@@ -66,11 +71,14 @@ def _sweep(
     position: tuple[float, float],
     returns_only: bool,
     night: bool,
+    yaw: float = 0.0,
 ) -> PointCloud:
     directions, _, time = ray_directions(sensor)
     origin = np.array([position[0], position[1], sensor.height])
     origin[2] += scene.ground.height(np.array(position[0]), np.array(position[1]))
-    t, reflectivity, cos_inc = cast(scene, directions, origin, rng, ego_body=sensor.ego_body)
+    t, reflectivity, cos_inc = cast(
+        scene, directions, origin, rng, ego_body=sensor.ego_body, yaw=yaw
+    )
     n_f, n_l = t.shape
     measured = t + rng.normal(0.0, sensor.range_noise, t.shape)
     measured = np.round(measured / sensor.range_resolution) * sensor.range_resolution
@@ -179,9 +187,16 @@ def simulate_sequence(
     speed: float | None = None,
     returns_only: bool = True,
     start_time: float = 0.0,
+    traffic: bool = True,
+    turn: bool | None = None,
 ) -> list[Frame]:
-    """A short drive through one scene: the ego moves along +x at `speed` m/s.
+    """A drive through one scene at `speed` m/s, with moving traffic.
 
+    The ego drives along +x (highway drives keep to a lane); an urban drive turns left at a
+    junction with probability 1/2 (`turn` None; True or False forces it), onto a cross street
+    cut through the scene. With `traffic`, vehicles overtake and oncome (some within a metre
+    or two of the ego's side), a bus or truck may keep pace alongside, cyclists ride by and
+    pedestrians cross ahead (:mod:`jaxfault.sim.traffic`); the scene itself stays put.
     Frame ``i`` is taken at ``start_time + i / sensor.rotation_hz`` seconds, with noise seeded by
     ``(seed, i)``, so any frame can be regenerated alone.
     """
@@ -190,12 +205,23 @@ def simulate_sequence(
     speed = _SPEED.get(scene, 10.0) if speed is None else float(speed)
     period = 1.0 / sensor.rotation_hz
     travel = speed * period * (n_frames - 1)
-    world = make_scene(seed, scene, x_range=(-70.0, 70.0 + travel), ego_path=(0.0, travel))
+    path = make_path(seed, scene, travel, turn=turn)
+    straight = travel if path.turn_at is None else path.cross_street
+    world = make_scene(seed, scene, x_range=(-70.0, 70.0 + travel), ego_path=(0.0, straight))
+    world = with_cross_street(world, path)
+    duration = period * (n_frames - 1)
+    actors = (
+        make_traffic(seed, scene, path, duration, speed, world.ground.road_half_width)
+        if traffic
+        else None
+    )
     night = _is_night(seed, None)
     frames = []
     for i in range(n_frames):
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), _NOISE_STREAM, i]))
-        x = speed * period * i
-        cloud = _sweep(world, sensor, rng, (x, 0.0), returns_only, night)
-        frames.append(Frame(i, start_time + i * period, x, cloud))
+        s = speed * period * i
+        x, y, yaw = path.pose(s)
+        now = world if actors is None else actors.scene_at(world, i * period)
+        cloud = _sweep(now, sensor, rng, (x, y), returns_only, night, yaw)
+        frames.append(Frame(i, start_time + i * period, s, cloud, (x, y, yaw)))
     return frames

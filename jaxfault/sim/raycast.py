@@ -300,13 +300,19 @@ def cast(
     rng: np.random.Generator,
     *,
     ego_body: bool,
+    yaw: float = 0.0,
 ):
-    """Casts rays from `sensor_position` (world frame) along `directions` (F, L, 3).
+    """Casts rays from `sensor_position` (world frame) along `directions` (F, L, 3), given in
+    the vehicle frame of an ego heading `yaw` radians from +x (the ego body moves with it).
 
     Returns:
       ``(t[F, L] metres (inf for no hit), reflectivity[F, L], cos_incidence[F, L])``.
     """
     f, n_lasers = directions.shape[:2]
+    body_directions = directions
+    if yaw:
+        c, s = np.cos(yaw), np.sin(yaw)
+        directions = directions @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
     ox, oy, oz = sensor_position
     t_min = np.full((f, n_lasers), np.inf)
     owner_kind = np.full((f, n_lasers), -1, np.int8)
@@ -334,13 +340,15 @@ def cast(
     b = scene.boxes
     if len(b.yaw):
         rel = dataclasses.replace(b, centre=b.centre - offset)
-        prim, firing = _pairs(*_box_windows(rel.centre[:, :2], b.half, b.yaw), f)
+        az, low, high = _box_windows(rel.centre[:, :2], b.half, b.yaw)
+        prim, firing = _pairs(az - yaw, low, high, f)
         sub = Boxes(rel.centre[prim], b.half[prim], b.yaw[prim], b.material[prim])
         merge(1, prim, firing, _hit_boxes(sub, directions[firing]))
     c = scene.cylinders
     if len(c.radius):
         centre = c.centre - offset[:2]
-        prim, firing = _pairs(*_circle_windows(centre, c.radius), f)
+        az, low, high = _circle_windows(centre, c.radius)
+        prim, firing = _pairs(az - yaw, low, high, f)
         sub = Cylinders(
             centre[prim], c.radius[prim], c.z_low[prim] - oz, c.z_high[prim] - oz, c.material[prim]
         )
@@ -348,13 +356,14 @@ def cast(
     e = scene.ellipsoids
     if len(e.porosity):
         centre = e.centre - offset
-        prim, firing = _pairs(*_circle_windows(centre[:, :2], np.max(e.radii[:, :2], axis=1)), f)
+        az, low, high = _circle_windows(centre[:, :2], np.max(e.radii[:, :2], axis=1))
+        prim, firing = _pairs(az - yaw, low, high, f)
         sub = Ellipsoids(centre[prim], e.radii[prim], e.porosity[prim], e.material[prim])
         draw = rng.random((len(prim), n_lasers))
         merge(3, prim, firing, _hit_ellipsoids(sub, directions[firing], draw))
     if ego_body:
         # The body moves with the sensor: its hits depend only on the ray directions.
-        t_ego = _ego_body_hits_cached(directions.tobytes(), directions.shape)
+        t_ego = _ego_body_hits_cached(body_directions.tobytes(), body_directions.shape)
         closer = (t_ego >= 0) & (t_ego < t_min)
         t_min = np.where(closer, t_ego, np.where(t_ego < 0, np.inf, t_min))
         owner_kind = np.where(closer, 4, owner_kind).astype(np.int8)

@@ -1,0 +1,360 @@
+"""The verifier's stages: each an ``(init, update)`` pair over its own small frozen state.
+
+As optax's ``GradientTransformation`` pairs ``init`` and ``update``, a :class:`Stage` pairs
+``init(config) -> state`` and ``update(state, frame, config) -> (state, StageResult)``. The
+verifier (:mod:`jaxfault.verifier`) runs :data:`STAGES` in order on every frame and turns their
+results into conclusions in one function; a new stage is a new pair here and an entry in that
+list. ``frame`` is a :class:`StageInput`: the frame's observation, the results of the stages
+before this one, and whether a fault was latched before this frame. A stage learns (its
+reference point count, its occupancy baseline) only from frames that nothing before it
+flagged, that it does not flag itself, that are well formed and that come while no fault is
+latched.
+
+Stages, in order:
+
+* ``point_count``: too few points for this sensor (lidar-fault counter);
+* ``acquisition_time``: a slow or malformed frame (timer counter);
+* ``occupancy``: the firing slots that came back, per ring and azimuth sector, against a
+  rolling median of the sensor's own recent clean frames (lidar-fault counter; names where
+  the returns went: dead rings, blocked azimuth ranges, or the whole sweep thinning);
+* ``model_confidence``: the classifier's ``1 - p(normal)`` (lidar-fault counter; skipped when
+  the point count failed).
+
+Everything is host NumPy, pure and jit-free: the same state and frame give the same result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from jaxfault import CLASSES
+
+__all__ = [
+    "STAGES",
+    "OccupancyState",
+    "Stage",
+    "StageInput",
+    "StageResult",
+    "analyse_occupancy",
+    "stage_names",
+]
+
+FAULT_CLASSES = CLASSES[1:]
+
+
+@dataclasses.dataclass(frozen=True)
+class StageResult:
+    """What one stage says of one frame.
+
+    Attributes:
+      flag: True (suspect), False (passes) or None (did not run or cannot judge).
+      value, threshold: the measured value and what it was compared with.
+      detail: stage-specific figures (JSON-ready), shown in the verdict.
+      counter: which counter a flag feeds: ``lidar`` or ``timer``.
+      votes: per fault class (:data:`FAULT_CLASSES` order) the weight this frame gives it.
+      location: where the fault is (see :func:`analyse_occupancy`), None when unknown.
+      error: a problem with the stage's input (bad model output), None when fine.
+    """
+
+    flag: bool | None
+    value: Any = None
+    threshold: Any = None
+    detail: Mapping | None = None
+    counter: str = "lidar"
+    votes: tuple[float, ...] | None = None
+    location: Mapping | None = None
+    error: str | None = None
+
+    def to_dict(self) -> dict:
+        out = {"flag": self.flag, "value": self.value, "threshold": self.threshold}
+        if self.detail:
+            out["detail"] = dict(self.detail)
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class StageInput:
+    """A stage's view of one frame: the observation (a
+    :class:`jaxfault.verifier.FrameObservation`), the results of the earlier stages, whether
+    a fault was latched before the frame, and the frame's own error (bad timestamp, truncated
+    packets), None when well formed."""
+
+    obs: Any
+    earlier: Mapping[str, StageResult]
+    latched: bool
+    error: str | None
+
+    @property
+    def learnable(self) -> bool:
+        """Nothing so far speaks against learning from this frame."""
+        return (
+            self.error is None
+            and not self.latched
+            and not any(r.flag for r in self.earlier.values())
+        )
+
+
+class Stage(NamedTuple):
+    """A verifier stage: a name, ``init(config) -> state`` and
+    ``update(state, frame: StageInput, config) -> (state, StageResult)``."""
+
+    name: str
+    init: Callable[[Any], Any]
+    update: Callable[[Any, StageInput, Any], tuple[Any, StageResult]]
+
+
+# --- 1. point count --------------------------------------------------------------------------
+
+
+def _count_init(config) -> tuple[int, ...]:
+    del config
+    return ()  # point counts of the first clean frames
+
+
+def count_threshold(reference: tuple[int, ...], config) -> int:
+    """`n_thresh` until `reference_frames` clean frames are known, then
+    ``max(n_thresh, n_thresh_fraction * their median)``."""
+    if config.reference_frames == 0 or len(reference) < config.reference_frames:
+        return config.n_thresh
+    return max(config.n_thresh, int(config.n_thresh_fraction * float(np.median(reference))))
+
+
+def _count_update(reference, frame: StageInput, config):
+    n_thresh = count_threshold(reference, config)
+    n = int(frame.obs.n_points)
+    flag = n < n_thresh
+    if not flag and frame.learnable and len(reference) < config.reference_frames:
+        reference = (*reference, n)
+    return reference, StageResult(flag, n, n_thresh)
+
+
+# --- 2. acquisition time ---------------------------------------------------------------------
+
+
+def _stateless_init(config):
+    del config
+    return ()
+
+
+def _timer_update(state, frame: StageInput, config):
+    """A malformed frame counts as a timer flag; an unknown duration neither sets nor clears
+    it (flag None)."""
+    duration = frame.obs.duration
+    duration = duration if duration is not None and _finite(duration) else None
+    if frame.error is not None:
+        flag = True
+    elif duration is None:
+        flag = None
+    else:
+        flag = duration >= config.t_thresh
+    return state, StageResult(flag, duration, config.t_thresh, counter="timer")
+
+
+# --- 3. occupancy ----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class OccupancyState:
+    """The occupancy stage's memory: the last accepted frames' occupancy per ring and sector
+    (float32 (R, S) each, read-only), their timestamps, and the sensor's firings per turn and
+    ring count learnt from the first of them."""
+
+    history: tuple[np.ndarray, ...] = ()
+    times: tuple[float, ...] = ()
+    firings: int = 0
+    n_rings: int = 0
+
+
+def _occupancy_init(config) -> OccupancyState:
+    del config
+    return OccupancyState()
+
+
+def _ring_counts(cells, n_rings: int) -> np.ndarray | None:
+    """(n_rings, S) returns per ring and sector; a frame whose highest rings gave nothing
+    (so that its ring count is lower) gets zero rows for them. None when it has more rings."""
+    counts = np.asarray(cells.counts, np.float64)
+    if counts.shape[0] > n_rings:
+        return None
+    if counts.shape[0] < n_rings:
+        counts = np.concatenate([counts, np.zeros((n_rings - counts.shape[0], counts.shape[1]))])
+    return counts
+
+
+def analyse_occupancy(occupancy: np.ndarray, baseline: np.ndarray, config) -> dict:
+    """Where returns went missing: a frame's occupancy against its baseline, both (R, S) with
+    ring 0 the lowest beam.
+
+    Cells (ring x sector) are judged only where the baseline is reliable (occupancy at least
+    ``config.occupancy_reliable``), and only up to the highest ring that still returns in
+    that sector (all of them where nothing returns). Normal driving empties a sector from the
+    top down: when a building ends or a truck drives off, the upper beams leave for open sky,
+    while the lower ones keep hitting the ground, and a passing vehicle returns itself. A fault
+    takes returns from below live beams (a smear, a sector blocked within some radius) or the
+    whole column, or leaves a dead laser between live ones. In order:
+
+    1. *Dead rings*: a ring reliable in at least a quarter of the sectors that lost at least
+       ``occupancy_ring_drop`` of its judged returns (the highest live ring cannot be told
+       from sky, and is not judged).
+    2. *Whole sweep*: over the other rings, at least ``occupancy_whole_drop`` of the judged
+       returns lost, spread over at least 75 % of the sectors (each losing half that share or
+       more).
+    3. *Sectors* (unless the whole sweep thins): a sector that lost at least
+       ``occupancy_sector_drop`` of its judged returns; adjacent flagged sectors merge into
+       azimuth ranges (degrees, counter-clockwise from +x, start to end).
+
+    Returns:
+      ``{"flag": bool, "lost": share of the judged returns lost, "dead_rings": [...],
+      "sectors": [...], "azimuth_deg": [[start, end], ...], "whole_sweep": bool,
+      "fault_class": str | None, "location": dict | None}``.
+    """
+    n_rings, n_sectors = occupancy.shape
+    returning = occupancy >= 0.3
+    ring_ids = np.arange(n_rings)[:, None]
+    top = np.max(np.where(returning, ring_ids, -1), axis=0)  # highest live ring per sector
+    below_top = (ring_ids < top[None, :]) | (top[None, :] < 0)
+    judged = (baseline >= config.occupancy_reliable) & below_top
+    lost = np.where(judged, np.maximum(baseline - occupancy, 0.0), 0.0)
+    expected = np.where(judged, baseline, 0.0)
+
+    # 1. Dead rings.
+    ring_lost = lost.sum(axis=1) / np.maximum(expected.sum(axis=1), 1e-9)
+    wide = (baseline >= config.occupancy_reliable).sum(axis=1) >= n_sectors / 4
+    dead = wide & (judged.sum(axis=1) >= n_sectors / 8) & (ring_lost >= config.occupancy_ring_drop)
+
+    # 2-3. The other rings.
+    rows = ~dead
+    r_lost, r_expected = lost[rows], expected[rows]
+    sector_expected = r_expected.sum(axis=0)
+    counted = (judged[rows].sum(axis=0) >= 2) & (sector_expected > 0)
+    sector_lost = np.where(counted, r_lost.sum(axis=0) / np.maximum(sector_expected, 1e-9), 0.0)
+    total = float(r_lost.sum() / max(float(r_expected.sum()), 1e-9))
+    thin = sector_lost[counted] >= 0.5 * config.occupancy_whole_drop
+    spread = float(np.mean(thin)) if thin.size else 0.0
+    whole = bool(total >= config.occupancy_whole_drop and spread >= 0.75)
+    sectors = [] if whole else np.flatnonzero(sector_lost >= config.occupancy_sector_drop).tolist()
+    ranges = _azimuth_ranges(sectors, n_sectors)
+    dead_rings = np.flatnonzero(dead).tolist()
+
+    location, fault_class = {}, None
+    if dead_rings:
+        location, fault_class = {"kind": "rings", "rings": dead_rings}, "channel_failure"
+    if whole:
+        location["kind"] = "whole_sweep"
+        fault_class = fault_class or "global_occlusion"
+    elif ranges:
+        location.setdefault("kind", "sectors")
+        location["azimuth_deg"] = ranges
+        fault_class = fault_class or "partial_occlusion"
+    return {
+        "flag": bool(dead_rings or whole or ranges),
+        "lost": total,
+        "dead_rings": dead_rings,
+        "sectors": sectors,
+        "azimuth_deg": ranges,
+        "whole_sweep": whole,
+        "fault_class": fault_class,
+        "location": location or None,
+    }
+
+
+def _azimuth_ranges(sectors: list[int], n_sectors: int) -> list[list[float]]:
+    """Runs of adjacent sectors (wrapping at 360) as ``[start_deg, end_deg]``."""
+    if not sectors:
+        return []
+    if len(sectors) == n_sectors:
+        return [[0.0, 360.0]]
+    chosen = set(sectors)
+    width = 360.0 / n_sectors
+    starts = [s for s in sectors if (s - 1) % n_sectors not in chosen]
+    ranges = []
+    for s in sorted(starts):
+        end = s
+        while (end + 1) % n_sectors in chosen:
+            end = (end + 1) % n_sectors
+        ranges.append([s * width, ((end + 1) * width) % 360.0 or 360.0])
+    return ranges
+
+
+def _occupancy_update(state: OccupancyState, frame: StageInput, config):
+    cells = frame.obs.cells
+    if not config.occupancy or cells is None:
+        return state, StageResult(None, None, config.occupancy_sector_drop)
+    now = frame.obs.timestamp if _finite(frame.obs.timestamp) else None
+    firings = state.firings or int(cells.firings)
+    n_rings = state.n_rings or int(cells.n_rings)
+    counts = _ring_counts(cells, n_rings) if n_rings else None
+    if counts is None or firings == 0 or (cells.firings and abs(cells.firings / firings - 1) > 0.1):
+        # A different sensor, rate or ring count: start again from this frame.
+        state, firings = OccupancyState(), int(cells.firings)
+        n_rings, counts = int(cells.n_rings), np.asarray(cells.counts, np.float64)
+        if firings == 0:
+            return state, StageResult(None, None, config.occupancy_sector_drop)
+    occupancy = np.minimum(counts / (firings / counts.shape[1]), 1.0).astype(np.float32)
+    history, times = state.history, state.times
+    if history and now is not None and now - times[-1] > config.occupancy_max_age_s:
+        history, times = (), ()  # the baseline is too old to compare with: relearn it
+    result = StageResult(None, None, config.occupancy_sector_drop)
+    flag = None
+    if len(history) >= config.occupancy_min_frames:
+        baseline = np.median(np.stack(history), axis=0)
+        found = analyse_occupancy(occupancy, baseline, config)
+        flag = found["flag"]
+        votes = None
+        if flag:
+            votes = tuple(float(c == found["fault_class"]) for c in FAULT_CLASSES)
+        detail = {k: found[k] for k in ("dead_rings", "azimuth_deg", "whole_sweep")}
+        result = StageResult(
+            flag, round(found["lost"], 4), config.occupancy_sector_drop, detail,
+            votes=votes, location=found["location"] if flag else None,
+        )  # fmt: skip
+    if not flag and frame.learnable:
+        occupancy.flags.writeable = False
+        history = (*history, occupancy)[-config.occupancy_frames :]
+        times = (*times, now if now is not None else (times[-1] if times else 0.0))
+        times = times[-config.occupancy_frames :]
+    return OccupancyState(history, times, firings, n_rings), result
+
+
+# --- 4. model confidence ---------------------------------------------------------------------
+
+
+def _model_update(state, frame: StageInput, config):
+    """Skipped when the point count failed; a malformed probability vector is an error."""
+    count = frame.earlier.get("point_count")
+    probabilities = None if count is not None and count.flag else frame.obs.probabilities
+    if probabilities is None:
+        return state, StageResult(None, None, config.c_thresh)
+    p = np.asarray(probabilities, dtype=np.float64)
+    if p.shape != (len(CLASSES),):
+        error = f"model probabilities have shape {p.shape}, expected ({len(CLASSES)},)"
+        return state, StageResult(None, None, config.c_thresh, error=error)
+    if not np.all(np.isfinite(p)):
+        error = "model probabilities are not finite"
+        return state, StageResult(None, None, config.c_thresh, error=error)
+    c_model = float(1.0 - p[0])
+    flag = c_model >= config.c_thresh
+    return state, StageResult(flag, c_model, config.c_thresh, votes=tuple(map(float, p[1:])))
+
+
+def _finite(x) -> bool:
+    try:
+        return bool(np.isfinite(float(x)))
+    except (TypeError, ValueError):
+        return False
+
+
+STAGES: tuple[Stage, ...] = (
+    Stage("point_count", _count_init, _count_update),
+    Stage("acquisition_time", _stateless_init, _timer_update),
+    Stage("occupancy", _occupancy_init, _occupancy_update),
+    Stage("model_confidence", _stateless_init, _model_update),
+)
+
+
+def stage_names() -> tuple[str, ...]:
+    return tuple(stage.name for stage in STAGES)
