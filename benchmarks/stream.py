@@ -1,19 +1,31 @@
-"""Streaming detector on simulated drives: frames to alarm, false alarms, per-frame latency.
+"""Streaming detector on simulated drives with moving traffic, and on a real recording.
 
-    python benchmarks/stream.py [--model pretrained/default] [--normal-frames 10000]
-        [--episodes 16] [--record stream_obs.npz]
+    python benchmarks/stream.py [--model pretrained/default] [--rates 10,20]
+        [--normal-frames 10000] [--episodes 16] [--pcap ../shared/realdata/vlp16_veloview.pcap]
 
-1. Fault episodes: per fault class, `episodes` drives of 30 sweeps (10 Hz) with the fault
-   switched on at frame 10; frames to alarm = frames from the onset to the frame at which the
-   verifier concludes a lidar fault, inclusive (1 = the onset frame itself).
-2. A normal drive of `normal-frames` sweeps through urban, highway and rural scenes (a new
-   scene every 100 frames); every concluded fault there is a false alarm.
-3. Latency: time of ``Verifier.observe`` per frame (range filter, sampling, the model and the
-   verifier; not the simulation), after a warm-up, while a second process simulates the next
-   frames on the other core.
+Per spin rate (HDL-32E at 10 Hz and 20 Hz):
 
-The per-frame observations are recorded, so the last table replays them through the pure
-verifier core for other thresholds (c_thresh x l_counter_thresh) without rerunning the model.
+1. Fault episodes: per fault (channel failure by rings, channel failure by clusters, global
+   occlusion, partial occlusion), `episodes` drives of 30 sweeps with moving traffic and the
+   fault switched on at frame 10, its parameters fixed for the episode. Frames to alarm =
+   frames from the onset to the frame at which the verifier concludes a lidar fault,
+   inclusive (1 = the onset frame itself); in time = within ``l_counter_thresh + 2``.
+   Localised = dead rings reported exactly (rings), the reported azimuth ranges overlapping
+   the true blocked sectors and no other (partial occlusion), or "whole sweep" (global).
+2. A normal drive of `normal-frames` sweeps through urban, highway and rural scenes with
+   moving traffic, junction turns and pedestrians (a new scene every 100 frames, one verifier
+   throughout); every concluded fault there is a false alarm.
+3. Latency: time of ``Verifier.observe`` per frame (range filter, sampling, the per-ring
+   occupancy, the model and every stage; not the simulation), after a warm-up, while a second
+   process simulates the next frames on the other core.
+
+The per-frame observations (with their returns per ring and sector) are recorded, so the
+replay tables run the pure verifier core again without the model: with the occupancy stage
+off (the paper's three stages), and for other thresholds (c_thresh x l_counter_thresh).
+
+Then the real VLP-16 recording through the stream CLI (``python -m jaxfault.stream --source
+pcap``): its false alarms, and each fault injected by the project's generators from frame 10
+(fixed parameters), with frames to alarm (target: within 5).
 """
 
 from __future__ import annotations
@@ -21,25 +33,34 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import dataclasses
+import json
 import multiprocessing
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-from jaxfault import CLASSES, scoring
+from jaxfault import scoring, stream
+from jaxfault.grid import RingCells
 from jaxfault.predict import DEFAULT_MODEL, load_predictor
-from jaxfault.stream import sim_frames
-from jaxfault.verifier import FrameObservation, Verifier, VerifierConfig, init, update
+from jaxfault.verifier import Verifier, VerifierConfig, init, update
 
 FAMILIES = ("urban", "highway", "rural")
+FAULTS = ("channel_failure/rings", "channel_failure/clusters", "global_occlusion",
+          "partial_occlusion")  # fmt: skip
 ONSET, EPISODE = 10, 30
+OFF_ROWS = ((0.9, 3), (0.95, 2), (0.95, 3))  # replayed with the occupancy stage off
+PCAP = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "vlp16_veloview.pcap"
 
 
 def _segment(args):
     """Frames of one simulated segment as plain tuples (picklable)."""
-    seed, count, family, faults = args
-    frames = sim_frames(count, faults=faults, seed=seed, scene=family, segment=count)
-    return [(f.xyz, f.duration, f.label) for f in frames]
+    seed, count, family, faults, hz = args
+    frames = stream.sim_frames(
+        count, faults=faults, seed=seed, scene=family, segment=count, rotation_hz=hz
+    )
+    return [(f.xyz, f.ring, f.duration, f.label, f.fault) for f in frames]
 
 
 def _segments(pool, jobs):
@@ -51,25 +72,28 @@ def _segments(pool, jobs):
         yield futures[i].result()
 
 
-def _run(verifier, frames, start_index, latencies, observations):
-    """Feeds (xyz, duration, label) frames; per frame, (lidar fault latched, newly concluded)."""
-    concluded = []
-    for i, (xyz, duration, label) in enumerate(frames):
-        stamp = (start_index + i) / 10.0
+def _run(verifier, frames, start_index, hz, latencies, observations):
+    """Feeds frames; returns the verdicts and appends (label, observation) per frame."""
+    verdicts = []
+    for i, (xyz, ring, duration, label, _) in enumerate(frames):
+        stamp = (start_index + i) / hz
         t0 = time.perf_counter()
-        verdict = verifier.observe(xyz, stamp, duration=duration)
+        verdict = verifier.observe(xyz, stamp, duration=duration, ring=ring)
         latencies.append((time.perf_counter() - t0) * 1e3)
-        p = verdict.probabilities
-        observations.append(
-            (
-                label,
-                verdict.n_points,
-                duration,
-                None if p is None else tuple(p[c] for c in CLASSES),
-            )
-        )
-        concluded.append(_lidar(verdict))
-    return concluded
+        observations.append((label, _light(verifier.last_observation)))
+        verdicts.append(verdict)
+    return verdicts
+
+
+def _light(obs):
+    """The observation with only what the core reads of its cells (returns per ring and
+    sector, as float32), to keep 20,000 recorded frames small."""
+    if obs.cells is None:
+        return obs
+    c = obs.cells
+    return dataclasses.replace(
+        obs, cells=RingCells(c.counts.astype(np.float32), None, None, None, c.firings, c.n_rings)
+    )
 
 
 def _lidar(verdict):
@@ -80,132 +104,200 @@ def _lidar(verdict):
     )
 
 
-def _episode(concluded):
-    """The fault episode of one recorded drive (fault from ONSET to the end), scored by
-    :mod:`jaxfault.scoring` as the stream CLI scores it."""
-    labels = ["normal"] * ONSET + ["fault"] * (len(concluded) - ONSET)
-    (episode,) = scoring.episodes(labels, [latched for latched, _ in concluded])
-    return episode
+def _frames_to_alarm(latched):
+    labels = ["normal"] * ONSET + ["fault"] * (len(latched) - ONSET)
+    (episode,) = scoring.episodes(labels, latched)
+    return episode.frames_to_alarm
 
 
-def _frames_to_alarm(concluded):
-    """Frames from the onset to the first latched lidar fault (None if missed or early)."""
-    return _episode(concluded).frames_to_alarm
+def _overlaps(a0, a1, centre, width):
+    """Whether the azimuth range [a0, a1] (degrees, counter-clockwise, may wrap) overlaps
+    the sector centre +- width / 2."""
+    span = (a1 - a0) % 360.0 or 360.0
+    mid = (a0 + span / 2.0) % 360.0
+    return abs((mid - centre + 180.0) % 360.0 - 180.0) <= (span + width) / 2.0
 
 
-def _in_time(frames_to_alarm, config):
-    return scoring.in_time(frames_to_alarm, config.l_counter_thresh)
+def localised(kind: str, params: dict, location: dict | None) -> bool | None:
+    """Whether a concluded fault's location matches the injected one (None: not judged)."""
+    if kind == "channel_failure/rings":
+        true = set(np.flatnonzero(params["dropped_rings"]).tolist())
+        return bool(location) and set(location.get("rings") or ()) == true
+    if kind == "global_occlusion":
+        return bool(location) and location.get("kind") == "whole_sweep"
+    if kind == "partial_occlusion":
+        k = int(params["n_sectors"])
+        sectors = list(zip(params["centre_deg"][:k], params["width_deg"][:k], strict=True))
+        ranges = (location or {}).get("azimuth_deg") or []
+        return bool(ranges) and all(any(_overlaps(*r, c, w) for c, w in sectors) for r in ranges)
+    return None
+
+
+def _episode_row(kind, verdicts, params, config):
+    latched = [_lidar(v)[0] for v in verdicts]
+    to_alarm = _frames_to_alarm(latched)
+    fault = next((f for v in verdicts for f in v.new_faults if f.kind == "lidar_fault"), None)
+    return {
+        "to_alarm": to_alarm,
+        "in_time": scoring.in_time(to_alarm, config.l_counter_thresh),
+        "class": None if fault is None else fault.fault_class,
+        "localised": None if fault is None else localised(kind, params, fault.location),
+        "location": None if fault is None else fault.location,
+    }
 
 
 def replay(episodes, normal, config):
-    """(false alarms in the normal drive, frames to alarm per episode) for recorded frames."""
+    """(false alarms in the normal drive, frames to alarm per episode, core ms per frame)
+    for recorded observations through the pure core under `config`."""
+    times = []
 
     def run(observations):
         state, out = init(config), []
-        for _, n_points, duration, probs in observations:
-            state, verdict = update(state, FrameObservation(0.0, n_points, duration, probs), config)
+        for _, obs in observations:
+            t0 = time.perf_counter()
+            state, verdict = update(state, obs, config)
+            times.append((time.perf_counter() - t0) * 1e3)
             out.append(_lidar(verdict))
         return out
 
     alarms = sum(new for _, new in run(normal))
-    return alarms, [_frames_to_alarm(run(e)) for e in episodes]
+    to_alarm = [_frames_to_alarm([latched for latched, _ in run(e)]) for _, e in episodes]
+    return alarms, to_alarm, float(np.median(times))
+
+
+def _table_row(name, values, config):
+    ok = [v for v in values if v is not None]
+    med = f"{np.median(ok):.0f}" if ok else "-"
+    in_time = sum(scoring.in_time(v, config.l_counter_thresh) for v in values)
+    return f"| {name} | {len(values)} | {len(ok)} | {in_time} | {med} | {max(ok) if ok else '-'} |"
+
+
+def bench_rate(predictor, config, hz, args, pool):
+    print(f"\n## HDL-32E at {hz:g} Hz")
+    warm = Verifier(predictor, config)
+    for xyz, ring, duration, *_ in _segment((999, 3, "urban", (), hz)):
+        warm.observe(xyz, 0.0, duration=duration, ring=ring)
+    latencies, episodes, rows = [], [], {kind: [] for kind in FAULTS}
+    jobs = []
+    for k, kind in enumerate(FAULTS):
+        for e in range(args.episodes):
+            seed = 10_000 + 100 * k + e
+            jobs.append((seed, EPISODE, FAMILIES[e % 3], ((kind, ONSET, None),), hz))
+    start = time.perf_counter()
+    for job, frames in zip(jobs, _segments(pool, jobs), strict=True):
+        kind = job[3][0][0]
+        observations = []
+        verdicts = _run(Verifier(predictor, config), frames, 0, hz, latencies, observations)
+        episodes.append((kind, observations))
+        rows[kind].append(_episode_row(kind, verdicts, frames[-1][4], config))
+    print(f"fault episodes: {time.perf_counter() - start:.0f} s")
+
+    segments = -(-args.normal_frames // 100)
+    jobs = [
+        (20_000 + s, min(100, args.normal_frames - 100 * s), FAMILIES[s % 3], (), hz)
+        for s in range(segments)
+    ]
+    verifier = Verifier(predictor, config)
+    false_alarms, done, normal, start = [], 0, [], time.perf_counter()
+    for s, frames in enumerate(_segments(pool, jobs)):
+        verdicts = _run(verifier, frames, done, hz, latencies, normal)
+        for i, v in enumerate(verdicts):
+            for f in v.new_faults:
+                if f.kind == "lidar_fault":
+                    false_alarms.append((done + i, jobs[s][2], f.fault_class, f.location))
+        done += len(frames)
+        if (s + 1) % 20 == 0:
+            print(f"  {done} normal frames: {len(false_alarms)} false alarms", flush=True)
+    print(f"normal drive: {time.perf_counter() - start:.0f} s")
+
+    print(f"\nframes to alarm (onset = 1; in time = within l_counter_thresh + 2 = "
+          f"{config.l_counter_thresh + 2}), class named and location:")  # fmt: skip
+    print("| fault | episodes | concluded | in time | median | max | class right | localised |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for kind, values in rows.items():
+        base = _table_row(kind, [r["to_alarm"] for r in values], config)
+        right = sum(r["class"] == kind.split("/")[0] for r in values)
+        judged = [r["localised"] for r in values if r["localised"] is not None]
+        where = f"{sum(judged)} of {len(judged)}" if kind != "channel_failure/clusters" else "-"
+        print(f"{base} {right} | {where} |")
+    every = [r for values in rows.values() for r in values]
+    print(f"concluded within l_counter_thresh + 2: {sum(r['in_time'] for r in every)} of "
+          f"{len(every)} episodes")  # fmt: skip
+    clusters = [str(r["location"]) for r in rows["channel_failure/clusters"]]
+    print(f"channel failure by clusters located as: {sorted(set(clusters))[:6]}")
+    print(f"\nfalse alarms: {len(false_alarms)} in {done} normal frames")
+    for alarm in false_alarms:
+        print(f"  frame {alarm[0]} ({alarm[1]}): {alarm[2]} at {alarm[3]}")
+    lat = np.asarray(latencies)
+    p50, p95 = np.median(lat), np.percentile(lat, 95)
+    print(f"latency per frame (every stage on): median {p50:.1f} ms, p95 {p95:.1f} ms, "
+          f"max {lat.max():.1f} ms over {len(lat)} frames")  # fmt: skip
+
+    off = dataclasses.replace(config, occupancy=False)
+    print("\nreplay through the pure core (false alarms per 10,000 normal frames; episodes "
+          "concluded in time; core time per frame):")  # fmt: skip
+    print("| stages | c_thresh | l_counter_thresh | false alarms | in time | missed | core ms |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for label, base in (("all four", config), ("occupancy off", off)):
+        for c in (0.5, 0.9, 0.95, 0.99):
+            for l_counter in (1, 2, 3):
+                cfg = dataclasses.replace(base, c_thresh=c, l_counter_thresh=l_counter)
+                if label == "occupancy off" and (c, l_counter) not in OFF_ROWS:
+                    continue
+                alarms, ep, core = replay(episodes, normal, cfg)
+                rate = alarms / max(len(normal), 1) * 1e4
+                in_time = sum(scoring.in_time(v, cfg.l_counter_thresh) for v in ep)
+                missed = sum(v is None for v in ep)
+                print(f"| {label} | {c} | {l_counter} | {rate:.1f} | {in_time} of {len(ep)} | "
+                      f"{missed} | {core:.2f} |")  # fmt: skip
+    return lat
+
+
+def bench_pcap(model, path, config):
+    """The real recording through the stream CLI, clean and with each fault from frame 10."""
+    print(f"\n## real VLP-16 recording ({path.name}) through python -m jaxfault.stream")
+    print("| injected | frames | lidar faults concluded | frames to alarm | class | location |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for fault in ("none", *FAULTS):
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "out.jsonl"
+            argv = ["--source", "pcap", "--path", str(path), "--lidar-model", "VLP16",
+                    "--model", str(model), "--output", str(out)]  # fmt: skip
+            if fault != "none":
+                argv += ["--fault", f"{fault}@{ONSET}"]
+            for field in dataclasses.fields(config):
+                if getattr(config, field.name) != field.default:
+                    argv += [f"--{field.name.replace('_', '-')}", str(getattr(config, field.name))]
+            if stream.main(argv) != 0:
+                raise SystemExit(f"the stream CLI failed on {path}")
+            summary = json.loads(out.read_text().splitlines()[-1])["summary"]
+        lidar = [f for f in summary["faults"] if f["kind"] == "lidar_fault"]
+        onsets = summary.get("onsets") or [{}]
+        to_alarm = onsets[0].get("frames_to_alarm", "-")
+        first = lidar[0] if lidar else {}
+        print(f"| {fault} | {summary['frames']} | {len(lidar)} | {to_alarm} | "
+              f"{first.get('fault_class', '-')} | {first.get('location', '-')} |")  # fmt: skip
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default=str(DEFAULT_MODEL))
+    parser.add_argument("--rates", default="10,20", help="spin rates, Hz, comma-separated")
     parser.add_argument("--normal-frames", type=int, default=10_000)
     parser.add_argument("--episodes", type=int, default=16)
-    parser.add_argument("--record", help="save the per-frame observations (npz)")
+    parser.add_argument("--pcap", default=str(PCAP), help="a real VLP-16 pcap ('' skips it)")
+    parser.add_argument("--occupancy", default="true", help="run the occupancy stage live")
     args = parser.parse_args()
 
     predictor = load_predictor(args.model)
-    config = VerifierConfig()
+    config = VerifierConfig(occupancy=args.occupancy.lower() in ("true", "1", "yes", "on"))
     print(f"model {args.model}; verifier {config}")
-    warm = Verifier(predictor, config)
-    for xyz, duration, _ in _segment((999, 3, "urban", ())):
-        warm.observe(xyz, 0.0, duration=duration)
-
-    latencies, episodes = [], []  # recorded (label, n_points, duration, probs) per frame
     spawn = multiprocessing.get_context("spawn")  # JAX is multithreaded: never fork it
     with concurrent.futures.ProcessPoolExecutor(1, mp_context=spawn) as pool:
-        jobs, names = [], []
-        for name in CLASSES[1:]:
-            for e in range(args.episodes):
-                seed = 10_000 + 100 * CLASSES.index(name) + e
-                jobs.append((seed, EPISODE, FAMILIES[e % 3], ((name, ONSET, None),)))
-                names.append(name)
-        to_alarm = {name: [] for name in CLASSES[1:]}
-        start = time.perf_counter()
-        for name, frames in zip(names, _segments(pool, jobs), strict=True):
-            episodes.append([])
-            concluded = _run(Verifier(predictor, config), frames, 0, latencies, episodes[-1])
-            to_alarm[name].append(_frames_to_alarm(concluded))
-        print(f"fault episodes: {time.perf_counter() - start:.0f} s")
-
-        segments = -(-args.normal_frames // 100)
-        jobs = [
-            (20_000 + s, min(100, args.normal_frames - 100 * s), FAMILIES[s % 3], ())
-            for s in range(segments)
-        ]
-        verifier = Verifier(predictor, config)
-        false_alarms, frames_done, start = 0, 0, time.perf_counter()
-        observations = []
-        for s, frames in enumerate(_segments(pool, jobs)):
-            concluded = _run(verifier, frames, frames_done, latencies, observations)
-            false_alarms += sum(new for _, new in concluded)
-            frames_done += len(frames)
-            if (s + 1) % 10 == 0:
-                print(f"  {frames_done} normal frames: {false_alarms} false alarms", flush=True)
-        print(f"normal drive: {time.perf_counter() - start:.0f} s")
-
-    print(f"\nframes to alarm (onset = 1; l_counter_thresh + 2 = {config.l_counter_thresh + 2}):")
-    print("| fault | episodes | concluded | median | max |")
-    print("| --- | --- | --- | --- | --- |")
-    for name, values in to_alarm.items():
-        ok = [v for v in values if v is not None]
-        med = f"{np.median(ok):.0f}" if ok else "-"
-        print(f"| {name} | {len(values)} | {len(ok)} | {med} | {max(ok) if ok else '-'} |")
-    in_time = [_in_time(v, config) for values in to_alarm.values() for v in values]
-    print(f"concluded within l_counter_thresh + 2: {sum(in_time)} of {len(in_time)} episodes")
-    print(f"\nfalse alarms: {false_alarms} in {frames_done} normal frames "
-          f"({false_alarms / max(frames_done, 1) * 1e4:.1f} per 10,000)")  # fmt: skip
-    lat = np.asarray(latencies)
-    print(f"latency per frame: median {np.median(lat):.1f} ms, p95 {np.percentile(lat, 95):.1f} ms,"
-          f" max {lat.max():.1f} ms over {len(lat)} frames")  # fmt: skip
-
-    recorded = [o for e in episodes for o in e] + observations
-    labels = np.array([label for label, _, _, p in recorded if p])
-    c_model = np.array([1 - p[0] for _, _, _, p in recorded if p])
-    normal_c, fault_c = c_model[labels == "normal"], c_model[labels != "normal"]
-    print(f"\nc_model on normal frames: p50 {np.median(normal_c):.3f}, p99 "
-          f"{np.percentile(normal_c, 99):.3f}, max {np.max(normal_c):.3f}; on fault frames: "
-          f"p5 {np.percentile(fault_c, 5):.3f}, p50 {np.median(fault_c):.3f}")  # fmt: skip
-    print(f"frames flagged at c_model >= {config.c_thresh} (on fault frames: per-frame recall):")
-    for name in CLASSES:
-        c = c_model[labels == name]
-        print(f"  {name}: {np.mean(c >= config.c_thresh):.2%} of {len(c)}")
-    print("\nreplay (false alarms / 10,000 normal frames; frames to alarm median, max; missed;")
-    print("episodes concluded within l_counter_thresh + 2):")
-    print("| c_thresh | l_counter_thresh | false alarms | median | max | missed | in time |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
-    for c in (0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99):
-        for l_counter in (1, 2, 3, 4):
-            cfg = dataclasses.replace(config, c_thresh=c, l_counter_thresh=l_counter)
-            alarms, ep = replay(episodes, observations, cfg)
-            ok = [v for v in ep if v is not None]
-            med = f"{np.median(ok):.0f}" if ok else "-"
-            rate = alarms / max(len(observations), 1) * 1e4
-            print(f"| {c} | {l_counter} | {rate:.1f} | {med} | "
-                  f"{max(ok) if ok else '-'} | {len(ep) - len(ok)} | "
-                  f"{sum(_in_time(v, cfg) for v in ep)} |")  # fmt: skip
-    if args.record:
-        probs = np.array([r[3] if r[3] else (np.nan,) * 4 for r in recorded])
-        np.savez(
-            args.record, label=np.array([r[0] for r in recorded]), probs=probs,
-            n_points=np.array([r[1] for r in recorded]),
-            episode=np.repeat(np.arange(len(episodes) + 1), [*map(len, episodes), len(observations)]),  # noqa: E501
-        )  # fmt: skip
+        for hz in (float(r) for r in args.rates.split(",")):
+            bench_rate(predictor, config, hz, args, pool)
+    if args.pcap:
+        bench_pcap(args.model, Path(args.pcap), config)
 
 
 if __name__ == "__main__":

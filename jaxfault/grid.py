@@ -111,8 +111,17 @@ def firing_step(azimuth: np.ndarray, ring: np.ndarray) -> float:
     Args:
       azimuth: (N,) radians; ring: (N,) int ring ids.
     """
-    order = np.lexsort((azimuth, ring))
-    a, r = azimuth[order], ring[order]
+    return _sorted_step(*_by_ring(azimuth, ring))
+
+
+def _by_ring(azimuth: np.ndarray, ring: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Azimuth and ring sorted by ring, then azimuth (one sort on a combined key: azimuths lie
+    in [0, 2 pi) < 8)."""
+    order = np.argsort(ring.astype(np.float64) * 8.0 + azimuth, kind="stable")
+    return azimuth[order], ring[order]
+
+
+def _sorted_step(a: np.ndarray, r: np.ndarray) -> float:
     gaps = np.diff(a)[r[1:] == r[:-1]]
     gaps = gaps[(gaps > 2 * np.pi / 40000) & (gaps < 2 * np.pi / 50)]
     if len(gaps) < 50:
@@ -215,21 +224,25 @@ def ring_cells(xyz, ring=None, sectors: int = 36) -> RingCells:
     if n_rings == 0:
         return RingCells(empty, empty, empty, empty, 0, 0)
     azimuth = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
-    step = firing_step(azimuth, rings)
+    a, r = _by_ring(azimuth, rings)
+    step = _sorted_step(a, r)
     if step <= 0:
         return RingCells(empty, empty, empty, empty, 0, n_rings)
     sector = np.minimum((azimuth / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
-    counts = np.zeros((n_rings, sectors))
-    np.add.at(counts, (rings, sector), 1.0)
-    gaps = _gap_counts(azimuth, rings, n_rings, step, sectors)
+    counts = _per_cell(rings, sector, n_rings, sectors)
+    gaps = _gap_counts(a, r, n_rings, step, sectors)
     return RingCells(counts, *gaps, int(round(2 * np.pi / step)), n_rings)
 
 
-def _gap_counts(azimuth, rings, n_rings, step, sectors):
+def _per_cell(ring, sector, n_rings, sectors, weights=None) -> np.ndarray:
+    """(R, S) sums of `weights` (or counts) per ring and sector."""
+    flat = ring.astype(np.int64) * sectors + sector
+    return np.bincount(flat, weights, minlength=n_rings * sectors).reshape(n_rings, sectors)
+
+
+def _gap_counts(a, r, n_rings, step, sectors):
     """(R, S) runs of 1-2, 3-8 and more than 8 missing slots per ring, at the sector of the
-    run's start."""
-    order = np.lexsort((azimuth, rings))
-    a, r = azimuth[order], rings[order]
+    run's start, from azimuths `a` and rings `r` sorted by ring, then azimuth."""
     same = r[1:] == r[:-1]
     start = a[:-1][same]
     gap = np.diff(a)[same]
@@ -244,9 +257,8 @@ def _gap_counts(azimuth, rings, n_rings, step, sectors):
     sector = np.minimum((start / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
     out = []
     for low, high in ((1, 2), (3, 8), (9, np.inf)):
-        runs = np.zeros((n_rings, sectors))
-        np.add.at(runs, (ring_of, sector), ((missing >= low) & (missing <= high)).astype(float))
-        out.append(runs)
+        run = ((missing >= low) & (missing <= high)).astype(np.float64)
+        out.append(_per_cell(ring_of, sector, n_rings, sectors, run))
     return tuple(out)
 
 

@@ -19,13 +19,13 @@ import json
 import logging
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
 
 from jaxfault import CLASSES, scoring
-from jaxfault.io import PointCloudError, read_points
+from jaxfault.io import PointCloud, PointCloudError, read_points
 from jaxfault.ros import decode_pointcloud2, pointcloud2_xyz, time_span
 from jaxfault.sources import SourceConfig, list_scans
 
@@ -56,6 +56,7 @@ class StreamFrame:
       origin: where it came from (file name, topic, packet range).
       ring: (N,) laser ring of each point where the source gives one (pcap, files with a ring
         field), else None.
+      fault: the parameters of an injected fault (:func:`inject_faults`), None elsewhere.
     """
 
     index: int
@@ -66,6 +67,7 @@ class StreamFrame:
     label: str | None = None
     origin: str = ""
     ring: np.ndarray | None = None
+    fault: dict | None = None
 
 
 def _empty_error(xyz) -> str | None:
@@ -248,18 +250,64 @@ def pcap_frames(path: str, *, port: int = 2368, model: str = "HDL32E") -> Iterat
 
 
 def parse_fault(spec: str) -> tuple[str, int, int | None]:
-    """``class@start[:stop]`` -> (class, first frame, stop frame or None)."""
+    """``class[/method]@start[:stop]`` -> (class[/method], first frame, stop frame or None);
+    ``method`` picks a channel failure's (``clusters``, ``rings`` or ``mixed``)."""
     try:
         name, frames = spec.split("@")
         start, _, stop = frames.partition(":")
         parsed = (name, int(start), int(stop) if stop else None)
     except ValueError:
-        raise ValueError(f"fault spec must be class@start[:stop], got {spec!r}") from None
-    if name not in CLASSES[1:]:
-        raise ValueError(f"unknown fault class {name!r}; one of {CLASSES[1:]}")
+        raise ValueError(f"fault spec must be class[/method]@start[:stop], got {spec!r}") from None
+    _fault_config(name)
     if parsed[1] < 0 or (parsed[2] is not None and parsed[2] <= parsed[1]):
         raise ValueError(f"fault spec {spec!r}: need 0 <= START < STOP")
     return parsed
+
+
+def _fault_config(name: str):
+    """``(class id, FaultConfig)`` of a fault name ``class[/method]``."""
+    from jaxfault.config import FaultConfig
+
+    fault_class, _, method = name.partition("/")
+    if fault_class not in CLASSES[1:]:
+        raise ValueError(f"unknown fault class {fault_class!r}; one of {CLASSES[1:]}")
+    config = FaultConfig()
+    if method:
+        if fault_class != "channel_failure" or method not in ("clusters", "rings", "mixed"):
+            raise ValueError(
+                f"{name!r}: only channel_failure takes a method (clusters, rings or mixed)"
+            )
+        config = dataclasses.replace(
+            config, channel_failure=dataclasses.replace(config.channel_failure, method=method)
+        )
+    return CLASSES.index(fault_class), config
+
+
+def inject_faults(
+    frames: Iterable[StreamFrame], faults: tuple[tuple[str, int, int | None], ...], seed: int = 0
+) -> Iterator[StreamFrame]:
+    """`frames` with each fault ``(class[/method], start, stop)`` applied by the project's
+    generators from frame index start up to (not including) stop; the first fault that covers
+    a frame applies. One key per fault (from `seed` and its place in `faults`) fixes its
+    parameters, so a blocked sector or a set of dead channels stays the same while the fault
+    lasts. A faulty frame's label is the class, its ``fault`` the drawn parameters; others are
+    labelled normal. Frames without a sweep pass through as they are."""
+    from jaxfault.faults import apply_fault
+
+    configs = [_fault_config(name) for name, _, _ in faults]
+    for frame in frames:
+        if frame.xyz is None:
+            yield frame
+            continue
+        label, params, xyz, ring = "normal", None, frame.xyz, frame.ring
+        for number, (_, start, stop) in enumerate(faults):
+            if frame.index >= start and (stop is None or frame.index < stop):
+                class_id, config = configs[number]
+                cloud = PointCloud(xyz, ring=ring)
+                cloud, info = apply_fault(class_id, cloud, (seed * 1009 + number) % 2**31, config)
+                xyz, ring, label, params = cloud.xyz, cloud.ring, CLASSES[class_id], info.params
+                break
+        yield dataclasses.replace(frame, xyz=xyz, ring=ring, label=label, fault=params)
 
 
 def sim_frames(
@@ -272,13 +320,16 @@ def sim_frames(
     segment: int = 100,
     sensor: str = "hdl32e",
 ) -> Iterator[StreamFrame]:
-    """A simulated drive of `num_frames` sweeps: a new scene every `segment` frames (seeds
-    ``seed``, ``seed + 1``, ...; families taken in turn from `scene`), with each fault
-    ``(class, start, stop)`` applied from frame start up to (not including) stop. One key per
-    fault fixes its parameters, so a blocked sector or a dead set of channels stays the same
-    while the fault lasts. `sensor` is a preset of :data:`jaxfault.sim.PRESETS`, spun at
-    `rotation_hz`."""
-    from jaxfault.faults import apply_fault
+    """A simulated drive of `num_frames` sweeps with moving traffic: a new scene every
+    `segment` frames (seeds ``seed``, ``seed + 1``, ...; families taken in turn from `scene`),
+    with `faults` injected by :func:`inject_faults`. `sensor` is a preset of
+    :data:`jaxfault.sim.PRESETS`, spun at `rotation_hz`."""
+    return inject_faults(
+        _drive(num_frames, seed, scene, rotation_hz, segment, sensor), faults, seed
+    )
+
+
+def _drive(num_frames, seed, scene, rotation_hz, segment, sensor) -> Iterator[StreamFrame]:
     from jaxfault.sim import PRESETS, at_rate, simulate_sequence
 
     unit = PRESETS[sensor]
@@ -291,17 +342,10 @@ def sim_frames(
             seed + first // segment, count, family, sensor=unit, start_time=first / rotation_hz
         )
         for sim_frame in drive:
-            index = first + sim_frame.index
-            cloud, label = sim_frame.cloud, "normal"
-            for number, (name, start, stop) in enumerate(faults):
-                if index >= start and (stop is None or index < stop):
-                    class_id = CLASSES.index(name)
-                    cloud, _ = apply_fault(class_id, cloud, (seed * 1009 + number) % 2**31)
-                    label = name
-                    break
+            cloud = sim_frame.cloud
             yield StreamFrame(
-                index, sim_frame.timestamp, cloud.xyz, time_span(cloud.time), label=label,
-                origin=f"sim/{family}/{seed + first // segment}", ring=cloud.ring,
+                first + sim_frame.index, sim_frame.timestamp, cloud.xyz, time_span(cloud.time),
+                label="normal", origin=f"sim/{family}/{seed + first // segment}", ring=cloud.ring,
             )  # fmt: skip
 
 
@@ -380,6 +424,7 @@ def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
 
 
 def _frames_from_args(args) -> Iterator[StreamFrame]:
+    faults = tuple(parse_fault(spec) for spec in args.fault)
     if args.source == "sim":
         from jaxfault.config import SENSOR_PRESETS
 
@@ -387,7 +432,6 @@ def _frames_from_args(args) -> Iterator[StreamFrame]:
             raise ValueError(f"unknown --sensor {args.sensor!r}; known: {SENSOR_PRESETS}")
         if not args.rotation_hz > 0:
             raise ValueError(f"--rotation-hz must be positive, got {args.rotation_hz}")
-        faults = tuple(parse_fault(s) for s in args.fault)
         return sim_frames(
             args.frames, faults=faults, seed=args.seed, scene=tuple(args.scene.split(",")),
             rotation_hz=args.rotation_hz, sensor=args.sensor,
@@ -397,10 +441,12 @@ def _frames_from_args(args) -> Iterator[StreamFrame]:
     if args.source == "directory":
         if not args.rate > 0:
             raise ValueError(f"--rate must be a positive frame rate in Hz, got {args.rate}")
-        return directory_frames(args.path, rate=args.rate, timestamps=args.timestamps)
-    if args.source == "rosbag":
-        return rosbag_frames(args.path, topic=args.topic)
-    return pcap_frames(args.path, model=args.lidar_model)
+        frames = directory_frames(args.path, rate=args.rate, timestamps=args.timestamps)
+    elif args.source == "rosbag":
+        frames = rosbag_frames(args.path, topic=args.topic)
+    else:
+        frames = pcap_frames(args.path, model=args.lidar_model)
+    return inject_faults(frames, faults, args.seed) if faults else frames
 
 
 def _yes_no(text: str) -> bool:
@@ -438,10 +484,11 @@ def main(argv=None) -> int:
     parser.add_argument("--timestamps", help="directory side file: 'timestamp [duration]' lines")
     parser.add_argument("--frames", type=int, default=100, help="sim: frames to simulate")
     parser.add_argument(
-        "--fault", action="append", default=[], metavar="CLASS@START[:STOP]",
-        help="sim: inject a fault from frame START (to STOP); repeatable",
+        "--fault", action="append", default=[], metavar="CLASS[/METHOD]@START[:STOP]",
+        help="inject a fault from frame START (to STOP), any source; repeatable; METHOD is a "
+        "channel failure's (clusters, rings, mixed)",
     )  # fmt: skip
-    parser.add_argument("--seed", type=int, default=0, help="sim: scene seed")
+    parser.add_argument("--seed", type=int, default=0, help="sim: scene seed; the faults' key")
     parser.add_argument(
         "--scene", default="urban", help="sim: scene families, comma-separated, one per 100 frames"
     )

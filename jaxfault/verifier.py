@@ -581,6 +581,7 @@ class Verifier:
         self.on_fault = on_fault
         self.on_clear = on_clear
         self.state = init(config)
+        self.last_observation: FrameObservation | None = None
 
     @property
     def level(self) -> Level:
@@ -612,6 +613,7 @@ class Verifier:
 
     def push(self, obs: FrameObservation) -> Verdict:
         """Feeds a ready observation through the core and the callbacks."""
+        self.last_observation = obs
         self.state, verdict = update(self.state, obs, self.config)
         for fault in verdict.new_faults:
             if self.on_fault is not None:
