@@ -13,8 +13,9 @@ Per spin rate (HDL-32E at 10 Hz and 20 Hz):
    Localised = dead rings reported exactly (rings), the reported azimuth ranges overlapping
    the true blocked sectors and no other (partial occlusion), or "whole sweep" (global).
 2. A normal drive of `normal-frames` sweeps through urban, highway and rural scenes with
-   moving traffic, junction turns and pedestrians (a new scene every 100 frames, one verifier
-   throughout); every concluded fault there is a false alarm.
+   moving traffic, junction turns and pedestrians: a new scene every 100 frames, after a 3 s
+   gap (a jump to another scene is a new drive, not a change a sensor sees), with one verifier
+   throughout; every concluded fault there is a false alarm.
 3. Latency: time of ``Verifier.observe`` per frame (range filter, sampling, the per-ring
    occupancy, the model and every stage; not the simulation), after a warm-up, while a second
    process simulates the next frames on the other core.
@@ -51,6 +52,7 @@ FAULTS = ("channel_failure/rings", "channel_failure/clusters", "global_occlusion
           "partial_occlusion")  # fmt: skip
 ONSET, EPISODE = 10, 30
 OFF_ROWS = ((0.9, 3), (0.95, 2), (0.95, 3))  # replayed with the occupancy stage off
+GAP_S = 3.0  # between the normal drive's segments: each new scene is a new drive
 PCAP = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "vlp16_veloview.pcap"
 
 
@@ -72,11 +74,12 @@ def _segments(pool, jobs):
         yield futures[i].result()
 
 
-def _run(verifier, frames, start_index, hz, latencies, observations):
-    """Feeds frames; returns the verdicts and appends (label, observation) per frame."""
+def _run(verifier, frames, start, hz, latencies, observations):
+    """Feeds frames from time `start` on; returns the verdicts and appends (label,
+    observation) per frame."""
     verdicts = []
     for i, (xyz, ring, duration, label, _) in enumerate(frames):
-        stamp = (start_index + i) / hz
+        stamp = start + i / hz
         t0 = time.perf_counter()
         verdict = verifier.observe(xyz, stamp, duration=duration, ring=ring)
         latencies.append((time.perf_counter() - t0) * 1e3)
@@ -133,15 +136,31 @@ def localised(kind: str, params: dict, location: dict | None) -> bool | None:
     return None
 
 
-def _episode_row(kind, verdicts, params, config):
+def _observable(observations) -> set[int]:
+    """Rings that gave at least two full sectors' worth of returns (median over the clean
+    frames before the onset): the dead rings any comparison with earlier frames can see."""
+    counts = [obs.cells for _, obs in observations[:ONSET] if obs.cells is not None]
+    if not counts:
+        return set()
+    rings = max(c.n_rings for c in counts)
+    sums = [np.pad(c.counts.sum(axis=1), (0, rings - c.n_rings)) / (c.firings / 36) for c in counts]
+    return set(np.flatnonzero(np.median(sums, axis=0) >= 2.0).tolist())
+
+
+def _episode_row(kind, verdicts, params, config, observations):
     latched = [_lidar(v)[0] for v in verdicts]
     to_alarm = _frames_to_alarm(latched)
     fault = next((f for v in verdicts for f in v.new_faults if f.kind == "lidar_fault"), None)
+    seen = None
+    if kind == "channel_failure/rings" and fault is not None:
+        true = set(np.flatnonzero(params["dropped_rings"]).tolist()) & _observable(observations)
+        seen = set((fault.location or {}).get("rings") or ()) == true
     return {
         "to_alarm": to_alarm,
         "in_time": scoring.in_time(to_alarm, config.l_counter_thresh),
         "class": None if fault is None else fault.fault_class,
         "localised": None if fault is None else localised(kind, params, fault.location),
+        "observable": seen,
         "location": None if fault is None else fault.location,
     }
 
@@ -189,7 +208,7 @@ def bench_rate(predictor, config, hz, args, pool):
         observations = []
         verdicts = _run(Verifier(predictor, config), frames, 0, hz, latencies, observations)
         episodes.append((kind, observations))
-        rows[kind].append(_episode_row(kind, verdicts, frames[-1][4], config))
+        rows[kind].append(_episode_row(kind, verdicts, frames[-1][4], config, observations))
     print(f"fault episodes: {time.perf_counter() - start:.0f} s")
 
     segments = -(-args.normal_frames // 100)
@@ -200,7 +219,7 @@ def bench_rate(predictor, config, hz, args, pool):
     verifier = Verifier(predictor, config)
     false_alarms, done, normal, start = [], 0, [], time.perf_counter()
     for s, frames in enumerate(_segments(pool, jobs)):
-        verdicts = _run(verifier, frames, done, hz, latencies, normal)
+        verdicts = _run(verifier, frames, done / hz + GAP_S * s, hz, latencies, normal)
         for i, v in enumerate(verdicts):
             for f in v.new_faults:
                 if f.kind == "lidar_fault":
@@ -223,6 +242,9 @@ def bench_rate(predictor, config, hz, args, pool):
     every = [r for values in rows.values() for r in values]
     print(f"concluded within l_counter_thresh + 2: {sum(r['in_time'] for r in every)} of "
           f"{len(every)} episodes")  # fmt: skip
+    seen = [r["observable"] for r in rows["channel_failure/rings"] if r["observable"] is not None]
+    print(f"channel failure by rings, the dead rings that returned before the onset (two "
+          f"sectors' worth or more) reported exactly: {sum(seen)} of {len(seen)}")  # fmt: skip
     clusters = [str(r["location"]) for r in rows["channel_failure/clusters"]]
     print(f"channel failure by clusters located as: {sorted(set(clusters))[:6]}")
     print(f"\nfalse alarms: {len(false_alarms)} in {done} normal frames")
@@ -256,8 +278,9 @@ def bench_rate(predictor, config, hz, args, pool):
 def bench_pcap(model, path, config):
     """The real recording through the stream CLI, clean and with each fault from frame 10."""
     print(f"\n## real VLP-16 recording ({path.name}) through python -m jaxfault.stream")
-    print("| injected | frames | lidar faults concluded | frames to alarm | class | location |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print("| injected | frames | lidar faults concluded | frames to alarm | class | localised | "
+          "location |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for fault in ("none", *FAULTS):
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "out.jsonl"
@@ -275,8 +298,16 @@ def bench_pcap(model, path, config):
         onsets = summary.get("onsets") or [{}]
         to_alarm = onsets[0].get("frames_to_alarm", "-")
         first = lidar[0] if lidar else {}
-        print(f"| {fault} | {summary['frames']} | {len(lidar)} | {to_alarm} | "
-              f"{first.get('fault_class', '-')} | {first.get('location', '-')} |")  # fmt: skip
+        where = "-"
+        if fault != "none" and first:
+            injected = stream.inject_faults(
+                stream.pcap_frames(str(path), model="VLP16"), ((fault, ONSET, None),)
+            )
+            params = next(f.fault for f in injected if f.fault is not None)
+            where = localised(fault, params, first.get("location"))
+        named, location = first.get("fault_class", "-"), first.get("location", "-")
+        print(f"| {fault} | {summary['frames']} | {len(lidar)} | {to_alarm} | {named} | "
+              f"{where} | {location} |")  # fmt: skip
 
 
 def main():

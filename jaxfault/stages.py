@@ -14,11 +14,12 @@ Stages, in order:
 
 * ``point_count``: too few points for this sensor (lidar-fault counter);
 * ``acquisition_time``: a slow or malformed frame (timer counter);
-* ``occupancy``: the firing slots that came back, per ring and azimuth sector, against a
-  rolling median of the sensor's own recent clean frames (lidar-fault counter; names where
-  the returns went: dead rings, blocked azimuth ranges, or the whole sweep thinning);
 * ``model_confidence``: the classifier's ``1 - p(normal)`` (lidar-fault counter; skipped when
-  the point count failed).
+  the point count failed);
+* ``occupancy`` (beyond the paper, last so that it learns only from frames every other stage
+  passed): the firing slots that came back, per ring and azimuth sector, against a rolling
+  median of the sensor's own recent clean frames (lidar-fault counter; names where the
+  returns went: dead rings, blocked azimuth ranges, or the whole sweep thinning).
 
 Everything is host NumPy, pure and jit-free: the same state and frame give the same result.
 """
@@ -185,9 +186,11 @@ def _ring_counts(cells, n_rings: int) -> np.ndarray | None:
     return counts
 
 
-def analyse_occupancy(occupancy: np.ndarray, baseline: np.ndarray, config) -> dict:
-    """Where returns went missing: a frame's occupancy against its baseline, both (R, S) with
-    ring 0 the lowest beam.
+def analyse_occupancy(
+    occupancy: np.ndarray, baseline: np.ndarray, config, previous: np.ndarray | None = None
+) -> dict:
+    """Where returns went missing: a frame's occupancy against its baseline (and the last
+    clean frame, `previous`), all (R, S) with ring 0 the lowest beam.
 
     Cells (ring x sector) are judged only where the baseline is reliable (occupancy at least
     ``config.occupancy_reliable``), and only up to the highest ring that still returns in
@@ -197,9 +200,13 @@ def analyse_occupancy(occupancy: np.ndarray, baseline: np.ndarray, config) -> di
     takes returns from below live beams (a smear, a sector blocked within some radius) or the
     whole column, or leaves a dead laser between live ones. In order:
 
-    1. *Dead rings*: a ring reliable in at least a quarter of the sectors that lost at least
-       ``occupancy_ring_drop`` of its judged returns (the highest live ring cannot be told
-       from sky, and is not judged).
+    1. *Dead rings*: a ring reliable in at least an eighth of the sectors (the ego body hides
+       the lowest beams' front and back) that lost at least ``occupancy_ring_drop`` of its
+       reliable returns and, where it went dark, lies below a live ring in most sectors (a
+       dead laser between live ones); or a ring that fell silent all round at once: no more
+       than 0.5 % of its baseline's returns anywhere, where the last clean frame still had
+       half of them or more. Open sky empties the upper rings too, but as a truck or the
+       buildings pass, over several frames; a laser dies between two sweeps.
     2. *Whole sweep*: over the other rings, at least ``occupancy_whole_drop`` of the judged
        returns lost, spread over at least 75 % of the sectors (each losing half that share or
        more).
@@ -217,14 +224,24 @@ def analyse_occupancy(occupancy: np.ndarray, baseline: np.ndarray, config) -> di
     ring_ids = np.arange(n_rings)[:, None]
     top = np.max(np.where(returning, ring_ids, -1), axis=0)  # highest live ring per sector
     below_top = (ring_ids < top[None, :]) | (top[None, :] < 0)
-    judged = (baseline >= config.occupancy_reliable) & below_top
+    reliable = baseline >= config.occupancy_reliable
+    judged = reliable & below_top
     lost = np.where(judged, np.maximum(baseline - occupancy, 0.0), 0.0)
     expected = np.where(judged, baseline, 0.0)
 
-    # 1. Dead rings.
-    ring_lost = lost.sum(axis=1) / np.maximum(expected.sum(axis=1), 1e-9)
-    wide = (baseline >= config.occupancy_reliable).sum(axis=1) >= n_sectors / 4
-    dead = wide & (judged.sum(axis=1) >= n_sectors / 8) & (ring_lost >= config.occupancy_ring_drop)
+    # 1. Dead rings: over all the ring's reliable cells (sky takes a ring's returns in some
+    # sectors, a dead laser in all of them at once).
+    all_lost = np.where(reliable, np.maximum(baseline - occupancy, 0.0), 0.0).sum(axis=1)
+    ring_lost = all_lost / np.maximum(np.where(reliable, baseline, 0.0).sum(axis=1), 1e-9)
+    gone = reliable & (occupancy < 0.5 * baseline)
+    bracketed = np.sum(gone & (ring_ids < top[None, :]), axis=1) >= 0.5 * gone.sum(axis=1)
+    between = bracketed & (reliable.sum(axis=1) >= n_sectors / 8)
+    between &= ring_lost >= config.occupancy_ring_drop
+    expected_ring = baseline.sum(axis=1)  # in full sectors
+    last = baseline if previous is None else previous
+    silent = (occupancy.sum(axis=1) <= 0.005 * expected_ring) & (expected_ring >= 2.0)
+    silent &= last.sum(axis=1) >= 0.5 * expected_ring  # still returning in the last frame
+    dead = between | silent
 
     # 2-3. The other rings.
     rows = ~dead
@@ -302,7 +319,7 @@ def _occupancy_update(state: OccupancyState, frame: StageInput, config):
     flag = None
     if len(history) >= config.occupancy_min_frames:
         baseline = np.median(np.stack(history), axis=0)
-        found = analyse_occupancy(occupancy, baseline, config)
+        found = analyse_occupancy(occupancy, baseline, config, history[-1])
         flag = found["flag"]
         votes = None
         if flag:
@@ -351,8 +368,8 @@ def _finite(x) -> bool:
 STAGES: tuple[Stage, ...] = (
     Stage("point_count", _count_init, _count_update),
     Stage("acquisition_time", _stateless_init, _timer_update),
-    Stage("occupancy", _occupancy_init, _occupancy_update),
     Stage("model_confidence", _stateless_init, _model_update),
+    Stage("occupancy", _occupancy_init, _occupancy_update),
 )
 
 

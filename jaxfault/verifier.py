@@ -1,4 +1,4 @@
-"""The stepwise verifier: point count -> acquisition timer -> occupancy -> model confidence.
+"""The stepwise verifier: point count -> acquisition timer -> model confidence -> occupancy.
 
 The core is pure: :func:`init` gives a small immutable :class:`VerifierState`, and
 :func:`update` ``(state, FrameObservation) -> (state, Verdict)`` runs the stages of
@@ -20,15 +20,17 @@ Stages and counters (``c`` is a :class:`VerifierConfig`):
    fields, truncated packets) also sets it, since its data did not arrive whole. More than
    ``c.t_counter_thresh`` consecutive timer flags conclude a data acquisition error. A frame
    without a known duration neither sets nor clears the flag.
-3. Occupancy (beyond the paper; ``c.occupancy``). The share of the sensor's firing slots that
+3. Model confidence. ``c_model = 1 - p(normal)``; ``c_model >= c.c_thresh`` sets a lidar-fault
+   flag.
+4. Occupancy (beyond the paper; ``c.occupancy``). The share of the sensor's firing slots that
    came back, per ring and 10-degree sector, against the median of its last
    ``c.occupancy_frames`` clean frames: dead rings, blocked sectors or the whole sweep thinning
    set a lidar-fault flag and say where (:func:`jaxfault.stages.analyse_occupancy`). It judges
    nothing until ``c.occupancy_min_frames`` clean frames are known, so a fault present from the
-   first frame is left to stages 1 and 4, which need no history.
-4. Model confidence. ``c_model = 1 - p(normal)``; ``c_model >= c.c_thresh`` sets a lidar-fault
-   flag. More than ``c.l_counter_thresh`` consecutive flags (stage 1, 3 or 4) conclude a lidar
-   fault, named by the class with most votes over the flagged run and located by stage 3.
+   first frame is left to stages 1 and 3, which need no history.
+
+More than ``c.l_counter_thresh`` consecutive lidar-fault flags (stage 1, 3 or 4) conclude a
+lidar fault, named by the class with most votes over the flagged run and located by stage 4.
 
 A frame without a flag resets the counter it would have raised. A concluded fault stays latched
 (level ERROR) until ``c.clear_frames`` consecutive frames pass every stage; then it clears and
@@ -241,9 +243,10 @@ def count_threshold(state: VerifierState, config: VerifierConfig = VerifierConfi
 class Verdict:
     """The verifier's answer for one frame (or for a STALE tick).
 
-    ``stages`` maps each stage's name (``point_count``, ``acquisition_time``, ``occupancy``,
-    ``model_confidence``) to a dict with ``flag`` (True, False, or None when the stage did not
-    run or could not judge), the value, the threshold and, for some, a ``detail``.
+    ``stages`` maps each stage's name (``point_count``, ``acquisition_time``,
+    ``model_confidence``, ``occupancy``) to a dict with ``flag`` (True, False, or None when
+    the stage did not run or could not judge), the value, the threshold and, for some, a
+    ``detail``.
     ``new_faults`` are the faults concluded at this frame, ``faults`` all latched.
     """
 
@@ -382,8 +385,8 @@ def conclude(
 ) -> tuple[VerifierState, tuple[ConcludedFault, ...], tuple[ConcludedFault, ...], bool]:
     """Counters, conclusions, latching and clearing over one frame's stage results.
 
-    * A lidar-fault flag is any flag of a stage on the ``lidar`` counter (point count,
-      occupancy, model confidence); more than ``l_counter_thresh`` consecutive ones conclude a
+    * A lidar-fault flag is any flag of a stage on the ``lidar`` counter (point count, model
+      confidence, occupancy); more than ``l_counter_thresh`` consecutive ones conclude a
       lidar fault.
     * A timer flag (acquisition time, or a malformed frame) feeds the timer counter; more than
       ``t_counter_thresh`` consecutive ones conclude a data acquisition error. A timer result

@@ -257,3 +257,68 @@ def test_realism_range_histogram(compared):
     real, sim = compared
     tv = 0.5 * np.abs(sim("range_histogram") - real["range_histogram"]).sum()
     assert tv < 0.15
+
+
+# --- drives with moving traffic -------------------------------------------------------------
+
+
+def _near_returns(cloud):
+    """Returns above the ego's roof line over its footprint (4.4 m x 1.9 m, with 0.3 m to
+    spare): something standing inside or on the ego vehicle (its bonnet and boot lie lower,
+    its roof is too close to measure)."""
+    x, y, z = cloud.xyz.T
+    return int(np.sum((np.abs(x) < 2.5) & (np.abs(y) < 1.25) & (z > -0.4)))
+
+
+def test_traffic_moves_overtakes_oncomes_and_crosses():
+    from jaxfault.sim.traffic import make_path, make_traffic
+
+    kinds = {"overtaking": 0, "oncoming": 0, "crossing": 0, "near": 0}
+    for seed in range(8):
+        path = make_path(seed, "urban", 80.0, turn=False)
+        traffic = make_traffic(seed, "urban", path, 10.0, 8.0, 6.0)
+        vx = traffic.box_velocity[:, 0]
+        kinds["overtaking"] += int(np.sum(vx > 8.0))
+        kinds["oncoming"] += int(np.sum(vx < 0.0))
+        kinds["crossing"] += int(np.sum(traffic.cylinder_velocity[:, 1] != 0.0))
+        kinds["near"] += int(np.sum(np.abs(traffic.boxes[:, 1] - path.lane_y) < 3.0))
+    assert all(count > 0 for count in kinds.values()), kinds
+    # The actors are where their velocity takes them.
+    scene = make_scene(0, "urban")
+    path = make_path(0, "urban", 80.0, turn=False)
+    traffic = make_traffic(0, "urban", path, 10.0, 8.0, scene.ground.road_half_width)
+    moved = traffic.scene_at(scene, 2.0).boxes.centre[-len(traffic.boxes) :, :2]
+    np.testing.assert_allclose(moved, traffic.boxes[:, :2] + 2.0 * traffic.box_velocity)
+    assert len(traffic.scene_at(scene, 0.0).boxes.yaw) == len(scene.boxes.yaw) + len(traffic.boxes)
+
+
+@pytest.mark.parametrize("family", ROAD_FAMILIES)
+def test_nothing_drives_into_the_ego(family):
+    for seed in range(3):
+        frames = simulate_sequence(seed, 60, family, sensor=HDL32E_20HZ)
+        assert max(_near_returns(f.cloud) for f in frames) == 0, seed
+
+
+def test_an_urban_drive_can_turn_at_a_junction():
+    from jaxfault.sim.traffic import make_path
+
+    path = make_path(0, "urban", 80.0, turn=True)
+    yaws = [path.pose(s)[2] for s in np.linspace(0.0, 80.0, 81)]
+    assert yaws[0] == 0.0 and yaws[-1] == pytest.approx(np.pi / 2)
+    assert np.all(np.diff(yaws) >= 0)
+    frames = simulate_sequence(0, 100, "urban", turn=True)
+    assert frames[0].pose[2] == 0.0 and frames[-1].pose[2] == pytest.approx(np.pi / 2)
+    assert max(_near_returns(f.cloud) for f in frames) == 0
+    # The scene turns past the sensor: after the turn, what lay ahead on the left (the cross
+    # street's far side) is ahead. The clouds differ from a straight drive's.
+    straight = simulate_sequence(0, 100, "urban", turn=False)
+    assert not np.array_equal(frames[-1].cloud.xyz[:100], straight[-1].cloud.xyz[:100])
+    assert make_path(0, "highway", 80.0).lane_y == -1.85
+
+
+def test_drives_without_traffic_keep_the_static_scene():
+    quiet = simulate_sequence(4, 3, "urban", speed=10.0, traffic=False, turn=False)
+    busy = simulate_sequence(4, 3, "urban", speed=10.0, turn=False)
+    assert [f.pose for f in quiet] == [f.pose for f in busy]
+    again = simulate_sequence(4, 3, "urban", speed=10.0, traffic=False, turn=False)
+    np.testing.assert_array_equal(quiet[2].cloud.xyz, again[2].cloud.xyz)

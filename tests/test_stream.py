@@ -266,10 +266,72 @@ def test_sim_frames_faults_and_determinism():
     assert a[0].origin == "sim/urban/3" and a[3].origin == "sim/urban/4"
 
 
-@pytest.mark.parametrize("spec", ["partial@3", "global_occlusion", "global_occlusion@x"])
+@pytest.mark.parametrize(
+    "spec",
+    ["partial@3", "global_occlusion", "global_occlusion@x", "channel_failure/pixels@3",
+     "global_occlusion/rings@3"],
+)  # fmt: skip
 def test_parse_fault_errors(spec):
     with pytest.raises(ValueError):
         stream.parse_fault(spec)
+
+
+def test_faults_are_injected_into_any_source_with_their_parameters():
+    assert stream.parse_fault("channel_failure/rings@10") == ("channel_failure/rings", 10, None)
+    frames = list(stream.sim_frames(4, seed=2, rotation_hz=20.0))
+    faults = (stream.parse_fault("channel_failure/rings@2"),)
+    injected = list(stream.inject_faults(iter(frames), faults, seed=5))
+    assert [f.label for f in injected] == ["normal", "normal", "channel_failure", "channel_failure"]
+    assert injected[0].fault is None and injected[1].xyz is frames[1].xyz
+    dead = np.flatnonzero(injected[2].fault["dropped_rings"])
+    assert dead.size and np.array_equal(dead, np.flatnonzero(injected[3].fault["dropped_rings"]))
+    assert not np.isin(injected[2].ring, dead).any() and np.isin(frames[2].ring, dead).any()
+    broken = stream.StreamFrame(7, 0.7, None, error="unreadable")
+    assert list(stream.inject_faults([broken], faults)) == [broken]
+
+
+@pytest.mark.parametrize(
+    "fault", ["channel_failure/rings", "channel_failure/clusters", "global_occlusion",
+              "partial_occlusion"],
+)  # fmt: skip
+def test_real_vlp16_pcap_with_a_fault_from_frame_10_is_concluded_and_located(
+    realdata, tmp_path, fault
+):
+    path = str(realdata / "vlp16_veloview.pcap")
+    out = tmp_path / "lines.jsonl"
+    argv = ["--source", "pcap", "--path", path, "--lidar-model", "VLP16", "--fault",
+            f"{fault}@10", "--output", str(out)]  # fmt: skip
+    assert stream.main(argv) == 0
+    summary = json.loads(out.read_text().splitlines()[-1])["summary"]
+    (onset,) = summary["onsets"]
+    assert onset["onset"] == 10 and onset["frames_to_alarm"] <= 5, onset
+    (concluded,) = [f for f in summary["faults"] if f["kind"] == "lidar_fault"]
+    truth = next(f for f in stream.inject_faults(
+        stream.pcap_frames(path, model="VLP16"), (stream.parse_fault(f"{fault}@10"),)
+    ) if f.fault is not None).fault  # fmt: skip
+    location = concluded["location"]
+    if fault == "channel_failure/rings":
+        assert location["rings"] == np.flatnonzero(truth["dropped_rings"]).tolist()
+    elif fault == "global_occlusion":
+        assert location["kind"] == "whole_sweep"
+    elif fault == "partial_occlusion":
+        k = truth["n_sectors"]
+        centres = np.asarray(truth["centre_deg"][:k])
+        for start, end in location["azimuth_deg"]:
+            middle = (start + ((end - start) % 360 or 360) / 2) % 360
+            offset = np.abs((centres - middle + 180) % 360 - 180)
+            assert np.any(offset <= ((end - start) % 360 + np.asarray(truth["width_deg"][:k])) / 2)
+
+
+def test_boolean_verifier_options_on_the_command_line(tmp_path):
+    out = tmp_path / "lines.jsonl"
+    argv = ["--source", "sim", "--frames", "3", "--model", "none", "--occupancy", "false",
+            "--output", str(out)]  # fmt: skip
+    assert stream.main(argv) == 0
+    line = json.loads(out.read_text().splitlines()[0])
+    assert line["stages"]["occupancy"]["flag"] is None
+    with pytest.raises(SystemExit):
+        stream.main(["--source", "sim", "--occupancy", "maybe"])
 
 
 # --- detector loop and CLI -----------------------------------------------------------------

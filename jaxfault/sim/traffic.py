@@ -191,8 +191,8 @@ class _Actors:
         self.groups += 1
 
     def freeze(self, path: Path, speed: float, duration: float) -> Traffic:
-        """The actors, without any whose footprint comes within 0.2 m of the ego's body (4.4 m
-        x 1.9 m) at any time of the drive: nothing drives into or through it."""
+        """The actors, without any whose footprint comes within 0.4 m of the ego's body (4.4 m
+        x 1.9 m) at any time of the drive: nothing drives into, through or against it."""
 
         def arr(rows, width):
             return np.array(rows, np.float64).reshape(-1, width)
@@ -205,8 +205,8 @@ class _Actors:
 
         def hits(xy, velocity, hx, hy):
             pos = xy[:, None, :] + velocity[:, None, :] * times[None, :, None]  # (M, T, 2)
-            near_x = np.abs(pos[..., 0] - poses[None, :, 0]) < hx[:, None] + ego_hx[None] + 0.2
-            near_y = np.abs(pos[..., 1] - poses[None, :, 1]) < hy[:, None] + ego_hy[None] + 0.2
+            near_x = np.abs(pos[..., 0] - poses[None, :, 0]) < hx[:, None] + ego_hx[None] + 0.4
+            near_y = np.abs(pos[..., 1] - poses[None, :, 1]) < hy[:, None] + ego_hy[None] + 0.4
             return np.any(near_x & near_y, axis=1)
 
         # Actors are axis-aligned (yaw 0 or pi): half sizes along x and y are hx, hy.
@@ -223,7 +223,7 @@ def make_traffic(
     """Moving actors for a drive of `duration` seconds at `speed` m/s on `path`; the road's
     half width is `half_width` (the scene's ``ground.road_half_width``).
 
-    Lanes are taken relative to the ego's (``path.lane_y``): vehicles overtake 2.6 m (urban,
+    Lanes are taken relative to the ego's (``path.lane_y``): vehicles overtake 2.8 m (urban,
     rural) or 3.7 m (highway) to its right and oncoming ones pass the same distance to its
     left, so that the nearest pass within a metre or two of its side. Indoor scenes get
     people walking only."""
@@ -234,7 +234,7 @@ def make_traffic(
             a.pedestrian(rng, rng.uniform(-5, speed * duration + 10), rng.uniform(-6, 6),
                          rng.uniform(-1.4, 1.4), rng.uniform(-1.4, 1.4))  # fmt: skip
         return a.freeze(path, speed, duration)
-    offset = 3.7 if family == "highway" else 2.6
+    offset = 3.7 if family == "highway" else 2.8
     y0 = path.lane_y
     counts = {"highway": (2, 7), "urban": (1, 5), "rural": (0, 3), "campus": (0, 2)}
     low, high = counts.get(family, (1, 4))

@@ -1,0 +1,207 @@
+"""The verifier's stages: the temporal occupancy stage, fault location, and composition."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from jaxfault import stages
+from jaxfault import verifier as v
+from jaxfault.grid import RingCells
+
+CONFIG = v.VerifierConfig()
+NORMAL = (0.97, 0.01, 0.01, 0.01)
+R, S, SLOTS = 32, 36, 30  # rings, sectors, firing slots per ring and sector
+
+
+def analyse(occupancy, baseline=None):
+    baseline = np.ones((R, S)) if baseline is None else baseline
+    return stages.analyse_occupancy(np.asarray(occupancy, float), baseline, CONFIG)
+
+
+def test_an_unchanged_sweep_and_sky_from_the_top_down_are_not_flagged():
+    assert not analyse(np.ones((R, S)))["flag"]
+    # A building ends: its sectors lose the upper ten rings (open sky), the ground stays.
+    occupancy = np.ones((R, S))
+    occupancy[22:, 0:10] = 0.0
+    assert not analyse(occupancy)["flag"]
+    # Small random losses everywhere (dropout) are not a fault either.
+    noisy = np.random.default_rng(0).uniform(0.9, 1.0, (R, S))
+    assert not analyse(noisy)["flag"]
+
+
+def test_dead_rings_are_found_and_named():
+    occupancy = np.ones((R, S))
+    occupancy[[3, 10, 11]] = 0.0
+    found = analyse(occupancy)
+    assert found["flag"] and found["dead_rings"] == [3, 10, 11]
+    assert found["fault_class"] == "channel_failure"
+    assert found["location"] == {"kind": "rings", "rings": [3, 10, 11]}
+    assert not found["azimuth_deg"] and not found["whole_sweep"]
+
+
+def test_the_highest_live_ring_cannot_be_told_from_sky():
+    occupancy = np.ones((R, S))
+    occupancy[R - 1] = 0.0
+    assert not analyse(occupancy)["flag"]
+
+
+def test_blocked_sectors_become_azimuth_ranges():
+    occupancy = np.ones((R, S))
+    occupancy[:, 5:9] = 0.2  # 50-90 degrees, every ring
+    occupancy[:16, 20:23] = 0.0  # 200-230: the ground within some radius, the upper rings live
+    found = analyse(occupancy)
+    assert found["fault_class"] == "partial_occlusion" and found["dead_rings"] == []
+    assert found["azimuth_deg"] == [[50.0, 90.0], [200.0, 230.0]]
+    assert found["location"] == {"kind": "sectors", "azimuth_deg": [[50.0, 90.0], [200.0, 230.0]]}
+
+
+def test_a_blocked_range_across_zero_wraps():
+    occupancy = np.ones((R, S))
+    occupancy[:, [35, 0, 1]] = 0.0
+    assert analyse(occupancy)["azimuth_deg"] == [[350.0, 20.0]]
+
+
+def test_a_thinned_sweep_is_the_whole_sweep():
+    occupancy = np.random.default_rng(1).uniform(0.55, 0.65, (R, S))
+    found = analyse(occupancy)
+    assert found["whole_sweep"] and found["fault_class"] == "global_occlusion"
+    assert found["location"] == {"kind": "whole_sweep"} and found["azimuth_deg"] == []
+    assert found["lost"] == pytest.approx(0.4, abs=0.02)
+
+
+def test_cells_the_baseline_never_filled_are_not_judged():
+    baseline = np.ones((R, S))
+    baseline[:, 10:20] = 0.3  # open sky or far range there: not reliable
+    occupancy = baseline.copy()
+    occupancy[:, 10:20] = 0.0
+    assert not analyse(occupancy, baseline)["flag"]
+
+
+# --- the stage inside the verifier ---------------------------------------------------------
+
+
+def cells(dead=(), thin=1.0, sectors=()):
+    """Returns per ring and sector of a synthetic sweep: every slot back, times `thin`, with
+    `dead` rings and blocked `sectors` empty."""
+    counts = np.full((R, S), float(SLOTS)) * thin
+    counts[list(dead)] = 0.0
+    counts[:, list(sectors)] = 0.0
+    zero = np.zeros((R, S))
+    return RingCells(counts, zero, zero, zero, SLOTS * S, R)
+
+
+def observe(state, i, sweep, probs=NORMAL, config=CONFIG, hz=10.0):
+    obs = v.FrameObservation(i / hz, 50_000, 1 / hz, probs, None, sweep)
+    return v.update(state, obs, config)
+
+
+def drive(sweeps, probs=NORMAL, config=CONFIG):
+    state, verdicts = v.init(config), []
+    for i, sweep in enumerate(sweeps):
+        state, verdict = observe(state, i, sweep, probs, config)
+        verdicts.append(verdict)
+    return state, verdicts
+
+
+def test_dead_rings_are_concluded_and_located_by_the_occupancy_stage_alone():
+    _, verdicts = drive([cells()] * 10 + [cells(dead=(4, 7))] * 5)
+    flags = [d.stages["occupancy"]["flag"] for d in verdicts]
+    assert flags[:5] == [None] * 5  # no baseline yet
+    assert flags[5:10] == [False] * 5 and flags[10:] == [True] * 5
+    (fault,) = verdicts[13].new_faults  # the fourth flagged frame (l_counter_thresh 3)
+    assert fault.fault_class == "channel_failure"
+    assert fault.location == {"kind": "rings", "rings": [4, 7]}
+    assert "rings 4, 7" in fault.message
+    assert verdicts[10].level is v.Level.WARN and "returns missing" in verdicts[10].message
+    # The model saw nothing (p(normal) 0.97): the occupancy stage's vote names the class.
+    assert verdicts[13].stages["model_confidence"]["flag"] is False
+
+
+def test_location_reaches_the_diagnostic_and_the_json_line():
+    _, verdicts = drive([cells()] * 10 + [cells(sectors=(12, 13, 14))] * 4)
+    fault = verdicts[-1].faults[0]
+    assert fault.location == {"kind": "sectors", "azimuth_deg": [[120.0, 150.0]]}
+    values = {kv["key"]: kv["value"] for kv in verdicts[-1].to_diagnostic()["values"]}
+    assert values["fault.blockage_range_deg"] == "120,150"
+    assert values["fault.location"] == "azimuth 120-150 deg"
+    assert values["fault.class"] == "partial_occlusion"
+    line = json.loads(v.dumps(verdicts[-1]))
+    assert line["fault"]["location"]["azimuth_deg"] == [[120.0, 150.0]]
+    assert line["stages"]["occupancy"]["detail"]["azimuth_deg"] == [[120.0, 150.0]]
+    _, thinned = drive([cells()] * 10 + [cells(thin=0.6)] * 4)
+    values = {kv["key"]: kv["value"] for kv in thinned[-1].to_diagnostic()["values"]}
+    assert values["fault.location"] == "whole sweep" and values["fault.class"] == "global_occlusion"
+
+
+def test_a_fault_from_the_first_frame_is_left_to_the_model():
+    faulty = (0.02, 0.9, 0.04, 0.04)
+    _, verdicts = drive([cells(dead=(4, 7))] * 6, probs=faulty)
+    assert all(d.stages["occupancy"]["flag"] is None for d in verdicts[:5])
+    (fault,) = verdicts[3].new_faults
+    assert fault.fault_class == "channel_failure" and fault.location is None
+    # ...and the faulty frames never become the occupancy baseline.
+    state, _ = drive([cells(dead=(4, 7))] * 6, probs=faulty)
+    assert state.stage("occupancy").history == ()
+
+
+def test_flagged_and_latched_frames_do_not_enter_the_baseline():
+    state, _ = drive([cells()] * 10 + [cells(dead=(4,))] * 6)
+    history = state.stage("occupancy").history
+    assert len(history) == CONFIG.occupancy_frames
+    assert all(np.all(h[4] == 1.0) for h in history)  # ring 4 still live in every one
+
+
+def test_an_old_baseline_is_dropped_and_learnt_again():
+    state, _ = drive([cells()] * 10)
+    later = 10 + CONFIG.occupancy_max_age_s * 10 + 5  # frame index at 10 Hz, past the max age
+    state, verdict = observe(state, later, cells(dead=(4,)))
+    assert verdict.stages["occupancy"]["flag"] is None
+    assert len(state.stage("occupancy").history) == 1
+
+
+def test_a_different_sensor_rate_restarts_the_baseline():
+    state, _ = drive([cells()] * 10)
+    sweep = cells()
+    faster = dataclasses.replace(sweep, firings=sweep.firings // 2, counts=sweep.counts / 2)
+    state, verdict = observe(state, 10, faster)
+    assert verdict.stages["occupancy"]["flag"] is None
+    assert state.stage("occupancy").firings == faster.firings
+
+
+def test_occupancy_stage_off_runs_the_papers_three_stages():
+    off = dataclasses.replace(CONFIG, occupancy=False)
+    _, verdicts = drive([cells()] * 10 + [cells(dead=(4, 7))] * 5, config=off)
+    assert all(d.stages["occupancy"]["flag"] is None for d in verdicts)
+    assert all(not d.faults for d in verdicts)
+
+
+def test_the_core_stays_pure_with_the_occupancy_state():
+    state, _ = drive([cells()] * 8)
+    obs = v.FrameObservation(0.8, 50_000, 0.1, NORMAL, None, cells(dead=(2,)))
+    a, da = v.update(state, obs, CONFIG)
+    b, db = v.update(state, obs, CONFIG)
+    assert v.dumps(da) == v.dumps(db)
+    assert len(state.stage("occupancy").history) == 8  # the input state is untouched
+    with pytest.raises(ValueError):
+        state.stage("occupancy").history[0][0, 0] = 0.0  # read-only arrays
+
+
+def test_a_new_stage_is_one_entry_in_the_list(monkeypatch):
+    def always(state, frame, config):
+        return state + 1, stages.StageResult(True, state, 0, votes=(0.0, 0.0, 1.0))
+
+    extra = stages.Stage("always_flags", lambda config: 0, always)
+    monkeypatch.setattr(stages, "STAGES", (*stages.STAGES, extra))
+    state, verdicts = drive([None] * 4)
+    assert verdicts[0].stages["always_flags"] == {"flag": True, "value": 0, "threshold": 0}
+    assert state.stage("always_flags") == 4
+    assert verdicts[3].new_faults[0].fault_class == "partial_occlusion"
+
+
+def test_config_checks_the_occupancy_fields():
+    with pytest.raises(ValueError, match="occupancy_sector_drop"):
+        v.VerifierConfig(occupancy_sector_drop=0.0)
+    with pytest.raises(ValueError, match="occupancy_min_frames"):
+        v.VerifierConfig(occupancy_min_frames=20)
