@@ -41,10 +41,25 @@ def test_dead_rings_are_found_and_named():
     assert not found["azimuth_deg"] and not found["whole_sweep"]
 
 
-def test_the_highest_live_ring_cannot_be_told_from_sky():
-    occupancy = np.ones((R, S))
-    occupancy[R - 1] = 0.0
-    assert not analyse(occupancy)["flag"]
+def test_a_top_ring_is_dead_when_it_falls_silent_at_once_not_when_it_fades():
+    baseline = np.zeros((R, S))
+    baseline[:, :] = 1.0
+    baseline[R - 3 :, 12:] = 0.0  # the upper rings see a truck or buildings on one side only
+    occupancy = baseline.copy()
+    occupancy[R - 3 :] = 0.0
+    # Between two sweeps: dead.
+    found = stages.analyse_occupancy(occupancy, baseline, CONFIG, previous=baseline)
+    assert found["dead_rings"] == [R - 3, R - 2, R - 1]
+    # Already half gone in the last clean sweep (the truck drives off): sky, not a fault.
+    fading = baseline.copy()
+    fading[R - 3 :, 4:] = 0.0
+    assert not stages.analyse_occupancy(occupancy, baseline, CONFIG, previous=fading)["flag"]
+    # Only the odd return in the baseline (under two sectors' worth): nothing to judge.
+    sparse = np.ones((R, S))
+    sparse[R - 1, 1:] = 0.0
+    quiet = sparse.copy()
+    quiet[R - 1] = 0.0
+    assert not stages.analyse_occupancy(quiet, sparse, CONFIG, previous=sparse)["flag"]
 
 
 def test_blocked_sectors_become_azimuth_ranges():
