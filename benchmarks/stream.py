@@ -17,8 +17,10 @@ Per spin rate (HDL-32E at 10 Hz and 20 Hz):
    gap (a jump to another scene is a new drive, not a change a sensor sees), with one verifier
    throughout; every concluded fault there is a false alarm.
 3. Latency: time of ``Verifier.observe`` per frame (range filter, sampling, the per-ring
-   occupancy, the model and every stage; not the simulation), after a warm-up, while a second
-   process simulates the next frames on the other core.
+   occupancy, the model and every stage; not the simulation), after a warm-up: over every
+   frame above, while a second process simulates the next frames on the other core; and over
+   300 normal frames simulated beforehand and timed twice with nothing else running (the
+   detector alone on the CPU, as on a vehicle).
 
 The per-frame observations (with their returns per ring and sector) are recorded, so the
 replay tables run the pure verifier core again without the model: with the occupancy stage
@@ -191,6 +193,19 @@ def _table_row(name, values, config):
     return f"| {name} | {len(values)} | {len(ok)} | {in_time} | {med} | {max(ok) if ok else '-'} |"
 
 
+def _quiet_latency(predictor, config, hz, pool, segments=3, repeats=2):
+    """Per-frame latency of ``Verifier.observe`` with nothing else running: `segments`
+    normal drives are simulated first, then timed `repeats` times (a vehicle computer runs
+    the detector, not a simulator, beside the sensor driver)."""
+    jobs = [(30_000 + s, 100, FAMILIES[s % 3], (), hz) for s in range(segments)]
+    drives = [f.result() for f in [pool.submit(_segment, job) for job in jobs]]
+    times = []
+    for _ in range(repeats):
+        for frames in drives:
+            _run(Verifier(predictor, config), frames, 0.0, hz, times, [])
+    return times
+
+
 def bench_rate(predictor, config, hz, args, pool):
     print(f"\n## HDL-32E at {hz:g} Hz")
     warm = Verifier(predictor, config)
@@ -217,6 +232,7 @@ def bench_rate(predictor, config, hz, args, pool):
         for s in range(segments)
     ]
     verifier = Verifier(predictor, config)
+    quiet = _quiet_latency(predictor, config, hz, pool)
     false_alarms, done, normal, start = [], 0, [], time.perf_counter()
     for s, frames in enumerate(_segments(pool, jobs)):
         verdicts = _run(verifier, frames, done / hz + GAP_S * s, hz, latencies, normal)
@@ -252,8 +268,13 @@ def bench_rate(predictor, config, hz, args, pool):
         print(f"  frame {alarm[0]} ({alarm[1]}): {alarm[2]} at {alarm[3]}")
     lat = np.asarray(latencies)
     p50, p95 = np.median(lat), np.percentile(lat, 95)
-    print(f"latency per frame (every stage on): median {p50:.1f} ms, p95 {p95:.1f} ms, "
-          f"max {lat.max():.1f} ms over {len(lat)} frames")  # fmt: skip
+    print(f"latency per frame (every stage on), while the next frames are simulated on the "
+          f"other core: median {p50:.1f} ms, p95 {p95:.1f} ms, max {lat.max():.1f} ms over "
+          f"{len(lat)} frames")  # fmt: skip
+    q50, q95 = np.median(quiet), np.percentile(quiet, 95)
+    print(f"latency per frame (every stage on), the detector alone on the CPU: median "
+          f"{q50:.1f} ms, p95 {q95:.1f} ms, max {np.max(quiet):.1f} ms over {len(quiet)} "
+          "frames")  # fmt: skip
 
     off = dataclasses.replace(config, occupancy=False)
     print("\nreplay through the pure core (false alarms per 10,000 normal frames; episodes "

@@ -35,6 +35,7 @@ __all__ = [
     "grid_features",
     "grid_from_cells",
     "returns_mask",
+    "rings_from_table",
     "occupancy_grid",
     "ring_cells",
     "RingCells",
@@ -102,6 +103,25 @@ def estimate_rings(xyz: np.ndarray, ring: np.ndarray | None = None) -> tuple[np.
             missing[i] = int(round(spacing[i] / reference)) - 1
     shift = np.concatenate([[0], np.cumsum(missing)[:-1]])
     return (ring + shift[ring]).astype(np.int32), len(centres) + int(missing.sum())
+
+
+def rings_from_table(xyz: np.ndarray, elevations_deg) -> np.ndarray:
+    """Each point's ring (0 = lowest beam) as the nearest laser of a sensor's elevation table
+    (degrees, any order; e.g. a preset's ``elevations_deg``), for data without a ring field.
+
+    Unlike :func:`estimate_rings`, which finds the lasers from the sweep itself, the table
+    keeps ring ids fixed when the lowest or highest lasers die, so that a comparison with
+    earlier sweeps (the verifier's occupancy stage) sees dead rings, not shifted ones.
+    """
+    table = np.sort(np.asarray(elevations_deg, np.float64))
+    if table.ndim != 1 or len(table) == 0:
+        raise ValueError("the elevation table must be a non-empty list of degrees")
+    elevation = _elevation_deg(np.asarray(xyz, np.float64).reshape(-1, 3))
+    if len(table) == 1:
+        return np.zeros(len(elevation), np.int32)
+    upper = np.clip(np.searchsorted(table, elevation), 1, len(table) - 1)
+    nearer_upper = table[upper] - elevation < elevation - table[upper - 1]
+    return np.where(nearer_upper, upper, upper - 1).astype(np.int32)
 
 
 def firing_step(azimuth: np.ndarray, ring: np.ndarray) -> float:

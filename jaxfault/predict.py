@@ -80,10 +80,10 @@ class Predictor:
         logits = self._logits(self.params, self.rest, jnp.asarray(points), jnp.asarray(valid), grid)
         return jax.nn.softmax(logits, axis=-1)
 
-    def prepare(self, xyz) -> tuple[np.ndarray, np.ndarray, int]:
+    def prepare(self, xyz, *, on_device: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
         """One raw sweep (N, 3) -> ``(points[n_input, 3], valid[n_input], points in range)``
         on the host (see :func:`prepare`)."""
-        return prepare(xyz, self.config.data)
+        return prepare(xyz, self.config.data, on_device=on_device)
 
     def grid(self, xyz, ring=None, cells=None) -> np.ndarray | None:
         """The firing-grid occupancy (G, S, 4) of one raw sweep, range-filtered as the dataset
@@ -129,11 +129,15 @@ def check_sweep(xyz) -> np.ndarray:
     return xyz
 
 
-def prepare(xyz, data: DataConfig) -> tuple[np.ndarray, np.ndarray, int]:
+def prepare(
+    xyz, data: DataConfig, *, on_device: bool = False
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Range filter and distance-sample one raw sweep (N, 3) on the host, exactly as the
     dataset builder's :func:`jaxfault.preprocess.distance_sample` does (nearest first, ties
     by index), in NumPy: a stream of sweeps of varying size then compiles nothing. Returns
-    ``(points[n_input, 3], valid[n_input], the number of points in range)``.
+    ``(points[n_input, 3], valid[n_input], the number of points in range)``; with
+    `on_device`, points and valid are device arrays still being computed (see
+    :func:`jaxfault.preprocess.distance_sample_host`).
 
     Raises:
       ValueError: `xyz` is not a numeric (N, 3) array, or the config does not use distance
@@ -143,7 +147,7 @@ def prepare(xyz, data: DataConfig) -> tuple[np.ndarray, np.ndarray, int]:
     if data.sampling != "distance":
         raise ValueError("prepare supports distance sampling only (the deployed model's)")
     keep = range_filter_host(xyz, data.box, data.min_range)
-    points, valid = distance_sample_host(xyz, keep, data.n_input, data.stride)
+    points, valid = distance_sample_host(xyz, keep, data.n_input, data.stride, on_device=on_device)
     return points, valid, int(np.count_nonzero(keep))
 
 

@@ -142,15 +142,20 @@ def range_filter_host(xyz, box=DEFAULT_BOX, min_range: float = 1.0) -> np.ndarra
     return np.asarray(keep)[: len(xyz)]
 
 
-def distance_sample_host(xyz, keep, n: int, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def distance_sample_host(
+    xyz, keep, n: int, stride: int = 1, *, on_device: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`distance_sample` of a host sweep (N, 3) with mask `keep` (N,) (or None), in
     NumPy: ``(points[n, 3], valid[n])``, the same points the jitted function and the exported
-    artifact choose."""
+    artifact choose. `on_device` returns the (still computing) device arrays instead, so that
+    the host can do other work meanwhile and a model can take them without a round trip."""
     xyz = np.asarray(xyz, np.float32).reshape(-1, 3)
     points, valid = pad_to_bucket(xyz)
     if keep is not None:
         valid[: len(xyz)] &= np.asarray(keep, bool)
     out, out_valid = _distance_sample_jit(points, valid, int(n), int(stride))
+    if on_device:
+        return out, out_valid
     return np.asarray(out), np.asarray(out_valid)
 
 

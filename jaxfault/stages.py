@@ -229,19 +229,8 @@ def analyse_occupancy(
     lost = np.where(judged, np.maximum(baseline - occupancy, 0.0), 0.0)
     expected = np.where(judged, baseline, 0.0)
 
-    # 1. Dead rings: over all the ring's reliable cells (sky takes a ring's returns in some
-    # sectors, a dead laser in all of them at once).
-    all_lost = np.where(reliable, np.maximum(baseline - occupancy, 0.0), 0.0).sum(axis=1)
-    ring_lost = all_lost / np.maximum(np.where(reliable, baseline, 0.0).sum(axis=1), 1e-9)
-    gone = reliable & (occupancy < 0.5 * baseline)
-    bracketed = np.sum(gone & (ring_ids < top[None, :]), axis=1) >= 0.5 * gone.sum(axis=1)
-    between = bracketed & (reliable.sum(axis=1) >= n_sectors / 8)
-    between &= ring_lost >= config.occupancy_ring_drop
-    expected_ring = baseline.sum(axis=1)  # in full sectors
-    last = baseline if previous is None else previous
-    silent = (occupancy.sum(axis=1) <= 0.005 * expected_ring) & (expected_ring >= 2.0)
-    silent &= last.sum(axis=1) >= 0.5 * expected_ring  # still returning in the last frame
-    dead = between | silent
+    # 1. Dead rings.
+    dead = _dead_rings(occupancy, baseline, reliable, previous, config)
 
     # 2-3. The other rings.
     rows = ~dead
@@ -279,6 +268,52 @@ def analyse_occupancy(
     }
 
 
+def _dead_rings(occupancy, baseline, reliable, previous, config) -> np.ndarray:
+    """bool (R,): rings that went dark as a dead laser does (see :func:`analyse_occupancy`).
+
+    Candidates are rings that lost at least ``occupancy_ring_drop`` of their reliable returns
+    (reliable in an eighth of the sectors or more), and rings that fell silent all round
+    between two sweeps. A candidate is dead when, in most of the cells where it went dark
+    (and the other ring returned before), the nearest other ring below it still returns
+    (none below: the lowest beams always see the ground or the car), and the nearest other
+    ring above it does too or it fell silent all round. Beams do go dark between live ones
+    without a fault, where the returns came from a vehicle that has passed and the beams
+    below and above now look over a barrier or under tree crowns; then the ring below has
+    gone dark with it.
+    """
+    n_rings, n_sectors = occupancy.shape
+    lost = np.where(reliable, np.maximum(baseline - occupancy, 0.0), 0.0).sum(axis=1)
+    ring_lost = lost / np.maximum(np.where(reliable, baseline, 0.0).sum(axis=1), 1e-9)
+    emptied = (ring_lost >= config.occupancy_ring_drop) & (reliable.sum(axis=1) >= n_sectors / 8)
+    expected = baseline.sum(axis=1)  # in full sectors
+    last = baseline if previous is None else previous
+    silent = (occupancy.sum(axis=1) <= 0.005 * expected) & (expected >= 2.0)
+    silent &= last.sum(axis=1) >= 0.5 * expected  # it was still returning in the last sweep
+    candidate = emptied | silent
+    returned = baseline >= 0.3
+    live = occupancy >= np.maximum(0.5 * baseline, 0.15)
+    others = np.flatnonzero(~candidate)
+
+    def holds(r, neighbours, dark):
+        """Whether the nearest of `neighbours` that returned in at least 3 of r's dark cells
+        still returns in most of them (None: no such ring)."""
+        for q in neighbours:
+            shared = dark & returned[q]
+            if shared.sum() >= 3:
+                return bool(np.mean(live[q][shared]) >= 0.5)
+        return None
+
+    dead = np.zeros(n_rings, bool)
+    for r in np.flatnonzero(candidate):
+        dark = returned[r] & (occupancy[r] < 0.5 * baseline[r])
+        if not dark.any():
+            continue
+        below = holds(r, others[others < r][::-1], dark)
+        above = holds(r, others[others > r], dark)
+        dead[r] = below is not False and (bool(above) or bool(silent[r]))
+    return dead
+
+
 def _azimuth_ranges(sectors: list[int], n_sectors: int) -> list[list[float]]:
     """Runs of adjacent sectors (wrapping at 360) as ``[start_deg, end_deg]``."""
     if not sectors:
@@ -313,8 +348,11 @@ def _occupancy_update(state: OccupancyState, frame: StageInput, config):
             return state, StageResult(None, None, config.occupancy_sector_drop)
     occupancy = np.minimum(counts / (firings / counts.shape[1]), 1.0).astype(np.float32)
     history, times = state.history, state.times
-    if history and now is not None and now - times[-1] > config.occupancy_max_age_s:
-        history, times = (), ()  # the baseline is too old to compare with: relearn it
+    old = history and now is not None and now - times[-1] > config.occupancy_max_age_s
+    if old and not frame.latched:
+        # Too old to compare with: relearn it. While a fault is latched the baseline stays as
+        # it was before the fault, so that a fault only this stage sees stays latched.
+        history, times = (), ()
     result = StageResult(None, None, config.occupancy_sector_drop)
     flag = None
     if len(history) >= config.occupancy_min_frames:

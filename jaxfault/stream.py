@@ -426,15 +426,11 @@ def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
 def _frames_from_args(args) -> Iterator[StreamFrame]:
     faults = tuple(parse_fault(spec) for spec in args.fault)
     if args.source == "sim":
-        from jaxfault.config import SENSOR_PRESETS
-
-        if args.sensor not in SENSOR_PRESETS:
-            raise ValueError(f"unknown --sensor {args.sensor!r}; known: {SENSOR_PRESETS}")
         if not args.rotation_hz > 0:
             raise ValueError(f"--rotation-hz must be positive, got {args.rotation_hz}")
         return sim_frames(
             args.frames, faults=faults, seed=args.seed, scene=tuple(args.scene.split(",")),
-            rotation_hz=args.rotation_hz, sensor=args.sensor,
+            rotation_hz=args.rotation_hz, sensor=args.sensor or "hdl32e",
         )  # fmt: skip
     if args.path is None:
         raise ValueError(f"--source {args.source} needs --path")
@@ -447,6 +443,21 @@ def _frames_from_args(args) -> Iterator[StreamFrame]:
     else:
         frames = pcap_frames(args.path, model=args.lidar_model)
     return inject_faults(frames, faults, args.seed) if faults else frames
+
+
+def _elevations(args):
+    """The elevation table of ``--sensor`` for a recorded source (None for sim or none)."""
+    if args.sensor is None:
+        return None
+    from jaxfault.config import SENSOR_PRESETS
+
+    if args.sensor not in SENSOR_PRESETS:
+        raise ValueError(f"unknown --sensor {args.sensor!r}; known: {SENSOR_PRESETS}")
+    if args.source == "sim":
+        return None
+    from jaxfault.sim import PRESETS
+
+    return PRESETS[args.sensor].elevations_deg
 
 
 def _yes_no(text: str) -> bool:
@@ -494,7 +505,9 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--rotation-hz", type=float, default=10.0, help="sim: spin rate, Hz")
     parser.add_argument(
-        "--sensor", default="hdl32e", help="sim: a sensor preset (jaxfault.sim.PRESETS)"
+        "--sensor",
+        help="a sensor preset (jaxfault.sim.PRESETS; sim: the one simulated, hdl32e by default; "
+        "other sources: its elevation table gives rings to sweeps that carry none)",
     )
     parser.add_argument(
         "--model", default=str(_default_model()),
@@ -521,7 +534,7 @@ def main(argv=None) -> int:
         frames = _frames_from_args(args)
         out = open(args.output, "w") if args.output else sys.stdout  # noqa: SIM115
         try:
-            verifier = Verifier(predictor, config)
+            verifier = Verifier(predictor, config, elevations_deg=_elevations(args))
             verifier.warmup()
             summary = run_stream(frames, verifier, out=out, diagnostic=args.diagnostic)
             out.write(json.dumps({"summary": summary}) + "\n")

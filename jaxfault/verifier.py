@@ -51,7 +51,9 @@ import numpy as np
 
 from jaxfault import CLASSES, stages
 from jaxfault.config import DataConfig
+from jaxfault.grid import rings_from_table
 from jaxfault.predict import check_sweep, prepare, sweep_cells
+from jaxfault.ros import time_span
 
 __all__ = [
     "ConcludedFault",
@@ -112,7 +114,8 @@ class VerifierConfig:
       occupancy_frames: clean frames whose median occupancy is the baseline (1 s at 10 Hz).
       occupancy_min_frames: clean frames needed before the stage judges at all.
       occupancy_max_age_s: a baseline whose newest frame is older than this is dropped and
-        learnt again (the scene has moved on; a fault then rests on the other stages).
+        learnt again (after a gap in the stream: the scene has moved on), except while a
+        fault is latched: then it stays the baseline from before the fault.
       occupancy_reliable: a cell (ring x sector) is judged only where the baseline returned
         at least this share of its slots.
       occupancy_sector_drop: share of a sector's expected returns (over the rings that see
@@ -569,6 +572,10 @@ class Verifier:
       config: thresholds.
       on_fault: called as ``on_fault(fault, verdict)`` once per concluded fault.
       on_clear: called as ``on_clear(fault, verdict)`` when a latched fault clears.
+      elevations_deg: the sensor's laser elevation table (say, a preset's
+        ``elevations_deg``): sweeps that come without rings get theirs from it
+        (:func:`jaxfault.grid.rings_from_table`) instead of from their own elevation peaks,
+        so that dead lowest or highest lasers do not shift the ring ids.
     """
 
     def __init__(
@@ -578,8 +585,10 @@ class Verifier:
         *,
         on_fault: FaultCallback | None = None,
         on_clear: FaultCallback | None = None,
+        elevations_deg=None,
     ):
         self.predictor = predictor
+        self.elevations_deg = None if elevations_deg is None else tuple(map(float, elevations_deg))
         self.config = config
         self.on_fault = on_fault
         self.on_clear = on_clear
@@ -594,17 +603,23 @@ class Verifier:
 
     def observe(
         self,
-        xyz: np.ndarray | None,
+        xyz,
         timestamp: float,
         *,
         duration: float | None = None,
         error: str | None = None,
         ring: np.ndarray | None = None,
     ) -> Verdict:
-        """Runs one sweep (``xyz`` (N, 3), or None for a frame that could not be read; `ring`
-        (N,) the per-point laser ring where the source has one, else rings are estimated from
-        elevation). A sweep that comes with an `error` (say, a few truncated packets) is still
-        counted and classified; the error marks the frame."""
+        """Runs one sweep: ``xyz`` (N, 3) or a :class:`jaxfault.io.PointCloud` (its ring and,
+        without `duration`, the span of its time field are used), or None for a frame that
+        could not be read; `ring` (N,) the per-point laser ring where the source has one, else
+        rings come from `elevations_deg` or the sweep's own elevation peaks. A sweep that
+        comes with an `error` (say, a few truncated packets) is still counted and classified;
+        the error marks the frame."""
+        if hasattr(xyz, "xyz") and hasattr(xyz, "ring"):  # a PointCloud
+            cloud = xyz
+            xyz, ring = cloud.xyz, cloud.ring if ring is None else ring
+            duration = time_span(cloud.time) if duration is None else duration
         n_points, probabilities, cells = 0, None, None
         if xyz is not None:
             try:
@@ -646,15 +661,21 @@ class Verifier:
         returns per ring and sector are measured once, for the occupancy stage and the
         model's grid input alike; the model is not run when the point count fails."""
         xyz = check_sweep(xyz)
+        if ring is None and self.elevations_deg is not None:
+            ring = rings_from_table(xyz, self.elevations_deg)
         data = self.predictor.config.data if hasattr(self.predictor, "config") else DataConfig()
-        cells = None
         needs_grid = getattr(self.predictor, "uses_grid", False)
+        if self.predictor is None:
+            points, valid, n_points = prepare(xyz, data)
+        elif hasattr(self.predictor, "config"):
+            # The sampling runs on the device while the host measures the cells below.
+            points, valid, n_points = self.predictor.prepare(xyz, on_device=True)
+        else:
+            points, valid, n_points = self.predictor.prepare(xyz)
+        cells = None
         if self.config.occupancy or needs_grid:
             cells = sweep_cells(xyz, ring, data)
-        if self.predictor is None:
-            return prepare(xyz, data)[2], None, cells
-        points, valid, n_points = self.predictor.prepare(xyz)
-        if n_points < count_threshold(self.state, self.config):
+        if self.predictor is None or n_points < count_threshold(self.state, self.config):
             return n_points, None, cells
         inputs = (points[None], valid[None])
         if needs_grid:

@@ -220,3 +220,54 @@ def test_config_checks_the_occupancy_fields():
         v.VerifierConfig(occupancy_sector_drop=0.0)
     with pytest.raises(ValueError, match="occupancy_min_frames"):
         v.VerifierConfig(occupancy_min_frames=20)
+
+
+# --- on simulated drives of every sensor preset ----------------------------------------------
+
+
+@pytest.mark.parametrize("preset", ["hdl32e", "vlp16", "vlp32c", "hdl64e", "os1_64", "os1_128"])
+def test_every_preset_holds_when_normal_and_locates_dead_rings(preset):
+    """Twenty 20 Hz sweeps of an urban drive with traffic, dead lasers from frame 12 (no model:
+    the occupancy stage alone). Rings come from the sweep's ring field, then from the preset's
+    elevation table as for data without one."""
+    from jaxfault import stream
+    from jaxfault.sim import PRESETS
+
+    faults = (stream.parse_fault("channel_failure/rings@12"),)
+    frames = list(stream.sim_frames(20, faults=faults, seed=3, rotation_hz=20.0, sensor=preset))
+    dead = np.flatnonzero(frames[-1].fault["dropped_rings"]).tolist()
+    for use_ring in (True, False):
+        verifier = v.Verifier(None, CONFIG, elevations_deg=PRESETS[preset].elevations_deg)
+        verdicts = [
+            verifier.observe(f.xyz, f.index / 20.0, ring=f.ring if use_ring else None)
+            for f in frames
+        ]
+        flags = [d.stages["occupancy"]["flag"] for d in verdicts]
+        assert flags[5:12] == [False] * 7, (preset, use_ring, flags)
+        assert all(flags[12:]), (preset, use_ring, flags)
+        (fault,) = [f for d in verdicts for f in d.new_faults]
+        assert fault.frame == 15 and fault.fault_class == "channel_failure"
+        # Every reported ring is dead; a dead ring that returned nothing before may go unseen.
+        assert set(fault.location["rings"]) <= set(dead) and fault.location["rings"], preset
+
+
+def test_observe_takes_a_point_cloud_with_its_rings_and_time():
+    from jaxfault.sim import HDL32E_20HZ, simulate_sequence
+
+    frames = simulate_sequence(2, 8, "rural", sensor=HDL32E_20HZ)
+    by_cloud, by_array = v.Verifier(None, CONFIG), v.Verifier(None, CONFIG)
+    for f in frames:
+        a = by_cloud.observe(f.cloud, f.timestamp)
+        b = by_array.observe(f.cloud.xyz, f.timestamp, ring=f.cloud.ring, duration=0.05)
+        assert a.stages["acquisition_time"]["value"] == pytest.approx(0.05, abs=0.001)
+        assert a.stages["occupancy"] == b.stages["occupancy"]
+
+
+def test_a_fault_only_the_occupancy_stage_sees_stays_latched():
+    # 60 faulty frames (6 s at 10 Hz, past occupancy_max_age_s): still latched at the end.
+    _, verdicts = drive([cells()] * 10 + [cells(dead=(4, 7))] * 60)
+    assert all(d.level is v.Level.ERROR for d in verdicts[13:])
+    assert verdicts[-1].stages["occupancy"]["flag"] is True
+    # Repaired: clean frames against the old baseline clear it.
+    _, verdicts = drive([cells()] * 10 + [cells(dead=(4,))] * 30 + [cells()] * 12)
+    assert verdicts[-1].level is v.Level.OK and verdicts[-3].cleared

@@ -15,7 +15,7 @@ import numpy as np
 
 from jaxfault.io import PointCloud
 from jaxfault.sim.raycast import Scene, cast
-from jaxfault.sim.scene import FAMILIES, make_scene
+from jaxfault.sim.scene import FAMILIES, make_scene, on_ground
 from jaxfault.sim.sensor import (
     HDL32E_10HZ,
     HDL32E_20HZ,
@@ -196,7 +196,8 @@ def simulate_sequence(
     junction with probability 1/2 (`turn` None; True or False forces it), onto a cross street
     cut through the scene. With `traffic`, vehicles overtake and oncome (some within a metre
     or two of the ego's side), a bus or truck may keep pace alongside, cyclists ride by and
-    pedestrians cross ahead (:mod:`jaxfault.sim.traffic`); the scene itself stays put.
+    pedestrians cross ahead (:mod:`jaxfault.sim.traffic`); the scene itself stays put, its
+    objects set on the sloping ground (:func:`jaxfault.sim.scene.on_ground`).
     Frame ``i`` is taken at ``start_time + i / sensor.rotation_hz`` seconds, with noise seeded by
     ``(seed, i)``, so any frame can be regenerated alone.
     """
@@ -208,7 +209,7 @@ def simulate_sequence(
     path = make_path(seed, scene, travel, turn=turn)
     straight = travel if path.turn_at is None else path.cross_street
     world = make_scene(seed, scene, x_range=(-70.0, 70.0 + travel), ego_path=(0.0, straight))
-    world = with_cross_street(world, path)
+    world = on_ground(with_cross_street(world, path))
     duration = period * (n_frames - 1)
     actors = (
         make_traffic(seed, scene, path, duration, speed, world.ground.road_half_width)

@@ -7,12 +7,14 @@ the caller, so a seed fixes the scene bit for bit.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from jaxfault.config import SCENE_FAMILIES
 from jaxfault.sim.raycast import Boxes, Cylinders, Ellipsoids, Ground, Scene, material_id
 
-__all__ = ["FAMILIES", "make_scene"]
+__all__ = ["FAMILIES", "make_scene", "on_ground"]
 
 FAMILIES = SCENE_FAMILIES  # one list of names, shared with the configs
 
@@ -379,3 +381,46 @@ def make_scene(
     builder = _Builder(rng, x_range, ego_path)
     ground = build(builder)
     return builder.finish(family, ground, seed)
+
+
+def on_ground(scene: Scene, piece: float = 10.0) -> Scene:
+    """`scene` with every primitive standing on the ground where it is, for drives.
+
+    :func:`make_scene` places objects at heights above z = 0, the ground under the start
+    position; the ground slopes (up to 1.5 degrees) and undulates, so far from the start a
+    drive would meet buried rails and floating cars. Boxes longer than `piece` metres (rails,
+    curbs, walls, long buildings) are cut into pieces of at most that length, each set on the
+    ground under its centre, so they follow the slope in steps (a few centimetres each).
+    Single scans keep :func:`make_scene`'s scenes as they are (the dataset and the shipped
+    model were built on them).
+    """
+    g, b = scene.ground, scene.boxes
+    centres, halves, yaws, materials = [], [], [], []
+    for i in range(len(b.yaw)):
+        n = max(1, int(np.ceil(2 * b.half[i, 0] / piece)))
+        offsets = (np.arange(n) + 0.5) / n * 2 * b.half[i, 0] - b.half[i, 0]
+        c, sn = np.cos(b.yaw[i]), np.sin(b.yaw[i])
+        centre = np.repeat(b.centre[i][None], n, axis=0)
+        centre[:, 0] += c * offsets
+        centre[:, 1] += sn * offsets
+        centres.append(centre)
+        halves.append(np.repeat([[b.half[i, 0] / n, b.half[i, 1], b.half[i, 2]]], n, axis=0))
+        yaws.append(np.full(n, b.yaw[i]))
+        materials.append(np.full(n, b.material[i]))
+    if centres:
+        centre = np.concatenate(centres)
+        centre[:, 2] += g.height(centre[:, 0], centre[:, 1])
+        boxes = Boxes(
+            centre, np.concatenate(halves), np.concatenate(yaws), np.concatenate(materials)
+        )
+    else:
+        boxes = b
+    c = scene.cylinders
+    lift = g.height(c.centre[:, 0], c.centre[:, 1]) if len(c.radius) else np.zeros(0)
+    cylinders = Cylinders(c.centre, c.radius, c.z_low + lift, c.z_high + lift, c.material)
+    e = scene.ellipsoids
+    centre = e.centre.copy()
+    if len(centre):
+        centre[:, 2] += g.height(centre[:, 0], centre[:, 1])
+    ellipsoids = Ellipsoids(centre, e.radii, e.porosity, e.material)
+    return dataclasses.replace(scene, boxes=boxes, cylinders=cylinders, ellipsoids=ellipsoids)

@@ -126,13 +126,18 @@ class Traffic:
         return len(self.boxes) + len(self.cylinders)
 
     def scene_at(self, scene: Scene, t: float) -> Scene:
-        """`scene` with the actors where they are at time `t` (seconds from the start)."""
+        """`scene` with the actors where they are at time `t` (seconds from the start),
+        standing on its ground."""
         if not len(self):
             return scene
         b = self.boxes.copy()
         b[:, :2] += self.box_velocity * t
+        b[:, 2] += scene.ground.height(b[:, 0], b[:, 1])  # on the ground where they are
         c = self.cylinders.copy()
         c[:, :2] += self.cylinder_velocity * t
+        lift = scene.ground.height(c[:, 0], c[:, 1])
+        c[:, 3] += lift
+        c[:, 4] += lift
         s, sc = scene.boxes, scene.cylinders
         boxes = Boxes(
             np.concatenate([s.centre, b[:, 0:3]]),
