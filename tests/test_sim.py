@@ -322,3 +322,29 @@ def test_drives_without_traffic_keep_the_static_scene():
     assert [f.pose for f in quiet] == [f.pose for f in busy]
     again = simulate_sequence(4, 3, "urban", speed=10.0, traffic=False, turn=False)
     np.testing.assert_array_equal(quiet[2].cloud.xyz, again[2].cloud.xyz)
+
+
+def test_drives_stand_their_objects_on_the_sloping_ground():
+    from jaxfault.sim.scene import on_ground
+
+    scene = make_scene(5, "highway", x_range=(-70.0, 320.0), ego_path=(0.0, 250.0))
+    grounded = on_ground(scene)
+    g, b = grounded.ground, grounded.boxes
+    assert np.all(2 * b.half[:, 0] <= 10.0 + 1e-9)  # long rails and walls come in pieces
+    bottom = b.centre[:, 2] - b.half[:, 2]
+    before = scene.boxes.centre[:, 2] - scene.boxes.half[:, 2]
+    # Each piece keeps its height above the ground under its centre.
+    assert set(np.round(bottom - g.height(b.centre[:, 0], b.centre[:, 1]), 6)) <= set(
+        np.round(before, 6)
+    )
+    far = b.centre[:, 0] > 200.0
+    assert np.ptp(g.height(b.centre[far, 0], b.centre[far, 1])) > 0.0
+    # The highway's median rail, 2.6 m to the ego's left, at the start and 250 m down the
+    # road: seen from the sensor, it stands as high as it did.
+    frames = simulate_sequence(5, 2, "highway", speed=250.0, traffic=False)
+    heights = []
+    for frame in frames:
+        x, y, z = frame.cloud.xyz.T
+        rail = (np.abs(y - 2.6) < 0.2) & (np.abs(x) < 10) & (z > -1.5)
+        heights.append(np.percentile(z[rail], 90))
+    assert abs(heights[1] - heights[0]) < 0.15, heights
