@@ -273,10 +273,11 @@ def _dead_rings(occupancy, baseline, reliable, previous, config) -> np.ndarray:
 
     Candidates are rings that lost at least ``occupancy_ring_drop`` of their reliable returns
     (reliable in an eighth of the sectors or more), and rings that fell silent all round
-    between two sweeps. A candidate is dead when, in most of the cells where it went dark
-    (and the other ring returned before), the nearest other ring below it still returns
-    (none below: the lowest beams always see the ground or the car), and the nearest other
-    ring above it does too or it fell silent all round. Beams do go dark between live ones
+    between two sweeps. A silent one is dead: real returns fade as what gave them moves out
+    of view, they do not all stop between two sweeps. An emptied one is dead when, in most of
+    the cells where it went dark (and the other ring returned before), the nearest other ring
+    below it still returns (none below: the lowest beams always see the ground or the car),
+    and so does the nearest other ring above it. Beams do go dark between live ones
     without a fault, where the returns came from a vehicle that has passed and the beams
     below and above now look over a barrier or under tree crowns; then the ring below has
     gone dark with it.
@@ -310,7 +311,7 @@ def _dead_rings(occupancy, baseline, reliable, previous, config) -> np.ndarray:
             continue
         below = holds(r, others[others < r][::-1], dark)
         above = holds(r, others[others > r], dark)
-        dead[r] = below is not False and (bool(above) or bool(silent[r]))
+        dead[r] = bool(silent[r]) or (below is not False and bool(above))
     return dead
 
 
