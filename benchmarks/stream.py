@@ -73,7 +73,8 @@ def _segments(pool, jobs):
     for i in range(len(jobs)):
         if i + 2 < len(jobs):
             futures.append(pool.submit(_segment, jobs[i + 2]))
-        yield futures[i].result()
+        result, futures[i] = futures[i].result(), None  # keep no sweeps once handed over
+        yield result
 
 
 def _run(verifier, frames, start, hz, latencies, observations):
