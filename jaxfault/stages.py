@@ -35,12 +35,14 @@ import numpy as np
 from jaxfault import CLASSES
 
 __all__ = [
+    "FAULT_CLASSES",
     "STAGES",
     "OccupancyState",
     "Stage",
     "StageInput",
     "StageResult",
     "analyse_occupancy",
+    "is_finite",
     "stage_names",
 ]
 
@@ -145,7 +147,7 @@ def _timer_update(state, frame: StageInput, config):
     """A malformed frame counts as a timer flag; an unknown duration neither sets nor clears
     it (flag None)."""
     duration = frame.obs.duration
-    duration = duration if duration is not None and _finite(duration) else None
+    duration = duration if duration is not None and is_finite(duration) else None
     if frame.error is not None:
         flag = True
     elif duration is None:
@@ -337,7 +339,7 @@ def _occupancy_update(state: OccupancyState, frame: StageInput, config):
     cells = frame.obs.cells
     if not config.occupancy or cells is None:
         return state, StageResult(None, None, config.occupancy_sector_drop)
-    now = frame.obs.timestamp if _finite(frame.obs.timestamp) else None
+    now = frame.obs.timestamp if is_finite(frame.obs.timestamp) else None
     firings = state.firings or int(cells.firings)
     n_rings = state.n_rings or int(cells.n_rings)
     counts = _ring_counts(cells, n_rings) if n_rings else None
@@ -397,10 +399,11 @@ def _model_update(state, frame: StageInput, config):
     return state, StageResult(flag, c_model, config.c_thresh, votes=tuple(map(float, p[1:])))
 
 
-def _finite(x) -> bool:
+def is_finite(x) -> bool:
+    """Whether `x` is a finite number (False for None or anything that is not a number)."""
     try:
         return bool(np.isfinite(float(x)))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return False
 
 

@@ -44,7 +44,6 @@ from __future__ import annotations
 import dataclasses
 import enum
 import json
-import math
 from collections.abc import Callable
 
 import numpy as np
@@ -72,7 +71,7 @@ __all__ = [
     "update",
 ]
 
-FAULT_CLASSES = CLASSES[1:]
+FAULT_CLASSES = stages.FAULT_CLASSES
 
 
 class Level(enum.IntEnum):
@@ -352,7 +351,7 @@ def _frame_checks(state: VerifierState, obs: FrameObservation, config: VerifierC
     """``(timestamp or None, error or None, notes)``: a frame's own validity."""
     notes = []
     error = obs.error
-    timestamp = obs.timestamp if _finite(obs.timestamp) else None
+    timestamp = obs.timestamp if stages.is_finite(obs.timestamp) else None
     if timestamp is None:
         error = error or f"frame timestamp is not a finite number ({obs.timestamp!r})"
     if (
@@ -551,13 +550,6 @@ def tick(
         counters=_counters(state),
         faults=state.latched,
     )
-
-
-def _finite(x) -> bool:
-    try:
-        return math.isfinite(float(x))
-    except (TypeError, ValueError):
-        return False
 
 
 FaultCallback = Callable[[ConcludedFault, Verdict], None]

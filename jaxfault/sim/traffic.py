@@ -98,9 +98,15 @@ def clear_corridor(scene: Scene, x_centre: float, half_width: float) -> Scene:
     return dataclasses.replace(
         scene,
         boxes=boxes,
-        cylinders=Cylinders(*(a[keep_c] for a in dataclasses.astuple(c, tuple_factory=list))),
-        ellipsoids=type(e)(*(a[keep_e] for a in dataclasses.astuple(e, tuple_factory=list))),
+        cylinders=_select(c, keep_c),
+        ellipsoids=_select(e, keep_e),
     )
+
+
+def _select(primitives, keep: np.ndarray):
+    """The rows `keep` of a primitive family (every field is an array with one row each)."""
+    fields = dataclasses.fields(primitives)
+    return type(primitives)(*(getattr(primitives, f.name)[keep] for f in fields))
 
 
 def with_cross_street(scene: Scene, path: Path) -> Scene:
