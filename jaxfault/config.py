@@ -240,8 +240,9 @@ class DataConfig:
         occupancy grid counts all of them (a slot that returned is not missing because the
         model's input leaves it out: a sensor on a bench sees its table within 1 m, a tall
         building rises above the box), and the model's points are then range-filtered.
-        Nearer points are no-return placeholders (nuScenes stores them within about 0.5 m of
-        the origin).
+        Nearer points are no-returns (the readers put them at the origin). The floor is the
+        shortest blind zone among common units (PandarXT-32: 0.05 m): a unit in an enclosure
+        or on a cluttered bench returns from 0.1-0.5 m, and those firings came back.
       split: train/val/test fractions of the source scans.
       seed: fixes the split, every fault and FPS start points.
       scans_per_shard: source scans per shard file (4 examples each).
@@ -256,7 +257,7 @@ class DataConfig:
     min_range: float = 1.0
     faults: FaultConfig = FaultConfig()
     grid: GridConfig = GridConfig()
-    grid_min_range: float = 0.5
+    grid_min_range: float = 0.05
     split: tuple[float, float, float] = (0.7, 0.15, 0.15)
     seed: int = 0
     scans_per_shard: int = 32

@@ -35,6 +35,7 @@ __all__ = [
     "grid_features",
     "grid_from_cells",
     "returns_mask",
+    "returns_per_firing",
     "rings_from_table",
     "occupancy_grid",
     "ring_cells",
@@ -103,6 +104,7 @@ def estimate_rings(xyz: np.ndarray, ring: np.ndarray | None = None) -> tuple[np.
             missing[i] = int(round(spacing[i] / reference)) - 1
     shift = np.concatenate([[0], np.cumsum(missing)[:-1]])
     return (ring + shift[ring]).astype(np.int32), len(centres) + int(missing.sum())
+
 
 
 def rings_from_table(xyz: np.ndarray, elevations_deg) -> np.ndarray:
@@ -223,9 +225,12 @@ class RingCells:
     measured on.
 
     Attributes:
-      counts, short_gaps, medium_gaps, long_gaps: float (R, S): returns, and runs of 1-2, 3-8
-        and more than 8 missing slots starting in the cell.
+      counts, short_gaps, medium_gaps, long_gaps: float (R, S): firings that returned (the
+        cell's returns over the sweep's returns per firing), and runs of 1-2, 3-8 and more
+        than 8 missing slots starting in the cell.
       firings: estimated firings per turn (0 when unknown); n_rings: R.
+      returns_per_firing: the sweep's return mode, as :func:`returns_per_firing` estimates it
+        (1 single return, 2 dual return).
     """
 
     counts: np.ndarray
@@ -234,6 +239,7 @@ class RingCells:
     long_gaps: np.ndarray
     firings: int
     n_rings: int
+    returns_per_firing: int = 1
 
 
 def ring_cells(xyz, ring=None, sectors: int = 36) -> RingCells:
@@ -249,9 +255,49 @@ def ring_cells(xyz, ring=None, sectors: int = 36) -> RingCells:
     if step <= 0:
         return RingCells(empty, empty, empty, empty, 0, n_rings)
     sector = np.minimum((azimuth / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
-    counts = _per_cell(rings, sector, n_rings, sectors)
+    per_firing = _returns_per_firing(a, r, step)
+    counts = _per_cell(rings, sector, n_rings, sectors) / per_firing
     gaps = _gap_counts(a, r, n_rings, step, sectors)
-    return RingCells(counts, *gaps, int(round(2 * np.pi / step)), n_rings)
+    return RingCells(counts, *gaps, int(round(2 * np.pi / step)), n_rings, per_firing)
+
+
+_MAX_RETURNS = 3  # triple-return units exist; more is not a return mode
+_SAME_FIRING = 0.02  # returns of one ring closer than this many steps: one firing
+_MODE_SHARE = 0.2  # share of firings that must hold k returns for a k-return mode
+
+
+def returns_per_firing(xyz, ring=None) -> int:
+    """The sweep's return mode: 1 for a single-return sensor, 2 for dual return (strongest and
+    last, both reported for every firing), 3 for triple; 1 when it cannot be told.
+
+    A dual-return unit reports two returns per firing, the same point twice where one surface
+    took the whole beam. Removing a third of its returns at random (a dirty window) then
+    empties only a ninth of its firings: judged per firing, the thinning is hidden, so the
+    grid counts returns against firings times this mode.
+    """
+    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+    rings, _ = estimate_rings(xyz, ring)
+    azimuth = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
+    a, r = _by_ring(azimuth, rings)
+    step = _sorted_step(a, r)
+    return _returns_per_firing(a, r, step) if step > 0 else 1
+
+
+def _returns_per_firing(a, r, step) -> int:
+    """The largest k (up to 3) such that at least a fifth of the firings with a return hold k
+    or more returns; a firing is a run of returns of one ring at the same azimuth, within 2 %
+    of a step (`a`, `r` sorted by ring, then azimuth: the returns of one firing share its
+    encoder angle). A random half of a dual-return sweep's returns removed still leaves a
+    third of its firings with two; single-return units show under a tenth (lasers that fire
+    twice a step, estimated rings that hold two lasers)."""
+    if len(a) == 0:
+        return 1
+    new = np.concatenate([[True], (r[1:] != r[:-1]) | (np.diff(a) >= _SAME_FIRING * step)])
+    sizes = np.diff(np.concatenate([np.flatnonzero(new), [len(a)]]))
+    share = np.bincount(np.minimum(sizes, _MAX_RETURNS), minlength=_MAX_RETURNS + 1)[::-1]
+    share = np.cumsum(share)[::-1] / len(sizes)  # share[k]: firings with k or more returns
+    modes = [k for k in range(1, _MAX_RETURNS + 1) if share[k] >= _MODE_SHARE]
+    return modes[-1]
 
 
 def _per_cell(ring, sector, n_rings, sectors, weights=None) -> np.ndarray:

@@ -13,6 +13,11 @@ format name    suffix              layout
 ``npz``        ``.npz``            arrays ``xyz`` [, ``intensity``, ``ring``, ``time``]
 =============  ==================  =================================================
 
+No-returns follow one convention whatever the format: a point at the origin (0, 0, 0), as
+organised PCD clouds and the simulator store them. nuScenes stores its no-returns as points
+scattered within about 0.5 m of the origin, in no laser's direction (its HDL-32E returns
+nothing that near); the reader moves them to the origin, keeping every slot.
+
 Every malformed input raises :class:`PointCloudError` (a ``ValueError``) whose message names the
 file and the problem. Points with a NaN or infinite coordinate are dropped on read (their count is
 kept in ``PointCloud.num_dropped`` and logged at INFO level, never warned), or rejected with
@@ -158,7 +163,7 @@ def read_points(
     if fmt == "kitti":
         cloud = _from_columns(path, _read_records(path, 4))
     elif fmt == "nuscenes":
-        cloud = _from_columns(path, _read_records(path, 5))
+        cloud = _nuscenes_no_returns(_from_columns(path, _read_records(path, 5)))
     elif fmt == "pcd":
         cloud = _read_pcd(path)
     elif fmt == "npy":
@@ -166,6 +171,16 @@ def read_points(
     else:
         cloud = _read_npz(path)
     return _drop_nonfinite(path, cloud, strict)
+
+
+_NUSCENES_NO_RETURN_M = 0.5  # nuScenes no-returns lie within this of the origin
+
+
+def _nuscenes_no_returns(cloud: PointCloud) -> PointCloud:
+    """nuScenes' no-return placeholders (within 0.5 m of the origin) moved to the origin."""
+    xyz = cloud.xyz.copy()
+    xyz[np.linalg.norm(xyz, axis=1) < _NUSCENES_NO_RETURN_M] = 0.0
+    return dataclasses.replace(cloud, xyz=xyz)
 
 
 def _read_records(path: Path, width: int) -> np.ndarray:

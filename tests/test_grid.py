@@ -6,7 +6,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from jaxfault.grid import GridConfig, estimate_rings, firing_step, occupancy_grid
+from jaxfault.grid import (
+    GridConfig,
+    estimate_rings,
+    firing_step,
+    occupancy_grid,
+    returns_per_firing,
+    ring_cells,
+)
 from jaxfault.io import PointCloud, read_points
 from jaxfault.sim import PRESETS, at_rate, simulate_scan
 
@@ -121,6 +128,48 @@ def test_imperfect_units_lose_returns_deterministically():
     g_clean = occupancy_grid(clean.xyz, clean.ring).features
     g_worn = occupancy_grid(a.xyz, a.ring).features
     assert g_worn[..., 3].mean() > 2 * g_clean[..., 3].mean()  # gap runs of 3-8 slots
+
+
+def _dual_return(cloud):
+    """Every firing reported twice (strongest and last, one surface): each return duplicated,
+    the second a little farther along its beam."""
+    xyz = np.concatenate([cloud.xyz, cloud.xyz * 1.002])
+    return PointCloud(xyz, ring=np.concatenate([cloud.ring, cloud.ring]))
+
+
+def test_dual_return_sweeps_are_judged_per_return():
+    cloud = simulate_scan(5, "urban")
+    dual = _dual_return(cloud)
+    assert returns_per_firing(cloud.xyz, cloud.ring) == 1
+    assert returns_per_firing(dual.xyz, dual.ring) == 2
+    assert returns_per_firing(dual.xyz) == 2  # rings from elevation
+    single, double = ring_cells(cloud.xyz, cloud.ring), ring_cells(dual.xyz, dual.ring)
+    assert double.returns_per_firing == 2 and double.firings == single.firings
+    np.testing.assert_allclose(double.counts, single.counts)
+    # Global occlusion on a dual-return unit: a random 40 % of the returns removed empties
+    # only 16 % of its firings, but the grid reads the 40 %.
+    rng = np.random.default_rng(3)
+    for p_remove in (0.3, 0.5):
+        thinned = dual.select(rng.random(len(dual)) > p_remove)
+        cells = ring_cells(thinned.xyz, thinned.ring)
+        assert cells.returns_per_firing == 2
+        ratio = cells.counts.sum() / single.counts.sum()
+        assert ratio == pytest.approx(1 - p_remove, abs=0.02)
+        features = occupancy_grid(thinned.xyz, thinned.ring).features
+        clean = occupancy_grid(dual.xyz, dual.ring).features
+        assert features[..., 0].mean() < clean[..., 0].mean() - 0.2
+    # Thinning a single-return sweep never makes it look dual.
+    half = cloud.select(rng.random(len(cloud)) > 0.5)
+    assert returns_per_firing(half.xyz, half.ring) == 1
+
+
+def test_real_dual_return_sweeps(realdata):
+    for name, mode in (("pandar40p.npz", 2), ("pandarqt64.npz", 2), ("vlp16.npz", 1),
+                       ("pandarxt32.npz", 1), ("nuscenes_hdl32e.pcd.bin", 1)):  # fmt: skip
+        cloud = read_points(realdata / name)
+        returns = np.any(cloud.xyz != 0, axis=1)
+        ring = None if cloud.ring is None else cloud.ring[returns]
+        assert returns_per_firing(cloud.xyz[returns], ring) == mode, name
 
 
 def test_real_sweeps(realdata):

@@ -23,6 +23,11 @@ def test_nuscenes_real_sweep(realdata):
     assert np.bincount(cloud.ring).tolist() == [1084] * 32
     assert cloud.xyz.dtype == np.float32 and cloud.intensity.shape == (34_688,)
     assert cloud.num_dropped == 0
+    # No-returns at the origin (the package's convention); the ego roof returns from 1 m.
+    at_origin = np.all(cloud.xyz == 0, axis=1)
+    assert 4_000 < at_origin.sum() < 6_000
+    radius = np.linalg.norm(cloud.xyz[~at_origin], axis=1)
+    assert radius.min() >= 0.5
 
 
 def test_kitti_real_sweep(realdata):
