@@ -41,7 +41,7 @@ def test_config_validation():
 
 
 def test_directory_source_skips_and_reports_bad_files(tmp_path, caplog):
-    good = PointCloud(np.random.default_rng(0).normal(size=(50, 3)), ring=np.zeros(50))
+    good = PointCloud(np.random.default_rng(0).uniform(1, 20, size=(50, 3)), ring=np.zeros(50))
     (tmp_path / "a" / "b").mkdir(parents=True)
     write_points(tmp_path / "a" / "b" / "2.pcd.bin", good)
     write_points(tmp_path / "1.bin", good)
