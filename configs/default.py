@@ -2,8 +2,8 @@
 
 Choices (see README for the measured result): 600 simulated source scans (2,400 examples) from
 domain-randomised sensors (every preset of :data:`jaxfault.sim.PRESETS`, spin rate 5-20 Hz,
-mounting height 0.5-2.5 m, tilt, ego body, noise and the imperfections of real units; four
-scene families), so that the model learns the faults rather than one sensor; the paper's
+mounting height 0.5-2.5 m, tilt, ego body, noise, dual returns and the imperfections of real
+units; four scene families), so that the model learns the faults rather than one sensor; the paper's
 window of the 12,288 points nearest the sensor, kept at 1/12 density (1,024 points,
 ``stride=12``); a narrow hybrid (width 32, 2 heads, keys/values on 1/8 of the points, 4 graph
 convolutions of width 32) with the CPU options ``point_features``, ``pool="sectors"``,

@@ -193,8 +193,10 @@ class SourceConfig:
         U[0.01, 0.04] m, per-beam dropout U[0, 0.05], gap runs U[0, 0.005] per firing,
         near-range loss U[0, 0.5], 0-3 weak beams, and for a third of the units a mount that
         hides the lowest 5-40 % of the field of view over 60-360 degrees of azimuth (a table,
-        tripod or bracket closer than the minimum range); half the scans lose their ``ring`` field,
-        so that rings estimated from elevation are seen in training too.
+        tripod or bracket closer than the minimum range); a quarter of the units report dual
+        returns; half the scans lose their ``ring`` field, so that rings estimated from
+        elevation are seen in training too. Points are in the unit's own frame, as a driver
+        reports them: a tilted unit sees a tilted world.
       rotation_hz_range, height_range, tilt_deg: ranges of `randomize`.
     """
 

@@ -62,9 +62,10 @@ def estimate_rings(xyz: np.ndarray, ring: np.ndarray | None = None) -> tuple[np.
     Returns:
       ``(ring int32 (N,), n_rings)``. Without a ring field, lasers are found as peaks of the
       elevation histogram of points beyond 3 m horizontally (near points spread in elevation
-      by the lasers' offsets from the optical centre), and every point joins the nearest peak;
-      a gap between peaks wider than 1.8 times its narrower neighbour counts as dead lasers
-      (ring ids without points).
+      by the lasers' offsets from the optical centre); where the near points' peaks match the
+      far ones, the peaks of all points, so that lasers that return only from nearby count
+      too. Every point joins the nearest peak; a gap between peaks wider than 1.8 times its
+      narrower neighbour counts as dead lasers (ring ids without points).
     """
     n = len(xyz)
     if ring is not None:
@@ -75,6 +76,36 @@ def estimate_rings(xyz: np.ndarray, ring: np.ndarray | None = None) -> tuple[np.
     elevation = _elevation_deg(xyz)
     far = np.hypot(xyz[:, 0], xyz[:, 1]) > 3.0
     sample = elevation[far] if np.count_nonzero(far) >= 100 else elevation
+    centres = _elevation_peaks(sample)
+    if len(centres) >= 2 and len(sample) < n:
+        # Lasers that see only what is near (the floor round a unit on a bench, the walls of
+        # an enclosure) leave no far peak. Where the near returns lie on the far lasers' cones
+        # (no optical offsets to spread them), the peaks of all returns are the lasers.
+        every = _elevation_peaks(elevation)
+        low = centres[0] - 0.5 * (centres[1] - centres[0])
+        high = centres[-1] + 0.5 * (centres[-1] - centres[-2])
+        inside = every[(every >= low) & (every <= high)]
+        tolerance = max(_BIN_DEG * 2, 0.25 * float(np.min(np.diff(centres))))
+        if len(inside) == len(centres) and np.max(np.abs(inside - centres)) <= tolerance:
+            centres = every
+    boundaries = (centres[1:] + centres[:-1]) / 2.0
+    ring = np.searchsorted(boundaries, elevation).astype(np.int32)
+    # A dead laser leaves no peak, only a wider gap between its neighbours: a gap more than
+    # 1.8 times the narrower of the two next to it holds round(gap / that) - 1 missing rings,
+    # which get ring ids (and no points), so that the grid sees them as dead.
+    spacing = np.diff(centres)
+    missing = np.zeros(len(centres), np.int64)  # missing rings just above each peak
+    for i in range(1, len(spacing) - 1):
+        reference = min(spacing[i - 1], spacing[i + 1])
+        if spacing[i] > 1.8 * reference:
+            missing[i] = int(round(spacing[i] / reference)) - 1
+    shift = np.concatenate([[0], np.cumsum(missing)[:-1]])
+    return (ring + shift[ring]).astype(np.int32), len(centres) + int(missing.sum())
+
+
+def _elevation_peaks(sample: np.ndarray) -> np.ndarray:
+    """Elevations (degrees, ascending) of the lasers' cones: peaks of the histogram of
+    `sample`, each holding at least a tenth of a typical peak's returns."""
     low, high = float(sample.min()) - 1.0, float(sample.max()) + 1.0
     counts, edges = np.histogram(
         sample, bins=max(1, int((high - low) / _BIN_DEG)), range=(low, high)
@@ -90,21 +121,7 @@ def estimate_rings(xyz: np.ndarray, ring: np.ndarray | None = None) -> tuple[np.
     centres = (edges[:-1] + edges[1:])[is_peak] / 2.0
     # Plateaus give adjacent equal maxima: keep one per run closer than the separation.
     keep = np.concatenate([[True], np.diff(centres) > _MIN_RING_SEP_DEG])
-    centres = centres[keep]
-    boundaries = (centres[1:] + centres[:-1]) / 2.0
-    ring = np.searchsorted(boundaries, elevation).astype(np.int32)
-    # A dead laser leaves no peak, only a wider gap between its neighbours: a gap more than
-    # 1.8 times the narrower of the two next to it holds round(gap / that) - 1 missing rings,
-    # which get ring ids (and no points), so that the grid sees them as dead.
-    spacing = np.diff(centres)
-    missing = np.zeros(len(centres), np.int64)  # missing rings just above each peak
-    for i in range(1, len(spacing) - 1):
-        reference = min(spacing[i - 1], spacing[i + 1])
-        if spacing[i] > 1.8 * reference:
-            missing[i] = int(round(spacing[i] / reference)) - 1
-    shift = np.concatenate([[0], np.cumsum(missing)[:-1]])
-    return (ring + shift[ring]).astype(np.int32), len(centres) + int(missing.sum())
-
+    return centres[keep]
 
 
 def rings_from_table(xyz: np.ndarray, elevations_deg) -> np.ndarray:

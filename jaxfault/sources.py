@@ -154,4 +154,7 @@ def scan_sensor(config: SourceConfig, scan_id: str):
         mount_block_deg=_mount_block(base, rng),
         mount_block_azimuth=(float(rng.uniform(0, 360)), float(rng.uniform(60, 360))),
     )
-    return sensor, bool(rng.random() < 0.5)
+    keeps_ring = bool(rng.random() < 0.5)
+    # A quarter of the units report dual returns (strongest and last), as many run.
+    sensor = dataclasses.replace(sensor, returns=2 if rng.random() < 0.25 else 1)
+    return sensor, keeps_ring

@@ -51,6 +51,15 @@ def test_rings_from_elevation(name):
     np.testing.assert_array_equal(given, cloud.ring) and n_given == cloud.ring.max() + 1
 
 
+def test_rings_from_elevation_on_a_low_mount():
+    """Mounted 0.6 m up, the lowest lasers meet the road within 3 m: they are found too."""
+    sensor = dataclasses.replace(PRESETS["hdl32e"], height=0.6, ego_body=False)
+    cloud = simulate_scan(4, "urban", sensor=sensor)
+    assert np.percentile(np.hypot(cloud.xyz[:, 0], cloud.xyz[:, 1])[cloud.ring < 8], 90) < 3.0
+    ring, n = estimate_rings(cloud.xyz)
+    assert n == 32 and np.mean(ring == cloud.ring) > 0.99
+
+
 def test_dead_lasers_show_as_rings_without_points():
     from jaxfault.faults import ChannelFailureConfig, channel_failure
 
@@ -184,6 +193,9 @@ def test_real_sweeps(realdata):
     assert grid.n_rings == 32 and grid.firings == pytest.approx(2170, rel=0.03)
     kitti = read_points(realdata / "kitti_hdl64e.bin")
     assert 60 <= estimate_rings(kitti.xyz)[1] <= 70  # 64 lasers in two irregular blocks
+    # A PandarXT-32 indoors: its lower 16 lasers return only from within 3 m.
+    xt32 = read_points(realdata / "pandarxt32.npz")
+    assert estimate_rings(xt32.xyz)[1] == 32
 
 
 def test_a_mount_hides_the_lowest_beams_in_its_window():

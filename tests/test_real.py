@@ -28,11 +28,11 @@ def shipped():
 # Known misses of the shipped model, measured by benchmarks/real.py and stated in README:
 # strict xfails, so a model that fixes one of them makes the suite say so.
 KNOWN_FAULTY_NORMAL = {
-    "rsrubyplus.npz": "RS-Ruby Plus (128 beams, 13 % of its slots return): c_model 0.997",
+    "rsrubyplus.npz": "RS-Ruby Plus (128 beams, 11 % of its slots return): c_model 0.993",
 }
-KNOWN_MISSED_FAULTS = {
-    ("hdl32e_fastgicp.pcd", "channel_failure/clusters"): "4 of 12 draws caught (README)",
-}
+# (Channel failure by clusters on the fast_gicp sweep is caught in 6 of benchmarks/real.py's
+# 12 draws, README; the 3 draws here are caught.)
+KNOWN_MISSED_FAULTS: dict[tuple[str, str], str] = {}
 
 
 def _sweeps():
@@ -89,6 +89,16 @@ def test_shipped_model_detects_each_fault_on_real_hdl32e_sweeps(hdl32e_results, 
         f"{variant} on {name}: c_model {[round(r.c_model, 3) for r in rows]}, "
         f"called {[CLASSES[r.predicted] for r in rows]}"
     )
+
+
+@pytest.mark.parametrize("name", ["pandar40p.npz", "pandarqt64.npz"])
+def test_shipped_model_sees_a_dirty_window_on_a_dual_return_unit(shipped, realdata, name):
+    """Dual-return sweeps report every firing twice: random removal of 30-50 % of the
+    returns empties few firings, and a grid of firings alone would call it normal."""
+    results = check_sweeps(shipped, {name: read_points(realdata / name)}, draws=3, seed=1)
+    rows = [r for r in results if r.variant == "global_occlusion"]
+    assert [CLASSES[r.predicted] for r in rows] == ["global_occlusion"] * 3
+    assert min(r.c_model for r in rows) >= C_THRESH
 
 
 def test_shipped_model_calls_the_20hz_preset_normal(shipped):

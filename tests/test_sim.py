@@ -1,5 +1,6 @@
 """HDL-32E simulator: sensor model, determinism, output conventions, realism against nuScenes."""
 
+import dataclasses
 import subprocess
 import sys
 import textwrap
@@ -7,6 +8,7 @@ import textwrap
 import numpy as np
 import pytest
 
+from jaxfault.grid import returns_per_firing
 from jaxfault.io import read_points
 from jaxfault.preprocess import range_filter
 from jaxfault.sim import (
@@ -82,6 +84,37 @@ def test_no_return_convention_matches_preprocessing():
     assert at_origin.sum() == len(full) - len(returns) > 0
     np.testing.assert_array_equal(full.xyz[~at_origin], returns.xyz)
     assert not np.asarray(range_filter(full.xyz))[at_origin].any()
+
+
+def test_a_tilted_unit_reports_points_in_its_own_frame():
+    """A driver reports points in the sensor's frame: each laser keeps its elevation whatever
+    the mounting, and it is the world (the road) that looks tilted."""
+    tilted = dataclasses.replace(HDL32E_10HZ, pitch_deg=3.0, roll_deg=-2.0, ego_body=False)
+    rise = []
+    for sensor in (HDL32E_10HZ, tilted):
+        cloud = simulate_scan(3, "rural", sensor=sensor)
+        radius = np.linalg.norm(cloud.xyz, axis=1)
+        elevation = np.degrees(np.arcsin(cloud.xyz[:, 2] / radius))
+        table = np.sort(LASER_ELEVATIONS_DEG)[cloud.ring]
+        assert np.max(np.abs(elevation - table)) < 0.01
+        # The road 10 m ahead against 10 m behind, at the ring that meets it there.
+        near_ten = np.abs(np.hypot(cloud.xyz[:, 0], cloud.xyz[:, 1]) - 10.0) < 1.0
+        road = near_ten & (np.abs(cloud.xyz[:, 1]) < 2.0)
+        ahead, behind = road & (cloud.xyz[:, 0] > 0), road & (cloud.xyz[:, 0] < 0)
+        rise.append(np.median(cloud.xyz[ahead, 2]) - np.median(cloud.xyz[behind, 2]))
+    # With the nose pitched down 3 degrees, the road rises ahead by about 2 x 10 m x sin 3.
+    assert rise[1] - rise[0] == pytest.approx(2 * 10 * np.sin(np.radians(3.0)), abs=0.3)
+
+
+def test_a_dual_return_unit_reports_every_return_twice():
+    dual = dataclasses.replace(HDL32E_10HZ, returns=2)
+    single, double = simulate_scan(4, sensor=HDL32E_10HZ), simulate_scan(4, sensor=dual)
+    assert len(double) == 2 * len(single)
+    np.testing.assert_array_equal(double.xyz[0::2], single.xyz)
+    np.testing.assert_array_equal(double.xyz[1::2], single.xyz)
+    assert returns_per_firing(double.xyz, double.ring) == 2
+    with pytest.raises(ValueError, match="returns"):
+        dataclasses.replace(HDL32E_10HZ, returns=3)
 
 
 def test_ego_body_hides_lowest_lasers():

@@ -251,6 +251,28 @@ def test_every_preset_holds_when_normal_and_locates_dead_rings(preset):
         assert set(fault.location["rings"]) <= set(dead) and fault.location["rings"], preset
 
 
+def test_a_dirty_window_on_a_dual_return_unit_is_the_whole_sweep():
+    """A dual-return unit reports every firing twice: removing 40 % of its returns empties
+    only 16 % of its firings. The stage judges returns per firing of the unit's return mode,
+    so the thinning is seen as what it is."""
+    from jaxfault.sim import HDL32E_20HZ, simulate_sequence
+
+    dual = dataclasses.replace(HDL32E_20HZ, returns=2)
+    frames = simulate_sequence(4, 18, "urban", sensor=dual)
+    rng = np.random.default_rng(0)
+    verifier = v.Verifier(None, CONFIG)
+    verdicts = []
+    for i, frame in enumerate(frames):
+        cloud = frame.cloud
+        if i >= 12:
+            cloud = cloud.select(rng.random(len(cloud)) > 0.4)
+        verdicts.append(verifier.observe(cloud, frame.timestamp))
+    flags = [d.stages["occupancy"]["flag"] for d in verdicts]
+    assert flags[5:12] == [False] * 7 and all(flags[12:]), flags
+    (fault,) = [f for d in verdicts for f in d.new_faults]
+    assert fault.fault_class == "global_occlusion" and fault.location["kind"] == "whole_sweep"
+
+
 def test_observe_takes_a_point_cloud_with_its_rings_and_time():
     from jaxfault.sim import HDL32E_20HZ, simulate_sequence
 

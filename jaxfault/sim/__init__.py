@@ -25,6 +25,7 @@ from jaxfault.sim.sensor import (
     at_rate,
     beam_profile,
     ray_directions,
+    sensor_frame,
     sensor_preset,
 )
 from jaxfault.sim.traffic import Path, Traffic, make_path, make_traffic, with_cross_street
@@ -96,16 +97,19 @@ def _sweep(
     intensity = np.clip(np.round(255.0 * received * (1 + rng.normal(0, noise, t.shape))), 0, 255)
     ok &= ~_imperfect_losses(sensor, rng, signal, reflectivity, measured)
     ok &= ~_mount_blocked(sensor)
-    xyz = directions * np.where(ok, measured, 0.0)[..., None]
+    # The sensor reports points in its own frame, whatever its mounting: a tilted unit sees a
+    # tilted world, its lasers' cones stay where they are.
+    xyz = sensor_frame(sensor, directions) * np.where(ok, measured, 0.0)[..., None]
     ring = np.broadcast_to(sensor.laser_ring[None, :], (n_f, n_l))
     intensity = np.where(ok, intensity, 0.0)
     keep = ok.reshape(-1) if returns_only else np.ones(n_f * n_l, bool)
-    return PointCloud(
-        xyz=xyz.reshape(-1, 3)[keep],
-        intensity=intensity.reshape(-1)[keep],
-        ring=ring.reshape(-1)[keep],
-        time=time.reshape(-1)[keep],
-    )
+    fields = [xyz.reshape(-1, 3), intensity.reshape(-1), ring.reshape(-1), time.reshape(-1)]
+    fields = [f[keep] for f in fields]
+    if sensor.returns == 2:
+        # Dual return (strongest and last): one surface took the whole beam, so the unit
+        # reports the same point twice, next to each other as drivers order them.
+        fields = [np.repeat(f, 2, axis=0) for f in fields]
+    return PointCloud(xyz=fields[0], intensity=fields[1], ring=fields[2], time=fields[3])
 
 
 def _imperfect_losses(sensor, rng, signal, reflectivity, measured) -> np.ndarray:

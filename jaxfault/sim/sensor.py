@@ -26,6 +26,7 @@ __all__ = [
     "SensorConfig",
     "beam_profile",
     "ray_directions",
+    "sensor_frame",
     "sensor_preset",
 ]
 
@@ -97,6 +98,9 @@ class SensorConfig:
         (a table, tripod, roof rack or bracket) closer than the minimum range, within the
         azimuth window `mount_block_azimuth`: no return. None for a free view.
       mount_block_azimuth: (centre, width) of that window, degrees (360 = all round).
+      returns: the return mode, 1 (single) or 2 (dual: strongest and last, both reported for
+        every firing, the same point twice where one surface took the beam, as Hesai and
+        Velodyne units in dual mode do).
     """
 
     name: str = "HDL-32E"
@@ -120,6 +124,7 @@ class SensorConfig:
     unit_seed: int = 0
     mount_block_deg: float | None = None
     mount_block_azimuth: tuple[float, float] = (0.0, 360.0)
+    returns: int = 1
 
     def __post_init__(self):
         if self.firings_per_rev < 1 or self.rotation_hz <= 0:
@@ -130,6 +135,8 @@ class SensorConfig:
             )
         if len(self.elevations_deg) < 1:
             raise ValueError("a sensor needs at least one laser")
+        if self.returns not in (1, 2):
+            raise ValueError(f"returns must be 1 (single) or 2 (dual), got {self.returns}")
         if not 0 <= self.weak_beams <= len(self.elevations_deg):
             raise ValueError(f"weak_beams must be in [0, {len(self.elevations_deg)}]")
         for name in ("beam_dropout", "gap_rate", "near_loss"):
@@ -249,6 +256,14 @@ def beam_profile(sensor: SensorConfig) -> tuple[np.ndarray, np.ndarray]:
     dropout[weak] += rng.uniform(0.3, 0.6, len(weak))
     scale[weak] = 10.0
     return np.clip(dropout, 0.0, 0.95), scale
+
+
+def sensor_frame(sensor: SensorConfig, directions: np.ndarray) -> np.ndarray:
+    """`directions` (..., 3) of the vehicle-aligned frame (:func:`ray_directions`) in the
+    sensor's own frame, where a driver reports its points (the mount's pitch and roll undone)."""
+    if not (sensor.pitch_deg or sensor.roll_deg):
+        return directions
+    return directions @ _mount_rotation(sensor)
 
 
 def _mount_rotation(sensor: SensorConfig) -> np.ndarray:
