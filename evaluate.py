@@ -3,7 +3,8 @@
     python evaluate.py --workdir runs/default
     python evaluate.py --checkpoint pretrained/default [--data runs/default/data] [--out DIR]
     python evaluate.py --table1 --config configs/default.py --workdir runs/table1 \
-        [--models hybrid,gcn3d] [--samplings distance,fps] [--config.epochs=10]
+        [--rows hybrid:distance,gcn3d:distance] [--realdata ../shared/realdata] \
+        [--config.epochs=10]
 
 Writes report.json (accuracy, per-class precision/recall/F1, confusion matrix, parameter count,
 latency per scan) and confusion.png, and prints the report. The test split is rebuilt from the
@@ -25,7 +26,7 @@ from jaxfault.data import build_dataset
 from jaxfault.evaluation import evaluate_predictor
 from jaxfault.predict import load_predictor
 from jaxfault.sources import SourceConfig
-from jaxfault.table1 import run_table1
+from jaxfault.table1 import ROWS, parse_rows, run_table1
 from jaxfault.training import load_config
 
 logger = logging.getLogger("evaluate")
@@ -68,14 +69,21 @@ def _main(argv=None):
     parser.add_argument(
         "--table1",
         action="store_true",
-        help="train and evaluate the paper's Table I grid (models x samplings) at the size of "
-        "--config, writing table1.md in --workdir",
+        help="train and evaluate the paper's Table I rows at the size of --config, writing "
+        "table1.md, table1.json and confusion.png in --workdir (resumable: run it again)",
     )
     parser.add_argument("--config", help="base config for --table1")
     parser.add_argument(
-        "--models", default="hybrid,gcn3d,pointnet2,pointnext,cnn", help="--table1 models"
+        "--rows",
+        default=",".join(f"{r.model}:{r.sampling}" + ("" if r.options else ":paper") for r in ROWS),
+        help="--table1 rows, model:sampling[:paper] (paper = without the CPU options)",
     )
-    parser.add_argument("--samplings", default="distance,fps", help="--table1 samplings")
+    parser.add_argument(
+        "--realdata", help="--table1: also check every row on the real sweeps of this folder"
+    )
+    parser.add_argument(
+        "--real-draws", type=int, default=4, help="--table1: draws per fault on a real sweep"
+    )
     args, rest = parser.parse_known_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.table1:
@@ -85,8 +93,9 @@ def _main(argv=None):
         rows = run_table1(
             load_config(args.config, overrides),
             args.workdir,
-            tuple(args.models.split(",")),
-            tuple(args.samplings.split(",")),
+            parse_rows(args.rows),
+            realdata=args.realdata,
+            real_draws=args.real_draws,
         )
         print((Path(args.workdir) / "table1.md").read_text())
         return rows

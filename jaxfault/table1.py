@@ -1,9 +1,15 @@
-"""The paper's Table I grid: every model x (distance, FPS) sampling, trained and evaluated.
+"""The paper's Table I grid: its six (model, sampling) rows, trained and evaluated alike.
 
-``run_table1(base_config, workdir, models, samplings)`` trains each cell with
-:func:`jaxfault.training.train_and_evaluate` in ``workdir/<model>-<sampling>`` (resumable like
-any run), evaluates it on its test split, and writes ``table1.md`` beside the paper's figures.
-Cells with the same sampling share one dataset.
+``run_table1(base_config, workdir, rows)`` trains each :class:`Row` with
+:func:`jaxfault.training.train_and_evaluate` in ``workdir/<row.key>``, evaluates it on its
+test split and, where real sweeps are given, on them as ``benchmarks/real.py`` does; then it
+writes ``table1.md``, ``table1.json`` and ``confusion.png`` (one panel per row) in `workdir`.
+Every row gets the same data (one dataset per sampling, shared), split, epochs, augmentation
+and schedule: only the model (and its sampling) differ.
+
+Resumable at two levels: a finished row keeps its results in ``<row.key>/row.json`` and is not
+run again; a killed row resumes at its last checkpointed epoch (``train_and_evaluate``), with
+the same results as an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -11,13 +17,25 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import numpy as np
+
+from jaxfault import CLASSES
 from jaxfault.evaluation import evaluate_predictor
 from jaxfault.predict import load_predictor
 from jaxfault.training import TrainConfig, train_and_evaluate
 
-__all__ = ["PAPER_TABLE1", "run_table1", "table1_markdown"]
+__all__ = [
+    "PAPER_ROWS",
+    "PAPER_TABLE1",
+    "ROWS",
+    "Row",
+    "parse_rows",
+    "run_table1",
+    "table1_markdown",
+]
 
 # (model, sampling) -> (accuracy %, parameters) as the paper prints them.
 PAPER_TABLE1 = {
@@ -29,56 +47,208 @@ PAPER_TABLE1 = {
     ("hybrid", "distance"): (96.25, "1.08 M"),
 }
 
+# The hybrid's CPU options (not in the paper), and their values in the paper's layers.
+PAPER_LAYERS = {"point_features": False, "pool": "max", "gcn_norm": False, "occupancy": False}
+
+
+@dataclasses.dataclass(frozen=True)
+class Row:
+    """One row of the grid.
+
+    Attributes:
+      model: a name of :data:`jaxfault.models.MODELS`.
+      sampling: ``distance`` or ``fps``.
+      options: keep the base config's CPU options (``point_features``, sector pooling,
+        ``gcn_norm``, the occupancy branch); False gives the paper's layers. They are hybrid
+        layers: the other models have none, so the flag changes only the hybrid.
+    """
+
+    model: str
+    sampling: str
+    options: bool = True
+
+    def __post_init__(self):
+        if self.sampling not in ("distance", "fps"):
+            raise ValueError(f"sampling must be distance or fps, got {self.sampling!r}")
+
+    @property
+    def key(self) -> str:
+        return f"{self.model}-{self.sampling}" + ("" if self.options else "-paper-layers")
+
+    @property
+    def label(self) -> str:
+        if self.model != "hybrid":
+            return self.model
+        return "hybrid" if self.options else "hybrid, paper layers"
+
+    def model_config(self, base):
+        config = dataclasses.replace(base, name=self.model)
+        return config if self.options else dataclasses.replace(config, **PAPER_LAYERS)
+
+
+PAPER_ROWS = tuple(Row(m, s) for m, s in PAPER_TABLE1)
+# The six rows, and the hybrid without the CPU options beside them.
+ROWS = PAPER_ROWS + (Row("hybrid", "distance", options=False),)
+
+
+def parse_rows(text: str) -> tuple[Row, ...]:
+    """Rows from ``model:sampling[:paper]`` items separated by commas (``paper`` = the paper's
+    layers, without the CPU options), e.g. ``hybrid:distance,hybrid:distance:paper``."""
+    rows = []
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        parts = item.split(":")
+        if len(parts) not in (2, 3) or (len(parts) == 3 and parts[2] != "paper"):
+            raise ValueError(f"a row is model:sampling[:paper], got {item!r}")
+        rows.append(Row(parts[0], parts[1], options=len(parts) == 2))
+    if not rows:
+        raise ValueError("no rows given")
+    return tuple(rows)
+
+
+def _cell(value, fmt) -> str:
+    return "—" if value is None else format(value, fmt)
+
 
 def table1_markdown(rows: list[dict]) -> str:
-    """Markdown table of measured cells next to the paper's (— where the paper has none)."""
-    lines = [
-        "| model | sampling | accuracy (ours) | params (ours) | accuracy (paper) "
-        "| params (paper) |",
-        "| --- | --- | ---: | ---: | ---: | ---: |",
-    ]
+    """Markdown table of measured rows beside the paper's figures (— where there is none)."""
+    head = (
+        "| model | sampling | test accuracy | "
+        + " | ".join(f"recall {c.replace('_', ' ')}" for c in CLASSES)
+        + " | params | latency / scan (ms) | training (min) | real sweeps accuracy "
+        "| real normal sweeps called normal | paper accuracy | paper params |"
+    )
+    lines = [head, "|" + " --- |" * 2 + " ---: |" * (len(CLASSES) + 8)]
     for r in rows:
         paper = PAPER_TABLE1.get((r["model"], r["sampling"]))
         paper_acc, paper_params = (f"{paper[0]:.2f} %", paper[1]) if paper else ("—", "—")
+        recall = r.get("recall", {})
+        real = r.get("real") or {}
+        normal = f"{real['normal_ok']} of {real['sweeps']}" if "normal_ok" in real else "—"
         lines.append(
-            f"| {r['model']} | {r['sampling']} | {100 * r['accuracy']:.2f} % | "
-            f"{r['params']:,} | {paper_acc} | {paper_params} |"
+            f"| {r.get('label', r['model'])} | {r['sampling']} | {100 * r['accuracy']:.2f} % | "
+            + " | ".join(_cell(recall.get(c), ".3f") for c in CLASSES)
+            + f" | {r['params']:,} | {_cell(r.get('latency_ms'), '.1f')} | "
+            f"{_cell(r.get('train_minutes'), '.1f')} | {_cell(real.get('accuracy'), '.3f')} | "
+            f"{normal} | {paper_acc} | {paper_params} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _training_minutes(run: Path) -> float:
+    """Training wall time of a run: the sum of its epochs' times (survives a resume)."""
+    path = run / "metrics.jsonl"
+    records = [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+    return sum(r.get("epoch_seconds", 0.0) for r in records) / 60.0
+
+
+def _real_results(predictor, clouds: Mapping, draws: int, c_thresh: float) -> dict:
+    from jaxfault.realcheck import check_sweeps, summarise
+
+    table = summarise(check_sweeps(predictor, clouds, draws=draws), c_thresh)
+    return {
+        "accuracy": float(np.mean([t["accuracy"] for t in table.values()])),
+        "normal_ok": int(sum(t["normal_ok"] for t in table.values())),
+        "sweeps": len(table),
+        "draws": draws,
+        "per_sweep": {name: t["accuracy"] for name, t in table.items()},
+    }
+
+
+def plot_confusions(rows: Sequence[dict], path: str | os.PathLike) -> None:
+    """One figure, one confusion-matrix panel per row (rows = true, columns = predicted)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(rows)
+    cols = min(n, 3)
+    height = -(-n // cols)
+    fig, axes = plt.subplots(height, cols, figsize=(4.2 * cols, 4.0 * height), squeeze=False)
+    short = [c.split("_")[0] for c in CLASSES]
+    for ax, row in zip(axes.ravel()[:n], rows, strict=True):
+        matrix = np.asarray(row["confusion"])
+        ax.imshow(matrix, cmap="Blues")
+        for (i, j), value in np.ndenumerate(matrix):
+            colour = "white" if value > matrix.max() / 2 else "black"
+            ax.text(j, i, int(value), ha="center", va="center", color=colour, fontsize=9)
+        ax.set_xticks(range(len(CLASSES)), short, fontsize=8)
+        ax.set_yticks(range(len(CLASSES)), short, fontsize=8)
+        ax.set_title(
+            f"{row.get('label', row['model'])}, {row['sampling']}: {100 * row['accuracy']:.1f} %",
+            fontsize=10,
+        )
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    fig.supxlabel("predicted")
+    fig.supylabel("true")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def run_table1(
     base: TrainConfig,
     workdir: str | os.PathLike,
-    models: tuple[str, ...] = ("hybrid", "gcn3d", "pointnet2", "pointnext", "cnn"),
-    samplings: tuple[str, ...] = ("distance", "fps"),
+    rows: Sequence[Row] = ROWS,
     *,
+    realdata: str | os.PathLike | None = None,
+    real_draws: int = 4,
+    c_thresh: float = 0.9,
     progress: bool = True,
 ) -> list[dict]:
+    """Trains and evaluates every row (see the module doc); returns their results.
+
+    Args:
+      base: the config every row shares (its data, schedule and model widths).
+      workdir: the grid's folder.
+      rows: which rows, in order.
+      realdata: a folder of real sweeps (``../shared/realdata``) to check each row on, with
+        `real_draws` draws of each fault generator per sweep; None skips it.
+    """
     workdir = Path(workdir)
-    rows = []
-    for sampling in samplings:
-        data = dataclasses.replace(base.data, sampling=sampling)
-        data_dir = workdir / f"data-{sampling}"
-        for name in models:
-            config = dataclasses.replace(
-                base,
-                data=data,
-                data_dir=str(data_dir),
-                model=dataclasses.replace(base.model, name=name),
-            )
-            run = workdir / f"{name}-{sampling}"
-            train_and_evaluate(config, run, progress=progress)
-            report = evaluate_predictor(load_predictor(run), data_dir, run)
-            rows.append(
-                {
-                    "model": name,
-                    "sampling": sampling,
-                    "accuracy": report["accuracy"],
-                    "params": report["params"],
-                    "run": str(run),
-                }
-            )
-    (workdir / "table1.json").write_text(json.dumps(rows, indent=2))
-    (workdir / "table1.md").write_text(table1_markdown(rows))
-    return rows
+    workdir.mkdir(parents=True, exist_ok=True)
+    clouds = None
+    if realdata is not None:
+        from jaxfault.io import read_points
+
+        folder = Path(realdata)
+        names = sorted(p.name for p in folder.iterdir() if p.suffix in (".bin", ".pcd", ".npz"))
+        clouds = {name: read_points(folder / name) for name in names}
+    results = []
+    for row in rows:
+        run = workdir / row.key
+        done = run / "row.json"
+        if done.exists():
+            results.append(json.loads(done.read_text()))
+            continue
+        data_dir = workdir / f"data-{row.sampling}"
+        config = dataclasses.replace(
+            base,
+            data=dataclasses.replace(base.data, sampling=row.sampling),
+            data_dir=str(data_dir),
+            model=row.model_config(base.model),
+        )
+        train_and_evaluate(config, run, progress=progress)
+        predictor = load_predictor(run)
+        report = evaluate_predictor(predictor, data_dir, run)
+        result = {
+            "model": row.model,
+            "sampling": row.sampling,
+            "options": row.options,
+            "label": row.label,
+            "accuracy": report["accuracy"],
+            "recall": {c: report["per_class"][c]["recall"] for c in CLASSES},
+            "confusion": report["confusion_matrix"]["counts"],
+            "params": report["params"],
+            "latency_ms": report["latency"]["mean_ms"],
+            "train_minutes": _training_minutes(run),
+            "real": _real_results(predictor, clouds, real_draws, c_thresh) if clouds else None,
+            "run": str(run),
+        }
+        done.write_text(json.dumps(result, indent=2))
+        results.append(result)
+    (workdir / "table1.json").write_text(json.dumps(results, indent=2))
+    (workdir / "table1.md").write_text(table1_markdown(results))
+    plot_confusions(results, workdir / "confusion.png")
+    return results

@@ -11,6 +11,7 @@ import pytest
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from jaxfault import CLASSES
 from jaxfault.data import build_dataset, load_split
 from jaxfault.evaluation import evaluate_predictor
 from jaxfault.predict import load_predictor
@@ -173,17 +174,47 @@ def test_batch_must_divide_devices(data_dir, tmp_path):
     assert isinstance(config, TrainConfig)
 
 
-def test_table1_grid_tiny(data_dir, tmp_path):
-    from jaxfault.table1 import run_table1, table1_markdown
+def test_table1_grid_tiny(data_dir, tmp_path, monkeypatch):
+    from jaxfault import table1
+    from jaxfault.io import write_points
+    from jaxfault.sim import HDL32E_20HZ, simulate_scan
 
+    realdata = tmp_path / "real"  # two sweeps standing in for ../shared/realdata
+    realdata.mkdir()
+    write_points(realdata / "a.npz", simulate_scan(1, "urban", sensor=HDL32E_20HZ))
+    write_points(realdata / "b.pcd", simulate_scan(2, "rural"))
     config = load_config(TEST_CONFIG, ["epochs=1"])
-    rows = run_table1(config, tmp_path, models=("gcn3d",), samplings=("distance",), progress=False)
-    assert [(r["model"], r["sampling"]) for r in rows] == [("gcn3d", "distance")]
-    text = (tmp_path / "table1.md").read_text()
+    rows = (table1.Row("gcn3d", "distance"), table1.Row("hybrid", "distance", options=False))
+    grid = tmp_path / "grid"
+    results = table1.run_table1(config, grid, rows, realdata=realdata, real_draws=1, progress=False)
+    assert [(r["model"], r["sampling"], r["options"]) for r in results] == [
+        ("gcn3d", "distance", True),
+        ("hybrid", "distance", False),
+    ]
+    hybrid = load_predictor(grid / "hybrid-distance-paper-layers").config.model
+    assert not (hybrid.occupancy or hybrid.point_features or hybrid.gcn_norm)
+    assert hybrid.pool == "max"
+    first = results[0]
+    assert set(first["recall"]) == set(CLASSES) and np.sum(first["confusion"]) > 0
+    assert first["train_minutes"] > 0 and first["latency_ms"] > 0
+    assert first["real"]["sweeps"] == 2 and 0 <= first["real"]["accuracy"] <= 1
+    text = (grid / "table1.md").read_text()
     assert "| gcn3d | distance |" in text and "94.45 %" in text
-    assert "—" in table1_markdown(
+    assert "| hybrid, paper layers | distance |" in text
+    assert (grid / "confusion.png").stat().st_size > 0
+    # A finished row is not run again: the grid resumes past it.
+    monkeypatch.setattr(table1, "train_and_evaluate", lambda *a, **k: pytest.fail("reran"))
+    again = table1.run_table1(config, grid, rows, realdata=realdata, progress=False)
+    assert again == results
+    assert "—" in table1.table1_markdown(
         [{"model": "hybrid", "sampling": "fps", "accuracy": 0.5, "params": 10}]
     )
+    assert table1.parse_rows("cnn:fps, hybrid:distance:paper") == (
+        table1.Row("cnn", "fps"),
+        table1.Row("hybrid", "distance", options=False),
+    )
+    with pytest.raises(ValueError, match="model:sampling"):
+        table1.parse_rows("cnn")
 
 
 def test_shipped_model_loads_and_predicts():
