@@ -51,6 +51,7 @@ SCENE_FAMILIES = ("highway", "urban", "rural", "campus", "indoor")
 SENSOR_PRESETS = ("hdl32e", "hdl32e_20hz", "vlp16", "vlp32c", "hdl64e", "os1_64", "os1_128")
 KINDS = ("sim", "directory")
 MODELS = ("hybrid", "gcn3d", "pointnet2", "pointnext", "cnn")
+GRID_MODELS = ("hybrid", "gcn3d")  # the models that can take the occupancy branch
 
 
 def _check_range(name, value, low=-math.inf, high=math.inf):
@@ -315,7 +316,7 @@ class ModelConfig:
       sectors: azimuth sectors of ``pool="sectors"``.
       gcn_norm: hybrid only; a LayerNorm on every point's features after the surface conv and
         after each graph convolution, before the ReLU (not in the paper; it speeds training).
-      occupancy: hybrid only; an occupancy branch beside the point layers: two circular
+      occupancy: hybrid and gcn3d; an occupancy branch beside the point layers: two circular
         convolutions over the azimuth sectors of the firing-grid occupancy ``grid[B, G, S, 4]``
         (ring groups x channels as features), then max and mean over the sectors, concatenated
         to the pooled point features before the classifier. Circular convolution and pooling

@@ -2,8 +2,8 @@
 
 Every model is an ``nnx.Module`` called as ``model(points[B, N, 3], valid[B, N], grid=None, *,
 key=None)`` and returns logits ``[B, 4]`` over :data:`jaxfault.CLASSES`; ``grid[B, G, S, 4]`` is
-the sweep's firing-grid occupancy (:mod:`jaxfault.grid`), read only by a hybrid built with
-``occupancy=True`` and ignored by every other model. A key means training behaviour
+the sweep's firing-grid occupancy (:mod:`jaxfault.grid`), read only by a hybrid or 3D-GCN
+built with ``occupancy=True`` and ignored by every other model. A key means training behaviour
 (dropout, batch statistics, keyed random subsets); ``key=None`` is evaluation: deterministic,
 running statistics, and invariant to the order of the points. Padded points (``valid`` false)
 never contribute. :func:`create_model` builds any of them from a :class:`ModelConfig`;
@@ -88,6 +88,12 @@ class OccupancyBranch(nnx.Module):
         return jnp.concatenate([jnp.max(x, axis=1), jnp.mean(x, axis=1)], axis=-1)
 
 
+def _occupancy(branch: OccupancyBranch, grid):
+    if grid is None:
+        raise ValueError("this model has an occupancy branch: pass grid[B, G, S, 4]")
+    return branch(grid)
+
+
 def _keys(key, n):
     return [None] * n if key is None else list(jax.random.split(key, n))
 
@@ -157,9 +163,7 @@ class Hybrid(nnx.Module):
             sector = sorted_sector_max(points, features, valid, self.sectors)
             pooled = jnp.concatenate([pooled, sector], axis=-1)
         if self.occupancy is not None:
-            if grid is None:
-                raise ValueError("this hybrid has an occupancy branch: pass grid[B, G, S, 4]")
-            pooled = jnp.concatenate([pooled, self.occupancy(grid)], axis=-1)
+            pooled = jnp.concatenate([pooled, _occupancy(self.occupancy, grid)], axis=-1)
         return self.head(pooled)
 
 
@@ -198,7 +202,13 @@ class GCN3D(nnx.Module):
         self.conv3 = GraphConv(w[2], w[3], s, rngs=rngs)
         self.pool2 = Pool(c.gcn3d_pool)
         self.conv4 = GraphConv(w[3], w[4], s, rngs=rngs)
-        self.head = _Head(w[4], (256,), c.num_classes, 0.3, rngs=rngs)
+        pooled = w[4]
+        if c.occupancy:  # the hybrid's option, here too, so that Table I can show both
+            self.occupancy = OccupancyBranch(c.occupancy_groups, c.occupancy_width, rngs=rngs)
+            pooled += 2 * c.occupancy_width
+        else:
+            self.occupancy = None
+        self.head = _Head(pooled, (256,), c.num_classes, 0.3, rngs=rngs)
 
     def __call__(self, points, valid, grid=None, *, key=None):
         k_pool1, k_pool2, k_head = _keys(key, 3)
@@ -212,7 +222,10 @@ class GCN3D(nnx.Module):
         points, valid, f = self.pool2(points, valid, f, key=k_pool2)
         nb = knn(points, self.k, valid)
         f = self.conv4(points, nb, valid, f)
-        return self.head(_masked_max(f, valid), key=k_head)
+        pooled = _masked_max(f, valid)
+        if self.occupancy is not None:
+            pooled = jnp.concatenate([pooled, _occupancy(self.occupancy, grid)], axis=-1)
+        return self.head(pooled, key=k_head)
 
 
 class PointNet2(nnx.Module):

@@ -20,7 +20,7 @@ import numpy as np
 
 from jaxfault import CLASSES
 from jaxfault.checkpoint import locate_checkpoint, restore_weights
-from jaxfault.config import DataConfig, TrainConfig, from_json
+from jaxfault.config import GRID_MODELS, DataConfig, TrainConfig, from_json
 from jaxfault.grid import RingCells, grid_from_cells, returns_mask, ring_cells
 from jaxfault.io import PointCloud
 from jaxfault.models import make_predict
@@ -68,7 +68,7 @@ class Predictor:
 
     @property
     def uses_grid(self) -> bool:
-        return self.config.model.name == "hybrid" and self.config.model.occupancy
+        return self.config.model.name in GRID_MODELS and self.config.model.occupancy
 
     def predict(self, points, valid, grid=None) -> jax.Array:
         if grid is None and self.uses_grid:

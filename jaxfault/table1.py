@@ -58,9 +58,10 @@ class Row:
     Attributes:
       model: a name of :data:`jaxfault.models.MODELS`.
       sampling: ``distance`` or ``fps``.
-      options: keep the base config's CPU options (``point_features``, sector pooling,
-        ``gcn_norm``, the occupancy branch); False gives the paper's layers. They are hybrid
-        layers: the other models have none, so the flag changes only the hybrid.
+      options: keep the base config's CPU options (the hybrid's ``point_features``, sector
+        pooling and ``gcn_norm``; the occupancy branch of the hybrid and the 3D-GCN); False
+        gives the paper's layers. The other models have none, so the flag changes only those
+        two.
     """
 
     model: str
@@ -77,9 +78,7 @@ class Row:
 
     @property
     def label(self) -> str:
-        if self.model != "hybrid":
-            return self.model
-        return "hybrid" if self.options else "hybrid, paper layers"
+        return self.model if self.options else f"{self.model}, paper layers"
 
     def model_config(self, base):
         config = dataclasses.replace(base, name=self.model)
@@ -87,8 +86,8 @@ class Row:
 
 
 PAPER_ROWS = tuple(Row(m, s) for m, s in PAPER_TABLE1)
-# The six rows, and the hybrid without the CPU options beside them.
-ROWS = PAPER_ROWS + (Row("hybrid", "distance", options=False),)
+# The six rows, and the hybrid and the 3D-GCN without the CPU options beside them.
+ROWS = PAPER_ROWS + (Row("hybrid", "distance", options=False), Row("gcn3d", "distance", False))
 
 
 def parse_rows(text: str) -> tuple[Row, ...]:

@@ -254,9 +254,10 @@ def test_pooled_token_set_runs_and_differs():
     assert a.shape == b.shape and not np.allclose(a, b)
 
 
-def test_occupancy_branch_reads_the_grid_rotation_invariantly():
+@pytest.mark.parametrize("name", ["hybrid", "gcn3d"])
+def test_occupancy_branch_reads_the_grid_rotation_invariantly(name):
     points, valid = cloud(6)
-    m = create_model(small("hybrid", occupancy=True, occupancy_groups=4), rngs=nnx.Rngs(0))
+    m = create_model(small(name, occupancy=True, occupancy_groups=4), rngs=nnx.Rngs(0))
     grid = jax.random.uniform(jax.random.key(0), (2, 4, 36, 4))
     call = nnx.jit(lambda mod, p, v, g: mod(p, v, g))
     out = call(m, points, valid, grid)

@@ -194,6 +194,7 @@ def test_table1_grid_tiny(data_dir, tmp_path, monkeypatch):
     hybrid = load_predictor(grid / "hybrid-distance-paper-layers").config.model
     assert not (hybrid.occupancy or hybrid.point_features or hybrid.gcn_norm)
     assert hybrid.pool == "max"
+    assert load_predictor(grid / "gcn3d-distance").uses_grid  # the base's occupancy branch
     first = results[0]
     assert set(first["recall"]) == set(CLASSES) and np.sum(first["confusion"]) > 0
     assert first["train_minutes"] > 0 and first["latency_ms"] > 0
