@@ -69,7 +69,12 @@ def test_missing_config_file_names_the_configs():
         load_config(ROOT / "configs" / "nonexistent.py")
 
 
-@pytest.mark.parametrize("name", ["default.py", "paper.py", "test.py"])
+def test_table1_config_is_the_main_job_at_7_epochs():
+    table1, default = load_config(ROOT / "configs" / "table1.py"), load_config(DEFAULT)
+    assert table1.epochs == 7 and dataclasses.replace(table1, epochs=default.epochs) == default
+
+
+@pytest.mark.parametrize("name", ["default.py", "paper.py", "test.py", "table1.py"])
 def test_json_round_trip(name):
     config = load_config(ROOT / "configs" / name)
     assert from_json(TrainConfig, to_json(config)) == config
