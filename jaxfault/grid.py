@@ -272,9 +272,10 @@ def ring_cells(xyz, ring=None, sectors: int = 36) -> RingCells:
     if step <= 0:
         return RingCells(empty, empty, empty, empty, 0, n_rings)
     sector = np.minimum((azimuth / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
-    per_firing = _returns_per_firing(a, r, step)
+    gap, same = np.diff(a), r[1:] == r[:-1]  # shared by the return mode and the gap runs
+    per_firing = _returns_per_firing(gap, same, step)
     counts = _per_cell(rings, sector, n_rings, sectors) / per_firing
-    gaps = _gap_counts(a, r, n_rings, step, sectors)
+    gaps = _gap_counts(a, r, gap, same, n_rings, step, sectors)
     return RingCells(counts, *gaps, int(round(2 * np.pi / step)), n_rings, per_firing)
 
 
@@ -292,25 +293,19 @@ def returns_per_firing(xyz, ring=None) -> int:
     empties only a ninth of its firings: judged per firing, the thinning is hidden, so the
     grid counts returns against firings times this mode.
     """
-    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
-    rings, _ = estimate_rings(xyz, ring)
-    azimuth = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
-    a, r = _by_ring(azimuth, rings)
-    step = _sorted_step(a, r)
-    return _returns_per_firing(a, r, step) if step > 0 else 1
+    return ring_cells(xyz, ring).returns_per_firing
 
 
-def _returns_per_firing(a, r, step) -> int:
+def _returns_per_firing(gap, same, step) -> int:
     """The largest k (up to 3) such that at least a fifth of the firings with a return hold k
     or more returns; a firing is a run of returns of one ring at the same azimuth, within 2 %
-    of a step (`a`, `r` sorted by ring, then azimuth: the returns of one firing share its
-    encoder angle). A random half of a dual-return sweep's returns removed still leaves a
-    third of its firings with two; single-return units show under a tenth (lasers that fire
-    twice a step, estimated rings that hold two lasers)."""
-    if len(a) == 0:
-        return 1
-    new = np.concatenate([[True], (r[1:] != r[:-1]) | (np.diff(a) >= _SAME_FIRING * step)])
-    sizes = np.diff(np.concatenate([np.flatnonzero(new), [len(a)]]))
+    of a step (`gap`: azimuth steps between consecutive returns sorted by ring, then azimuth;
+    `same`: whether they share a ring; the returns of one firing share its encoder angle).
+    A random half of a dual-return sweep's returns removed still leaves a third of its
+    firings with two; single-return units show under a tenth (lasers that fire twice a step,
+    estimated rings that hold two lasers)."""
+    new = np.concatenate([[True], ~same | (gap >= _SAME_FIRING * step)])
+    sizes = np.diff(np.concatenate([np.flatnonzero(new), [len(new)]]))
     share = np.bincount(np.minimum(sizes, _MAX_RETURNS), minlength=_MAX_RETURNS + 1)[::-1]
     share = np.cumsum(share)[::-1] / len(sizes)  # share[k]: firings with k or more returns
     modes = [k for k in range(1, _MAX_RETURNS + 1) if share[k] >= _MODE_SHARE]
@@ -323,12 +318,12 @@ def _per_cell(ring, sector, n_rings, sectors, weights=None) -> np.ndarray:
     return np.bincount(flat, weights, minlength=n_rings * sectors).reshape(n_rings, sectors)
 
 
-def _gap_counts(a, r, n_rings, step, sectors):
+def _gap_counts(a, r, diff, same, n_rings, step, sectors):
     """(R, S) runs of 1-2, 3-8 and more than 8 missing slots per ring, at the sector of the
-    run's start, from azimuths `a` and rings `r` sorted by ring, then azimuth."""
-    same = r[1:] == r[:-1]
+    run's start, from azimuths `a` and rings `r` sorted by ring, then azimuth (`diff`, `same`:
+    their consecutive differences and whether they share a ring)."""
     start = a[:-1][same]
-    gap = np.diff(a)[same]
+    gap = diff[same]
     ring_of = r[:-1][same]
     # The wrap-around gap of each ring: last return to the first one plus a turn.
     first = np.flatnonzero(np.concatenate([[True], ~same]))
