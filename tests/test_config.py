@@ -69,9 +69,11 @@ def test_missing_config_file_names_the_configs():
         load_config(ROOT / "configs" / "nonexistent.py")
 
 
-def test_table1_config_is_the_main_job_at_7_epochs():
+def test_table1_config_is_the_main_job_at_7_epochs_with_a_half_width_cnn():
     table1, default = load_config(ROOT / "configs" / "table1.py"), load_config(DEFAULT)
-    assert table1.epochs == 7 and dataclasses.replace(table1, epochs=default.epochs) == default
+    assert table1.epochs == 7 and table1.model.cnn_channels == (32, 64, 128, 192)
+    model = dataclasses.replace(table1.model, cnn_channels=default.model.cnn_channels)
+    assert dataclasses.replace(table1, epochs=default.epochs, model=model) == default
 
 
 @pytest.mark.parametrize("name", ["default.py", "paper.py", "test.py", "table1.py"])
