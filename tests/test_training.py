@@ -218,6 +218,37 @@ def test_table1_grid_tiny(data_dir, tmp_path, monkeypatch):
         table1.parse_rows("cnn")
 
 
+def _sampling_benchmark():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("sampling", ROOT / "benchmarks" / "sampling.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_sampling_statistics_of_a_ring():
+    sampling = _sampling_benchmark()
+    azimuth = (np.arange(128) + 0.5) / 128 * 2 * np.pi - np.pi  # two points per sector
+    ring = np.stack([10 * np.cos(azimuth), 10 * np.sin(azimuth), np.zeros(128)], axis=1)
+    points = np.concatenate([ring, np.full((32, 3), 40.0)])[None]
+    valid = np.arange(160)[None] < 128  # the far padding is not a sampled point
+    stats = dict(zip(sampling.FEATURES, sampling.statistics(points, valid)[0], strict=True))
+    assert stats["range p10"] == pytest.approx(10) and stats["range max"] == pytest.approx(10)
+    assert stats["height std"] == pytest.approx(0, abs=1e-6)
+    assert stats["azimuth sectors"] == 1.0 and stats["elevation bands"] == 1 / 16
+    half = sampling.statistics(points[:, :64], valid[:, :64])[0]
+    assert half[sampling.FEATURES.index("azimuth sectors")] == 0.5
+    assert not sampling.statistics(points, np.zeros_like(valid)).any()  # nothing kept
+
+
+def test_sampling_benchmark_scores_a_built_dataset(data_dir):
+    result = _sampling_benchmark().score(data_dir, seed=0)
+    assert result["test_examples"] == len(load_split(data_dir, "test")["label"])
+    assert 0 <= result["accuracy"] <= 1 and set(result["recall"]) == set(CLASSES)
+    assert set(result["medians"]) == set(CLASSES)
+
+
 def test_shipped_model_loads_and_predicts():
     from flax import nnx
 
