@@ -97,8 +97,10 @@ def main() -> None:
         result = {"sampling": sampling, **score(data, args.seed)}
         results.append(result)
         recall = ", ".join(f"{c} {r:.2f}" for c, r in result["recall"].items())
-        print(f"{sampling:>9}: {100 * result['accuracy']:.1f} % on "
-              f"{result['test_examples']} test examples ({recall})")
+        print(
+            f"{sampling:>9}: {100 * result['accuracy']:.1f} % on "
+            f"{result['test_examples']} test examples ({recall})"
+        )
         for name, med in result["medians"].items():
             print(f"    {name:>18}: " + ", ".join(f"{f} {v:.2f}" for f, v in med.items()))
     if args.json:
