@@ -4,12 +4,12 @@ Every row of ``python evaluate.py --table1 --config configs/table1.py --workdir 
 --realdata ../shared/realdata`` trains on the data of :mod:`configs.default` (600 simulated
 scans from domain-randomised sensors, 1,024 points, channel failure by clusters or dead lasers)
 with the same batch, warm-up and cosine schedule, for 7 epochs: measured on this project's
-2-core CPU (batch 16, 105 steps an epoch): hybrid 0.58 s a step, 3D-GCN 0.87 (1.0 with the
-occupancy branch), PointNet++ 1.83, PointNeXt 0.56. The CNN at the paper's 3.32 M parameters
-(stage widths 64-384) takes 3.56 s a step, 44 minutes a row, which alone would put the grid
-past 3 hours; at half its widths (32-192, 0.84 M parameters, 4 x fewer FLOPs) it takes about
-0.9 s, so the eight rows and the two dataset builds fit in about 2.5 hours. The other baselines
-keep the paper's widths; the hybrid keeps the main job's.
+2-core CPU (batch 16, 105 steps an epoch) before the grid ran: hybrid 0.58 s a step, 3D-GCN
+0.87 (1.0 with the occupancy branch), PointNet++ 1.83, PointNeXt 0.56. The CNN runs at half its
+paper widths (stages 32-192, 0.84 M parameters against 3.32 M): at full width a step took
+3.9 x as long (17.1 against 4.4 s, back to back), which alone would put one CNN row past 2
+hours. In the grid itself the step rates were 2-2.5 x slower than these (README, "Table I,
+measured"). The other baselines keep the paper's widths; the hybrid keeps the main job's.
 """
 
 import dataclasses
