@@ -102,8 +102,11 @@ def test_permutation_invariance(model):
     _, m = model
     points, valid = cloud(1)
     perm = np.random.default_rng(0).permutation(N)
-    np.testing.assert_allclose(
-        m(points[:, perm], valid[:, perm]), m(points, valid), rtol=1e-4, atol=1e-4
+    np.testing.assert_allclose(  # jitted: the eager path is test_jit_equals_eager_...
+        evaluate(m, points[:, perm], valid[:, perm]),
+        evaluate(m, points, valid),
+        rtol=1e-4,
+        atol=1e-4,
     )
 
 

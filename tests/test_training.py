@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import jax
@@ -186,6 +187,9 @@ def test_table1_grid_tiny(data_dir, tmp_path, monkeypatch):
     config = load_config(TEST_CONFIG, ["epochs=1"])
     rows = (table1.Row("gcn3d", "distance"), table1.Row("hybrid", "distance", options=False))
     grid = tmp_path / "grid"
+    # The grid builds its dataset unless it finds it built: both rows sample by distance, as
+    # the test config does, so they share data_dir.
+    shutil.copytree(data_dir, grid / "data-distance")
     results = table1.run_table1(config, grid, rows, realdata=realdata, real_draws=1, progress=False)
     assert [(r["model"], r["sampling"], r["options"]) for r in results] == [
         ("gcn3d", "distance", True),
