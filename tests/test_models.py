@@ -102,7 +102,8 @@ def test_permutation_invariance(model):
     _, m = model
     points, valid = cloud(1)
     perm = np.random.default_rng(0).permutation(N)
-    np.testing.assert_allclose(  # jitted: the eager path is test_jit_equals_eager_...
+    # Jitted; test_jit_equals_eager_and_pure_predict checks the eager call agrees.
+    np.testing.assert_allclose(
         evaluate(m, points[:, perm], valid[:, perm]),
         evaluate(m, points, valid),
         rtol=1e-4,
