@@ -24,6 +24,7 @@ Each shard depends only on the config and its scan ids, never on the number of w
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import hashlib
 import json
@@ -55,6 +56,7 @@ from jaxfault.preprocess import (
     pad_to_bucket,
     range_filter_host,
 )
+from jaxfault.rings import recover_rings
 from jaxfault.sources import SkippedScan, SourceConfig, iter_scans, list_scans, scan_seed
 
 __all__ = ["SPLITS", "DataConfig", "build_dataset", "load_split", "main"]
@@ -92,6 +94,10 @@ def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
     """The four examples (normal + each fault) of one source scan, preprocessed."""
     # A fault of the sensor acts on every return it gives (a dirty window does not know the
     # range filter); the model's points are then range-filtered, the grid counts every return.
+    if cloud.ring is None:
+        # Rings recovered from the raw sweep, in its point order, with their real error: the
+        # predictor does the same for a sweep without a ring field.
+        cloud = dataclasses.replace(cloud, ring=recover_rings(cloud.xyz).ring)
     returns = cloud.select(returns_mask(cloud.xyz, config.grid_min_range))
     examples = []
     for class_id in range(len(CLASSES)):

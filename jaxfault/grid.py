@@ -44,84 +44,27 @@ __all__ = [
 
 CHANNELS = ("occupancy", "dead", "short_gaps", "medium_gaps")
 
-_BIN_DEG = 0.05  # elevation histogram bin for ring estimation
-_MIN_RING_SEP_DEG = 0.25  # closest two lasers may be (HDL-64E: about 0.33 deg)
-
 
 def _elevation_deg(xyz: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
 
 
 def estimate_rings(xyz: np.ndarray, ring: np.ndarray | None = None) -> tuple[np.ndarray, int]:
-    """Each point's ring (0 = lowest beam) and the number of rings.
+    """Each point's ring (0 = lowest beam) and the number of rings: the ``ring`` field where
+    the data carry one, else recovered from the point order or geometry
+    (:func:`jaxfault.rings.recover_rings`, which also says how sure it is).
 
     Args:
-      xyz: (N, 3) points in the sensor frame, metres (no-returns removed).
+      xyz: (N, 3) points in the sensor frame, metres, in the order the source stored them.
       ring: (N,) laser ring where the data carry one; used as it is.
 
     Returns:
-      ``(ring int32 (N,), n_rings)``. Without a ring field, lasers are found as peaks of the
-      elevation histogram of points beyond 3 m horizontally (near points spread in elevation
-      by the lasers' offsets from the optical centre); where the near points' peaks match the
-      far ones, the peaks of all points, so that lasers that return only from nearby count
-      too. Every point joins the nearest peak; a gap between peaks wider than 1.8 times its
-      narrower neighbour counts as dead lasers (ring ids without points).
+      ``(ring int32 (N,), n_rings)``.
     """
-    n = len(xyz)
-    if ring is not None:
-        ring = np.asarray(ring).astype(np.int32)
-        return ring, (int(ring.max()) + 1 if n else 0)
-    if n == 0:
-        return np.zeros(0, np.int32), 0
-    elevation = _elevation_deg(xyz)
-    far = np.hypot(xyz[:, 0], xyz[:, 1]) > 3.0
-    sample = elevation[far] if np.count_nonzero(far) >= 100 else elevation
-    centres = _elevation_peaks(sample)
-    if len(centres) >= 2 and len(sample) < n:
-        # Lasers that see only what is near (the floor round a unit on a bench, the walls of
-        # an enclosure) leave no far peak. Where the near returns lie on the far lasers' cones
-        # (no optical offsets to spread them), the peaks of all returns are the lasers.
-        every = _elevation_peaks(elevation)
-        low = centres[0] - 0.5 * (centres[1] - centres[0])
-        high = centres[-1] + 0.5 * (centres[-1] - centres[-2])
-        inside = every[(every >= low) & (every <= high)]
-        tolerance = max(_BIN_DEG * 2, 0.25 * float(np.min(np.diff(centres))))
-        if len(inside) == len(centres) and np.max(np.abs(inside - centres)) <= tolerance:
-            centres = every
-    boundaries = (centres[1:] + centres[:-1]) / 2.0
-    ring = np.searchsorted(boundaries, elevation).astype(np.int32)
-    # A dead laser leaves no peak, only a wider gap between its neighbours: a gap more than
-    # 1.8 times the narrower of the two next to it holds round(gap / that) - 1 missing rings,
-    # which get ring ids (and no points), so that the grid sees them as dead.
-    spacing = np.diff(centres)
-    missing = np.zeros(len(centres), np.int64)  # missing rings just above each peak
-    for i in range(1, len(spacing) - 1):
-        reference = min(spacing[i - 1], spacing[i + 1])
-        if spacing[i] > 1.8 * reference:
-            missing[i] = int(round(spacing[i] / reference)) - 1
-    shift = np.concatenate([[0], np.cumsum(missing)[:-1]])
-    return (ring + shift[ring]).astype(np.int32), len(centres) + int(missing.sum())
+    from jaxfault.rings import recover_rings
 
-
-def _elevation_peaks(sample: np.ndarray) -> np.ndarray:
-    """Elevations (degrees, ascending) of the lasers' cones: peaks of the histogram of
-    `sample`, each holding at least a tenth of a typical peak's returns."""
-    low, high = float(sample.min()) - 1.0, float(sample.max()) + 1.0
-    counts, edges = np.histogram(
-        sample, bins=max(1, int((high - low) / _BIN_DEG)), range=(low, high)
-    )
-    smooth = np.convolve(counts, np.array([1.0, 2.0, 3.0, 2.0, 1.0]) / 9.0, mode="same")
-    half = max(1, int(round(_MIN_RING_SEP_DEG / _BIN_DEG / 2)))
-    padded = np.pad(smooth, half)
-    window = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
-    is_peak = (smooth >= window.max(axis=1)) & (smooth > 0)
-    heights = smooth[is_peak]
-    # A laser's cone holds at least a tenth of a typical laser's returns.
-    is_peak &= smooth >= 0.1 * np.percentile(heights, 90)
-    centres = (edges[:-1] + edges[1:])[is_peak] / 2.0
-    # Plateaus give adjacent equal maxima: keep one per run closer than the separation.
-    keep = np.concatenate([[True], np.diff(centres) > _MIN_RING_SEP_DEG])
-    return centres[keep]
+    found = recover_rings(xyz, ring)
+    return found.ring, found.n_rings
 
 
 def rings_from_table(xyz: np.ndarray, elevations_deg) -> np.ndarray:

@@ -30,6 +30,7 @@ from jaxfault.preprocess import (
     range_filter,
     range_filter_host,
 )
+from jaxfault.rings import Rings, recover_rings
 
 __all__ = [
     "DEFAULT_MODEL",
@@ -153,15 +154,21 @@ def prepare(
 
 def sweep_cells(xyz, ring, data: DataConfig) -> RingCells:
     """Returns and gap runs per ring and sector of one raw sweep: every return at least
-    ``data.grid_min_range`` from the sensor, as the dataset builder counts them."""
+    ``data.grid_min_range`` from the sensor, as the dataset builder counts them.
+
+    `ring` is the sweep's ring field, its :class:`jaxfault.rings.Rings` where already
+    recovered, or None: the rings are then recovered from the whole raw sweep, in its own
+    point order (:func:`jaxfault.rings.recover_rings`), before anything is filtered."""
     xyz = check_sweep(xyz).astype(np.float32, copy=False)
     keep = returns_mask(xyz, data.grid_min_range)
-    if ring is not None:
-        ring = np.asarray(ring)
-        if ring.shape != (len(xyz),):
-            raise ValueError(f"ring must be ({len(xyz)},) like the sweep, got {ring.shape}")
-        ring = ring[keep]
-    return ring_cells(xyz[keep], ring, data.grid.sectors)
+    if isinstance(ring, Rings):
+        ring = ring.ring
+    elif ring is None:
+        ring = recover_rings(xyz).ring
+    ring = np.asarray(ring)
+    if ring.shape != (len(xyz),):
+        raise ValueError(f"ring must be ({len(xyz)},) like the sweep, got {ring.shape}")
+    return ring_cells(xyz[keep], ring[keep], data.grid.sectors)
 
 
 def sweep_grid(xyz, ring, data: DataConfig, cells: RingCells | None = None) -> np.ndarray:

@@ -122,8 +122,9 @@ def directory_frames(
         if duration is None:
             duration = time_span(cloud.time)
         yield StreamFrame(
-            index, stamp, cloud.xyz, duration, _empty_error(cloud.xyz), origin=scan_id
-        )
+            index, stamp, cloud.xyz, duration, _empty_error(cloud.xyz), origin=scan_id,
+            ring=cloud.ring,
+        )  # fmt: skip
 
 
 # --- ROS bags ---------------------------------------------------------------------------
@@ -352,7 +353,9 @@ def _drive(num_frames, seed, scene, rotation_hz, segment, sensor) -> Iterator[St
 # --- the detector loop and CLI ----------------------------------------------------------
 
 
-def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
+def run_stream(
+    frames, verifier, *, out=None, diagnostic: bool = False, drop_ring: bool = False
+) -> dict:
     """Runs every frame through `verifier`, writing one JSON line per frame to `out` (a text
     file; None writes nothing), and returns the summary. A STALE line comes first when a
     frame arrives more than the verifier's ``stale_timeout`` after the previous one."""
@@ -375,8 +378,9 @@ def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
                     json.dumps(stale.to_diagnostic(verifier.config)) if diagnostic else dumps(stale)
                 )
         start = time.perf_counter()
+        ring = None if drop_ring else frame.ring
         verdict = verifier.observe(
-            frame.xyz, frame.timestamp, duration=frame.duration, error=frame.error, ring=frame.ring
+            frame.xyz, frame.timestamp, duration=frame.duration, error=frame.error, ring=ring
         )
         latency = (time.perf_counter() - start) * 1e3
         latencies.append(latency)
@@ -396,6 +400,7 @@ def run_stream(frames, verifier, *, out=None, diagnostic: bool = False) -> dict:
                     latency_ms=round(latency, 3),
                     duration=frame.duration,
                     origin=frame.origin,
+                    rings=None if verifier.last_rings is None else verifier.last_rings.to_dict(),
                     **({"label": frame.label} if frame.label is not None else {}),
                 )
             )
@@ -513,6 +518,10 @@ def main(argv=None) -> int:
         "--model", default=str(_default_model()),
         help="model folder (default: the shipped pretrained/default); 'none' skips the model",
     )  # fmt: skip
+    parser.add_argument(
+        "--drop-ring", action="store_true",
+        help="withhold the sweeps' ring field: rings are recovered from point order or geometry",
+    )  # fmt: skip
     parser.add_argument("--diagnostic", action="store_true", help="print DiagnosticStatus dicts")
     parser.add_argument("--output", help="write the JSON lines here instead of stdout")
     for field in dataclasses.fields(VerifierConfig):
@@ -536,7 +545,9 @@ def main(argv=None) -> int:
         try:
             verifier = Verifier(predictor, config, elevations_deg=_elevations(args))
             verifier.warmup()
-            summary = run_stream(frames, verifier, out=out, diagnostic=args.diagnostic)
+            summary = run_stream(
+                frames, verifier, out=out, diagnostic=args.diagnostic, drop_ring=args.drop_ring
+            )
             out.write(json.dumps({"summary": summary}) + "\n")
         finally:
             if out is not sys.stdout:

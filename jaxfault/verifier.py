@@ -52,6 +52,7 @@ from jaxfault import CLASSES, stages
 from jaxfault.config import DataConfig
 from jaxfault.grid import rings_from_table
 from jaxfault.predict import check_sweep, prepare, sweep_cells
+from jaxfault.rings import Rings, RingTracker
 from jaxfault.ros import time_span
 
 __all__ = [
@@ -586,6 +587,8 @@ class Verifier:
         self.on_clear = on_clear
         self.state = init(config)
         self.last_observation: FrameObservation | None = None
+        self.rings = RingTracker()  # keeps ring ids from sweep to sweep
+        self.last_rings: Rings | None = None
 
     @property
     def level(self) -> Level:
@@ -655,6 +658,9 @@ class Verifier:
         xyz = check_sweep(xyz)
         if ring is None and self.elevations_deg is not None:
             ring = rings_from_table(xyz, self.elevations_deg)
+        rings = self.rings(xyz, ring)
+        self.last_rings = rings
+        ring = rings.ring
         data = self.predictor.config.data if hasattr(self.predictor, "config") else DataConfig()
         needs_grid = getattr(self.predictor, "uses_grid", False)
         if self.predictor is None:
@@ -667,13 +673,23 @@ class Verifier:
         cells = None
         if self.config.occupancy or needs_grid:
             cells = sweep_cells(xyz, ring, data)
+        if not rings.trusted:
+            # Rings that could not be recovered: the occupancy stage and a model that reads
+            # the firing grid do not judge this sweep (no "dead rings" that do not exist).
+            if needs_grid or n_points < count_threshold(self.state, self.config):
+                return n_points, None, None
+            return n_points, self._probabilities(points, valid), None
         if self.predictor is None or n_points < count_threshold(self.state, self.config):
             return n_points, None, cells
-        inputs = (points[None], valid[None])
-        if needs_grid:
-            inputs += (self.predictor.grid(xyz, ring, cells)[None],)
+        grid = self.predictor.grid(xyz, ring, cells) if needs_grid else None
+        return n_points, self._probabilities(points, valid, grid), cells
+
+    def _probabilities(self, points, valid, grid=None):
+        if self.predictor is None:
+            return None
+        inputs = (points[None], valid[None]) + (() if grid is None else (grid[None],))
         probs = np.asarray(self.predictor.predict(*inputs)[0])
-        return n_points, tuple(float(v) for v in probs), cells
+        return tuple(float(v) for v in probs)
 
 
 def dumps(verdict: Verdict, **extra) -> str:

@@ -1,0 +1,686 @@
+"""Ring recovery: each return's laser (ring, 0 = lowest beam) for sweeps without a ring field.
+
+A spinning lidar's rings are what the occupancy grid, the ring-failure fault and the verifier's
+occupancy stage count on. Most files a user has (KITTI ``.bin``, dataset exports, filtered or
+deskewed clouds) carry no trustworthy ring field, so :func:`recover_rings` recovers it, in this
+order of trust:
+
+1. **field**: the data's own ring field, used as it is.
+2. **point order**, where the cloud is organised (the raw sweep as its driver wrote it):
+
+   * ``blocks``: a fixed number of points per firing, no-returns kept as points at the origin
+     (nuScenes, PCL's organised clouds); a slot's position in its block is its laser.
+   * ``scanlines``: one laser's scan line after another, a new line where the azimuth has
+     turned once (KITTI).
+   * ``firings``: the lasers of each firing stored together in a fixed order, no-returns
+     dropped (the Velodyne, Hesai, Ouster and RoboSense drivers); consecutive returns step
+     through the sensor's firing order, which is learnt from the sweep.
+
+3. **table**: the lasers found from elevation matched to a known sensor's published table
+   (:data:`jaxfault.sim.sensor.PRESETS`), which names the sensor and keeps ring ids fixed when
+   its lowest or highest lasers die.
+4. **geometry**: elevation clustering of the sweep alone, after removing a smooth elevation
+   offset per azimuth sector (a tilted or pitching unit, motion and deskewing shift every
+   laser's cone alike within a sector); peaks are found by their prominence over counting
+   noise, so that 128-beam units with lasers 0.1 degree apart separate while a noisy cone does
+   not split.
+
+Every answer carries a ``confidence``: the share of the sweep's far returns that lie on their
+ring's cone (within a third of the gap to the next one). Below :data:`MIN_CONFIDENCE` the rings
+are not trusted, and the model and the stages do not judge by them.
+
+For a stream, :class:`RingLayout` keeps what the first frames taught (the layout, the lasers'
+elevations) so that ring ids do not change from sweep to sweep: see :class:`RingTracker`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.signal import find_peaks
+
+__all__ = [
+    "MIN_CONFIDENCE",
+    "RingLayout",
+    "RingTracker",
+    "Rings",
+    "elevation_deg",
+    "recover_rings",
+    "ring_accuracy",
+]
+
+MIN_CONFIDENCE = 0.8  # below this share of far returns on their cone, rings are not trusted
+NO_RETURN = 0.05  # points nearer the origin than this (m) are no-return placeholders
+_FAR = 3.0  # horizontal distance (m) beyond which a cone is sharp (parallax, deskew small)
+_BIN = 0.01  # elevation histogram bin, degrees
+_SECTORS = 36
+_MAX_LASERS = 256
+
+
+def elevation_deg(xyz) -> np.ndarray:
+    """(N,) elevation of each point above the sensor's horizontal plane, degrees."""
+    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+    return np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
+
+
+@dataclasses.dataclass(frozen=True)
+class RingLayout:
+    """What a sweep taught about its sensor's rings; pass it back to keep later sweeps' ring
+    ids the same.
+
+    Attributes:
+      source: ``blocks``, ``scanlines``, ``firings``, ``table`` or ``geometry``.
+      centres: (R,) elevation of each ring's cone, degrees, ascending (NaN for a ring seen
+        dead); ring ids index it.
+      period: points per block (``blocks``) or lasers per firing (``firings``), else 0.
+      slot_ring: (period,) ring of each slot of a block or of the firing order.
+      sensor: the matched sensor preset's name, or None.
+    """
+
+    source: str
+    centres: np.ndarray
+    period: int = 0
+    slot_ring: np.ndarray | None = None
+    sensor: str | None = None
+
+    @property
+    def n_rings(self) -> int:
+        return len(self.centres)
+
+
+@dataclasses.dataclass(frozen=True)
+class Rings:
+    """Recovered rings of one sweep.
+
+    Attributes:
+      ring: int32 (N,) ring of every point (no-returns included: their ids mean nothing).
+      n_rings: ring ids are in [0, n_rings); ids without returns are dead lasers.
+      source: ``field``, ``blocks``, ``scanlines``, ``firings``, ``table``, ``geometry`` or
+        ``none`` (no returns to learn from).
+      confidence: share of far returns on their ring's cone, in [0, 1] (1 for a ring field).
+      sensor: the matched preset's name, or None.
+      layout: what a later sweep of the same sensor can reuse (None for a field).
+    """
+
+    ring: np.ndarray
+    n_rings: int
+    source: str
+    confidence: float
+    sensor: str | None = None
+    layout: RingLayout | None = None
+
+    @property
+    def trusted(self) -> bool:
+        return self.confidence >= MIN_CONFIDENCE
+
+    def to_dict(self) -> dict:
+        """The summary a stream line or a report carries."""
+        return {"source": self.source, "n_rings": self.n_rings,
+                "confidence": round(float(self.confidence), 4), "sensor": self.sensor,
+                "trusted": self.trusted}  # fmt: skip
+
+    def describe(self) -> str:
+        """One line for people: where the rings came from, how sure, which sensor."""
+        text = f"{self.n_rings} rings from {self.source}, confidence {self.confidence:.2f}"
+        if self.sensor:
+            text += f", sensor {self.sensor}"
+        if not self.trusted:
+            text += " (not trusted)"
+        return text
+
+
+def recover_rings(xyz, ring=None, *, layout: RingLayout | None = None) -> Rings:
+    """Each point's ring, from the field, the point order, a known table or geometry.
+
+    Args:
+      xyz: (N, 3) one raw sweep in the sensor frame, in the order its source stored it
+        (no-returns may be kept as points at the origin: ``blocks`` layouts need them).
+      ring: (N,) the data's ring field, if any: used as it is.
+      layout: a :class:`RingLayout` from an earlier sweep of the same sensor (a stream): ring
+        ids are then kept from it.
+
+    Returns:
+      A :class:`Rings`.
+    """
+    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+    n = len(xyz)
+    if ring is not None:
+        ring = np.asarray(ring)
+        if ring.shape != (n,):
+            raise ValueError(f"ring must be ({n},) like the sweep, got {ring.shape}")
+        ring = ring.astype(np.int32)
+        return Rings(ring, int(ring.max()) + 1 if n else 0, "field", 1.0)
+    sweep = _Sweep(xyz)
+    if sweep.n_returns < 32:
+        return Rings(np.zeros(n, np.int32), 0, "none", 0.0)
+    if layout is not None:
+        return _with_layout(sweep, layout)
+    geometry = _geometry(sweep)
+    candidates = [geometry]
+    for method in (_blocks, _scanlines, _firings):
+        found = method(sweep, geometry)
+        if found is not None:
+            candidates.append(found)
+    # A layout found in the point order is checked by its own structure (a block that
+    # repeats, a turn per line, one firing order): it wins unless geometry is far surer.
+    ordered = [r for r in candidates[1:] if r.confidence >= geometry.confidence - 0.1]
+    best = ordered[0] if ordered else geometry  # blocks, then scan lines, then firings
+    table = _match_table(sweep, best)
+    return table if table is not None else best
+
+
+def ring_accuracy(recovered, true) -> float:
+    """Share of points whose recovered ring is right, up to one constant shift of the ids
+    (a sensor whose lowest laser saw nothing numbers its rings from the next one)."""
+    recovered, true = np.asarray(recovered, np.int64), np.asarray(true, np.int64)
+    if len(true) == 0:
+        return 1.0
+    _, counts = np.unique(recovered - true, return_counts=True)
+    return float(counts.max() / len(true))
+
+
+class _Sweep:
+    """A raw sweep's per-point angles, computed once."""
+
+    def __init__(self, xyz: np.ndarray):
+        self.xyz = xyz
+        self.n = len(xyz)
+        self.returns = np.linalg.norm(xyz, axis=1) >= NO_RETURN
+        self.n_returns = int(np.count_nonzero(self.returns))
+        self.h = np.hypot(xyz[:, 0], xyz[:, 1])
+        self.origin_z = _origin_height(xyz[self.returns], self.h[self.returns])
+        self.elevation = np.degrees(np.arctan2(xyz[:, 2] - self.origin_z, np.maximum(self.h, 1e-9)))
+        self.azimuth = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
+        self.sector = np.minimum((self.azimuth / (2 * np.pi) * _SECTORS).astype(np.int64), 35)
+        far = self.returns & (self.h > _FAR)
+        if np.count_nonzero(far) < 0.2 * self.n_returns:  # indoors: every return
+            far = self.returns
+        self.far = far
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def _origin_height(xyz: np.ndarray, h: np.ndarray) -> float:
+    """Height (m) of the lasers' cone apex above the frame's origin: frames often sit a few
+    centimetres off the optical centre (Ouster's sensor frame is 36 mm above its lidar
+    frame), which bends near returns off their cone. The offset, within +-0.1 m in 5 mm
+    steps, that makes the elevation histogram of returns 1-20 m out sharpest."""
+    pick = (h > 1.0) & (h < 20.0)
+    if np.count_nonzero(pick) < 200:
+        return 0.0
+    z, hh = xyz[pick, 2], h[pick]
+    if len(z) > 20000:
+        every = len(z) // 20000 + 1
+        z, hh = z[::every], hh[::every]
+    best, best_score = 0.0, -np.inf
+    for dz in np.arange(-0.1, 0.1001, 0.005):
+        el = np.degrees(np.arctan2(z - dz, hh))
+        counts = np.bincount(((el + 91.0) / 0.02).astype(np.int64))
+        score = float(np.dot(counts, counts))
+        if score > best_score * (1.0 + 1e-3) or (abs(dz) < abs(best) and score >= best_score):
+            best, best_score = float(dz), max(score, best_score)
+    return best
+
+
+def _geometry(sweep: _Sweep) -> Rings:
+    offset = _sector_offsets(sweep)
+    corrected = sweep.elevation - offset[sweep.sector]
+    centres = _cone_peaks(corrected[sweep.far])
+    if sweep.far.sum() < sweep.n_returns:
+        # Lasers that see only what is near (the floor round a unit on a bench, a ceiling)
+        # leave no far cone: near peaks beyond the far ones' span count too.
+        near = _cone_peaks(corrected[sweep.returns])
+        if len(centres) >= 2:
+            low = centres[0] - 0.5 * (centres[1] - centres[0])
+            high = centres[-1] + 0.5 * (centres[-1] - centres[-2])
+            centres = np.sort(np.concatenate([centres, near[(near < low) | (near > high)]]))
+        elif len(near) > len(centres):
+            centres = near
+    if len(centres) == 0:
+        return Rings(np.zeros(sweep.n, np.int32), 0, "none", 0.0)
+    for _ in range(2):  # refine: centre = median of the far returns nearest to it
+        ring = _nearest(corrected, centres)
+        med = _medians(corrected[sweep.returns], ring[sweep.returns], len(centres))
+        centres = np.sort(np.where(np.isnan(med), centres, med))
+    centres = _with_dead(centres)
+    ring = _nearest(corrected, centres)
+    layout = RingLayout("geometry", centres)
+    confidence = _confidence(sweep, ring, centres, offset)
+    if len(centres) > 128:  # no spinning lidar has more lasers: cones split by parallax
+        confidence *= 128 / len(centres)
+    return Rings(ring, len(centres), "geometry", confidence, None, layout)
+
+
+def _sector_offsets(sweep: _Sweep) -> np.ndarray:
+    """(S,) elevation offset of each azimuth sector, degrees, relative to the densest one:
+    each sector's far-return elevation histogram is aligned with its neighbour's, walking
+    round the turn; the walk's closing error is spread over it."""
+    el, sector = sweep.elevation[sweep.far], sweep.sector[sweep.far]
+    low, high = float(el.min()) - 1.0, float(el.max()) + 1.0
+    bins = max(1, int((high - low) / 0.02))
+    hist = np.zeros((_SECTORS, bins))
+    idx = np.clip(((el - low) / 0.02).astype(np.int64), 0, bins - 1)
+    np.add.at(hist, (sector, idx), 1.0)
+    counts = hist.sum(axis=1)
+    kernel = np.exp(-0.5 * (np.arange(-4, 5) / 2.0) ** 2)
+    hist = np.apply_along_axis(lambda h: np.convolve(h, kernel, mode="same"), 1, hist)
+    offsets = np.zeros(_SECTORS)
+    start = int(np.argmax(counts))
+    max_shift = 8  # bins of 0.02 degree: 0.16 degree between neighbouring sectors
+    prev, prev_shift, walked = hist[start], 0, [start]
+    shifts = np.zeros(_SECTORS, np.int64)
+    for k in range(1, _SECTORS + 1):
+        s = (start + k) % _SECTORS
+        if counts[s] < 30 and s != start:
+            shifts[s] = prev_shift
+            continue
+        best, best_score = 0, -np.inf
+        for d in range(-max_shift, max_shift + 1):
+            score = np.dot(np.roll(hist[s], -d), prev)
+            if score > best_score:
+                best, best_score = d, score
+        total = prev_shift + best
+        if s == start:
+            closing = total  # should be 0: spread the walk's drift over the turn
+            break
+        shifts[s] = total
+        prev, prev_shift = hist[s], total
+        walked.append(s)
+    else:
+        closing = 0
+    if len(walked) < 4:
+        return offsets
+    order = np.array([(start + k) % _SECTORS for k in range(_SECTORS)])
+    shifts = shifts[order] - closing * np.arange(_SECTORS) / _SECTORS
+    offsets[order] = shifts * 0.02
+    return offsets - np.median(offsets)
+
+
+def _cone_peaks(sample: np.ndarray) -> np.ndarray:
+    """Elevations (degrees, ascending) of the lasers' cones in `sample`.
+
+    A cone's width is not known in advance (a calibrated table gives sharp cones, parallax
+    and deskewing wide ones): the histogram is smoothed at growing scales, and the finest
+    scale whose peaks could be a sensor's lasers (at most 256, no two closer than 0.3 times
+    the median gap) gives the cones."""
+    if len(sample) == 0:
+        return np.zeros(0)
+    low, high = float(sample.min()) - 1.0, float(sample.max()) + 1.0
+    bins = max(3, int((high - low) / _BIN))
+    counts, edges = np.histogram(sample, bins=bins, range=(low, high))
+    centres = np.zeros(0)
+    for sigma in (2.0, 5.0, 15.0, 40.0):  # bins of 0.01 degree
+        centres = _peaks_at(counts, edges, sigma)
+        gaps = np.diff(centres)
+        if len(centres) <= _MAX_LASERS and (len(gaps) < 2 or gaps.min() >= 0.3 * np.median(gaps)):
+            break
+    return centres
+
+
+def _peaks_at(counts, edges, sigma: float) -> np.ndarray:
+    half = int(3 * sigma)
+    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
+    kernel /= kernel.sum()
+    smooth = np.convolve(counts, kernel, mode="same")
+    # A peak must rise 4 sigma of Poisson noise (of the smoothed count) and a quarter of its
+    # height above the deeper of the valleys to its neighbours.
+    noise = np.sqrt(np.maximum(smooth, 1.0) * float(np.sum(kernel**2)))
+    peaks, props = find_peaks(smooth, prominence=1e-9)
+    keep = (props["prominences"] >= 4.0 * noise[peaks]) & (
+        props["prominences"] >= 0.25 * smooth[peaks]
+    )
+    peaks = peaks[keep]
+    if len(peaks) == 0:
+        return np.zeros(0)
+    heights = smooth[peaks]
+    # A laser's cone holds at least a twentieth of a typical laser's returns.
+    peaks = peaks[heights >= 0.05 * np.percentile(heights, 90)]
+    return (edges[peaks] + edges[peaks + 1]) / 2.0
+
+
+def _with_dead(centres: np.ndarray) -> np.ndarray:
+    """Centres with interpolated entries inserted for dead lasers: a gap between peaks wider
+    than 1.8 times both its neighbours holds round(gap / the wider neighbour) - 1 lasers."""
+    if len(centres) < 4:
+        return centres
+    spacing = np.diff(centres)
+    out = [centres[0]]
+    for i in range(len(spacing)):
+        if 0 < i < len(spacing) - 1:
+            reference = max(spacing[i - 1], spacing[i + 1])
+            if spacing[i] > 1.8 * reference:
+                missing = int(round(spacing[i] / reference)) - 1
+                out.extend(centres[i] + spacing[i] * np.arange(1, missing + 1) / (missing + 1))
+        out.append(centres[i + 1])
+    return np.asarray(out)
+
+
+def _nearest(values: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """int32 index of the nearest of ascending `centres` for each value."""
+    if len(centres) == 1:
+        return np.zeros(len(values), np.int32)
+    upper = np.clip(np.searchsorted(centres, values), 1, len(centres) - 1)
+    nearer_upper = centres[upper] - values < values - centres[upper - 1]
+    return np.where(nearer_upper, upper, upper - 1).astype(np.int32)
+
+
+def _medians(values: np.ndarray, label: np.ndarray, n: int) -> np.ndarray:
+    out = np.full(n, np.nan)
+    if len(values) == 0:
+        return out
+    order = np.lexsort((values, label))
+    v, lab = values[order], label[order]
+    starts = np.searchsorted(lab, np.arange(n))
+    ends = np.searchsorted(lab, np.arange(n), side="right")
+    has = ends > starts
+    mid = (starts + ends - 1) // 2
+    out[has] = v[np.minimum(mid[has], len(v) - 1)]
+    return out
+
+
+def _confidence(sweep: _Sweep, ring: np.ndarray, centres: np.ndarray, offset) -> float:
+    """Share of far returns within a third of the local ring gap of their ring's centre."""
+    if len(centres) == 0:
+        return 0.0
+    far = sweep.far
+    corrected = sweep.elevation[far] - offset[sweep.sector[far]]
+    r = np.clip(ring[far], 0, len(centres) - 1)
+    if len(centres) == 1:
+        return 1.0
+    gaps = np.diff(centres)
+    local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
+    ok = np.abs(corrected - centres[r]) <= local[r] / 3.0
+    return float(np.mean(ok)) if len(ok) else 0.0
+
+
+def _ring_centres(sweep: _Sweep, ring: np.ndarray, n_rings: int, offset) -> np.ndarray:
+    corrected = sweep.elevation - offset[sweep.sector]
+    return _medians(corrected[sweep.far], ring[sweep.far], n_rings)
+
+
+def _ordered_rings(sweep: _Sweep, label: np.ndarray, n_labels: int, source: str, **layout):
+    """Rings from order labels (slot or line ids): ids ranked by their cone's elevation;
+    labels without returns (dead lasers) are ranked by the geometry's gaps, else last."""
+    offset = np.zeros(_SECTORS)
+    med = _ring_centres(sweep, label, n_labels, offset)
+    alive = ~np.isnan(med)
+    rank = np.full(n_labels, -1, np.int64)
+    order = np.argsort(np.where(alive, med, np.inf), kind="stable")
+    rank[order] = np.arange(n_labels)
+    ring = rank[label].astype(np.int32)
+    centres = np.sort(np.where(alive, med, np.nan))  # NaNs sort last
+    conf = _confidence_labels(sweep, ring, centres)
+    slot_ring = rank[layout.pop("slots")] if "slots" in layout else None
+    out_layout = RingLayout(source, centres, slot_ring=slot_ring, **layout)
+    return Rings(ring, n_labels, source, conf, None, out_layout)
+
+
+def _confidence_labels(sweep, ring, centres) -> float:
+    """:func:`_confidence` for rings found from the point order, where a laser's cone may be
+    bent by parallax: each ring's elevation is fitted as ``a + b / h`` (a laser whose origin
+    sits off the frame's, as the HDL-64E's do), and a return is on its cone when it lies
+    within a third of the local gap of that fit."""
+    pick = sweep.returns & (sweep.h > 1.0)
+    r = ring[pick].astype(np.int64)
+    n = max(int(r.max()) + 1 if len(r) else 0, len(centres))
+    if len(r) == 0 or n < 2:
+        return 0.0
+    x, y = 1.0 / sweep.h[pick], sweep.elevation[pick]
+    s1 = np.bincount(r, minlength=n).astype(np.float64)
+    sx, sy = np.bincount(r, x, n), np.bincount(r, y, n)
+    sxx, sxy = np.bincount(r, x * x, n), np.bincount(r, x * y, n)
+    det = s1 * sxx - sx**2
+    b = np.where(
+        det > 1e-12 * np.maximum(s1, 1) ** 2, (s1 * sxy - sx * sy) / np.where(det, det, 1), 0
+    )
+    a = np.where(s1 > 0, (sy - b * sx) / np.maximum(s1, 1), np.nan)
+    alive = np.flatnonzero(s1 > 0)
+    if len(alive) < 2:
+        return 0.0
+    order = alive[np.argsort(a[alive])]
+    gaps = np.diff(a[order])
+    local = np.full(n, np.inf)
+    local[order] = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
+    residual = y - (a[r] + b[r] * x)
+    return float(np.mean(np.abs(residual) <= local[r] / 3.0))
+
+
+# --------------------------------------------------------------------------- point order
+
+
+def _blocks(sweep: _Sweep, geometry: Rings) -> Rings | None:
+    """A fixed number of points per firing (no-returns kept): the elevation of a slot repeats
+    one block later."""
+    if sweep.n_returns == sweep.n:
+        return None  # nothing kept for no-returns: blocks cannot be told from firings
+    el, ok = sweep.elevation, sweep.returns & (sweep.h > 1.0)
+    best = None
+    for period in range(8, min(_MAX_LASERS, sweep.n // 8) + 1):
+        if sweep.n % period:
+            continue
+        both = ok[:-period] & ok[period:]
+        if np.count_nonzero(both) < 0.3 * sweep.n:
+            continue
+        same = np.abs(el[:-period] - el[period:])[both] < 0.2
+        share = float(np.mean(same))
+        if share > 0.8 and (best is None or share > best[1] + 0.02):
+            best = (period, share)
+    if best is None:
+        return None
+    period, share = best
+    slot = (np.arange(sweep.n) % period).astype(np.int64)
+    found = _ordered_rings(sweep, slot, period, "blocks", period=period, slots=np.arange(period))
+    # The repeat itself is the evidence (a deskewed cloud bends cones, not the block order).
+    return dataclasses.replace(found, confidence=max(found.confidence, share))
+
+
+def _scanlines(sweep: _Sweep, geometry: Rings) -> Rings | None:
+    """One laser's line after another: the azimuth, unwrapped along the points, turns once per
+    line."""
+    idx = np.flatnonzero(sweep.returns)
+    a = sweep.azimuth[idx]
+    step = np.diff(a)
+    step = (step + np.pi) % (2 * np.pi) - np.pi
+    forward = np.count_nonzero(step > 0) > len(step) / 2
+    if not forward:
+        step = -step
+    if np.mean(np.abs(step) < 0.05) < 0.95:
+        return None  # consecutive returns are not neighbours along a line
+    turns = float(np.sum(np.maximum(step, 0.0))) / (2 * np.pi)
+    lines = int(round(turns))
+    if not 4 <= lines <= _MAX_LASERS or abs(turns - lines) > 0.3:
+        return None
+    # A new line starts where the azimuth, measured from just before the first return's and
+    # in the direction of the spin, wraps round.
+    relative = np.mod((a - a[0]) * (1 if forward else -1) + np.radians(1.0), 2 * np.pi)
+    new = np.concatenate([[False], np.diff(relative) < -np.pi])
+    line = np.cumsum(new)
+    if line[-1] + 1 != lines:
+        return None
+    label = np.zeros(sweep.n, np.int64)
+    label[idx] = line
+    # Points between returns (no-returns) take the line of the return before them.
+    if len(idx) < sweep.n:
+        label = line[np.clip(np.searchsorted(idx, np.arange(sweep.n), side="right") - 1, 0,
+                             len(idx) - 1)]  # fmt: skip
+    return _ordered_rings(sweep, label, lines, "scanlines")
+
+
+def _firings(sweep: _Sweep, geometry: Rings) -> Rings | None:
+    """The lasers of each firing stored together in a fixed firing order (no-returns dropped):
+    the firing order is learnt as the most common successor of each geometric ring among far
+    returns; each return then takes the ring of its slot, found between the slots of the
+    trusted returns before and after it."""
+    n_rings = geometry.n_rings
+    if n_rings < 4 or geometry.layout is None:
+        return None
+    idx = np.flatnonzero(sweep.returns)
+    g = geometry.ring[idx].astype(np.int64)
+    centres = geometry.layout.centres
+    offset = _sector_offsets(sweep)
+    corrected = sweep.elevation[idx] - offset[sweep.sector[idx]]
+    gaps = np.diff(centres)
+    local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
+    sure = (np.abs(corrected - centres[g]) <= local[g] / 4.0) & sweep.far[idx]
+    # Dual returns: the same laser twice in a row is one slot.
+    changes = np.concatenate([[True], g[1:] != g[:-1]])
+    s_idx = np.flatnonzero(sure & changes)
+    if len(s_idx) < 10 * n_rings:
+        return None
+    a, b = g[s_idx[:-1]], g[s_idx[1:]]
+    adjacent = (s_idx[1:] - s_idx[:-1]) <= 2
+    counts = np.zeros((n_rings, n_rings))
+    np.add.at(counts, (a[adjacent], b[adjacent]), 1.0)
+    successor = counts.argmax(axis=1)
+    seen = counts.sum(axis=1)
+    strength = counts.max(axis=1) / np.maximum(seen, 1.0)
+    alive = seen > 0
+    if np.mean(strength[alive] > 0.5) < 0.9:
+        return None  # consecutive returns do not follow one firing order
+    # Follow the successor from the busiest ring: a cycle through every live ring once.
+    start = int(np.argmax(seen))
+    cycle, r = [], start
+    for _ in range(n_rings + 1):
+        cycle.append(r)
+        r = int(successor[r])
+        if r == start:
+            break
+    if r != start or len(set(cycle)) != len(cycle) or len(cycle) < 0.9 * np.count_nonzero(alive):
+        return None
+    period = len(cycle)
+    slot_of = np.full(n_rings, -1, np.int64)
+    slot_of[np.array(cycle)] = np.arange(period)
+    slot_ring = np.array(cycle, np.int64)
+    # Trusted returns fix their slot; a return between two of them takes the slot (strictly
+    # between theirs, cyclically) whose cone is nearest to its elevation.
+    slot = np.where(sure, slot_of[g], -1)
+    slot = np.where(slot >= 0, slot, -1)
+    known = np.flatnonzero(slot >= 0)
+    ring_out = g.copy()
+    # Only returns off their geometric cone are decided by the firing order.
+    unsure = np.flatnonzero((slot < 0) & (np.abs(corrected - centres[g]) > local[g] / 3.0))
+    if len(unsure) and len(known) >= 2:
+        prev_k = known[np.clip(np.searchsorted(known, unsure) - 1, 0, len(known) - 1)]
+        next_k = known[np.clip(np.searchsorted(known, unsure), 0, len(known) - 1)]
+        lo, hi = slot[prev_k], slot[next_k]
+        # candidate slots: lo .. hi inclusive (dual returns repeat a slot), cyclically
+        span = (hi - lo) % period
+        candidates = (lo[:, None] + np.arange(period)[None, :]) % period
+        allowed = np.arange(period)[None, :] <= span[:, None]
+        allowed &= span[:, None] < period - 1  # a wrap of a whole firing: no constraint
+        allowed |= ~allowed.any(axis=1, keepdims=True)
+        cone = centres[slot_ring[candidates]]
+        dist = np.abs(cone - corrected[unsure, None])
+        dist = np.where(allowed, dist, np.inf)
+        choice = candidates[np.arange(len(unsure)), dist.argmin(axis=1)]
+        ring_out[unsure] = slot_ring[choice]
+    ring = geometry.ring.copy()
+    ring[idx] = ring_out
+    conf = _confidence_labels(sweep, ring, centres)
+    layout = RingLayout("firings", centres, period=period, slot_ring=slot_ring)
+    return Rings(ring.astype(np.int32), n_rings, "firings", conf, None, layout)
+
+
+# --------------------------------------------------------------------------- table, stream
+
+
+def _match_table(sweep: _Sweep, found: Rings) -> Rings | None:
+    """The found cones matched to a preset's elevation table: every found cone within a
+    third of the table's local gap of one table laser, one to one, and at least 60 % of the
+    table's lasers seen. Returns rings numbered by the table (which names the sensor)."""
+    from jaxfault.sim.sensor import PRESETS
+
+    if found.layout is None:
+        return None
+    centres = found.layout.centres
+    alive = ~np.isnan(centres)
+    seen = centres[alive]
+    if len(seen) < 4:
+        return None
+    best = None
+    for name, preset in PRESETS.items():
+        table = np.sort(np.asarray(preset.elevations_deg, np.float64))
+        if len(table) < len(seen) or len(seen) < 0.6 * len(table):
+            continue
+        gaps = np.diff(table)
+        local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
+        match = _nearest(seen, table)
+        if len(np.unique(match)) != len(match):
+            continue
+        err = np.abs(seen - table[match])
+        if np.all(err <= local[match] / 3.0):
+            score = float(np.mean(err / local[match]))
+            if best is None or score < best[0] or (score == best[0] and len(table) < best[3]):
+                best = (score, name, match, len(table), table)
+    if best is None:
+        return None
+    _, name, match, n_table, table = best
+    remap = np.zeros(len(centres), np.int64)
+    remap[np.flatnonzero(alive)] = match
+    if (~alive).any():  # dead lasers of the found layout: nearest free table entry
+        remap[~alive] = -1
+    ring = found.ring.astype(np.int64)
+    dead = remap[np.clip(ring, 0, len(centres) - 1)] < 0
+    new = np.where(dead, _nearest(sweep.elevation, table), remap[np.clip(ring, 0, None)])
+    layout = dataclasses.replace(found.layout, centres=table, sensor=PRESETS[name].name)
+    if layout.slot_ring is not None:
+        slot = np.asarray(layout.slot_ring)
+        layout = dataclasses.replace(layout, slot_ring=np.where(remap[slot] >= 0, remap[slot], 0))
+    source = found.source if found.source != "geometry" else "table"
+    conf = _confidence(sweep, new.astype(np.int32), table, np.zeros(_SECTORS))
+    conf = max(conf, found.confidence)
+    return Rings(new.astype(np.int32), n_table, source, conf, PRESETS[name].name, layout)
+
+
+def _with_layout(sweep: _Sweep, layout: RingLayout) -> Rings:
+    """Rings of a later sweep with the ids of `layout` (learnt from earlier sweeps)."""
+    if layout.source == "blocks" and sweep.n % layout.period == 0:
+        ring = np.asarray(layout.slot_ring)[np.arange(sweep.n) % layout.period]
+        found = Rings(ring.astype(np.int32), layout.n_rings, "blocks", 1.0, layout.sensor, layout)
+        conf = _confidence_labels(sweep, found.ring, np.asarray(layout.centres))
+        return dataclasses.replace(found, confidence=conf)
+    fresh = recover_rings(sweep.xyz)
+    if fresh.layout is None:
+        return fresh
+    # Map the fresh rings' cones onto the learnt ones, nearest first.
+    known = np.asarray(layout.centres, np.float64)
+    alive = ~np.isnan(known)
+    if not alive.any():
+        return fresh
+    ids = np.flatnonzero(alive)
+    cones = fresh.layout.centres
+    remap = np.zeros(len(cones), np.int64)
+    ok = ~np.isnan(cones)
+    remap[ok] = ids[_nearest(cones[ok], known[alive])]
+    ring = remap[np.clip(fresh.ring, 0, len(cones) - 1)].astype(np.int32)
+    return Rings(ring, layout.n_rings, fresh.source, fresh.confidence,
+                 layout.sensor or fresh.sensor, layout)  # fmt: skip
+
+
+class RingTracker:
+    """Rings over a stream, numbered the same from sweep to sweep.
+
+    The first sweeps (``learn`` of them, with trusted rings) teach the sensor's layout; the
+    most confident of them is kept and every later sweep's rings are numbered by it. A ring
+    field, where the stream has one, is used as it is.
+    """
+
+    def __init__(self, learn: int = 3):
+        self.learn = learn
+        self.layout: RingLayout | None = None
+        self._seen: list[Rings] = []
+
+    def __call__(self, xyz, ring=None) -> Rings:
+        if ring is not None:
+            return recover_rings(xyz, ring)
+        if self.layout is not None:
+            return recover_rings(xyz, layout=self.layout)
+        rings = recover_rings(xyz)
+        if rings.trusted and rings.layout is not None:
+            self._seen.append(rings)
+            if len(self._seen) >= self.learn:
+                best = max(self._seen, key=lambda r: r.confidence)
+                self.layout = best.layout
+        return rings
