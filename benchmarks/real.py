@@ -3,6 +3,11 @@
     python benchmarks/real.py [--model pretrained/default] [--realdata ../shared/realdata]
                               [--draws 12] [--c-thresh 0.9]
 
+Every sweep is checked twice: with its ring field where the file has one, and with the field
+withheld (rings recovered from the point order or geometry, :mod:`jaxfault.rings`). A third
+table gives the ring recovery itself: the share of returns whose recovered ring is right, in
+file order and with the points shuffled, on every sweep that has a ring field to compare with.
+
 Each real sweep is classified as it is (it must be called normal: ``c_model < c_thresh``) and
 with --draws keyed draws of each fault generator on it (channel failure by clusters and by
 rings, global occlusion, partial occlusion; applied after the range filter, as the dataset
@@ -14,6 +19,7 @@ counted. Prints one table (and the pcap's line); figures are deterministic for a
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -26,9 +32,11 @@ from pathlib import Path
 import numpy as np
 
 from jaxfault import CLASSES
+from jaxfault.grid import returns_mask
 from jaxfault.io import read_points
 from jaxfault.predict import load_predictor
 from jaxfault.realcheck import check_sweeps, summarise
+from jaxfault.rings import NO_RETURN, recover_rings, ring_accuracy
 
 # What each shared file is (../shared/realdata/SOURCES.md); unknown files are listed by name.
 SENSORS = {
@@ -47,11 +55,12 @@ SENSORS = {
 PCAP = ("vlp16_veloview.pcap", "VLP16")
 
 
-def _pcap_row(model: str, path: Path) -> dict:
+def _pcap_row(model: str, path: Path, drop_ring: bool = False) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "lines.jsonl"
         cmd = [sys.executable, "-m", "jaxfault.stream", "--source", "pcap", "--path", str(path),
                "--lidar-model", PCAP[1], "--model", model, "--output", str(out)]  # fmt: skip
+        cmd += ["--drop-ring"] if drop_ring else []
         subprocess.run(cmd, check=True)
         lines = [json.loads(line) for line in out.read_text().splitlines()]
     frames = [line for line in lines if "summary" not in line]
@@ -61,23 +70,36 @@ def _pcap_row(model: str, path: Path) -> dict:
     return {"summary": summary, "c_model_max": max(c_model) if c_model else None}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", default="pretrained/default")
-    parser.add_argument("--realdata", default=str(Path(__file__).parents[2] / "shared/realdata"))
-    parser.add_argument("--draws", type=int, default=12)
-    parser.add_argument("--c-thresh", type=float, default=0.9)
-    parser.add_argument("--json", help="also write the per-sweep summary here")
-    args = parser.parse_args()
-    root = Path(args.realdata)
-    predictor = load_predictor(args.model)
-    names = sorted(p.name for p in root.iterdir() if p.suffix in (".bin", ".pcd", ".npz", ".npy"))
-    clouds = {name: read_points(root / name) for name in names}
+def _ring_table(clouds: dict) -> None:
+    """Ring recovery against the ring field, in file order and shuffled (one fixed shuffle)."""
+    print("## Ring recovery (ring field withheld), share of returns with the right ring")
+    print("| sweep | sensor | rings (field) | file order: source | right "
+          "| shuffled: source | right | ms |")  # fmt: skip
+    print("|---|---|---:|---|---:|---|---:|---:|")
+    for name, cloud in clouds.items():
+        if cloud.ring is None:
+            continue
+        keep = returns_mask(cloud.xyz, NO_RETURN)
+        start = time.perf_counter()
+        ordered = recover_rings(cloud.xyz)
+        ms = (time.perf_counter() - start) * 1e3
+        perm = np.random.default_rng(0).permutation(len(cloud))
+        shuffled = recover_rings(cloud.xyz[perm])
+        right = ring_accuracy(ordered.ring[keep], cloud.ring[keep])
+        right_shuffled = ring_accuracy(shuffled.ring[keep[perm]], cloud.ring[perm][keep[perm]])
+        print(f"| {name} | {SENSORS.get(name, '?')} | {len(np.unique(cloud.ring[keep]))} "
+              f"| {ordered.source} ({ordered.n_rings}) | {right:.4f} "
+              f"| {shuffled.source} ({shuffled.n_rings}) | {right_shuffled:.4f} "
+              f"| {ms:.0f} |")  # fmt: skip
+    print()
+
+
+def _model_table(predictor, clouds: dict, args, label: str) -> dict:
     start = time.perf_counter()
     results = check_sweeps(predictor, clouds, draws=args.draws)
     table = summarise(results, args.c_thresh)
     seconds = time.perf_counter() - start
-    print(f"# {args.model} on {root} ({platform.machine()}, {os.cpu_count()} CPUs; "
+    print(f"## {label}: {args.model} ({platform.machine()}, {os.cpu_count()} CPUs; "
           f"{args.draws} draws per fault variant; {seconds:.0f} s)")  # fmt: skip
     head = ["sweep", "sensor", "accuracy"] + [c.replace("_", " ") for c in CLASSES]
     head += ["ch. clusters", "ch. rings", "normal c_model", "normal?"]
@@ -98,15 +120,37 @@ def main() -> None:
         f"{s} {np.mean(v):.3f}" for s, v in sorted(by_sensor.items())))  # fmt: skip
     normals = [row["normal_ok"] for row in table.values()]
     print(f"normal sweeps called normal: {sum(normals)} of {len(normals)}")
+    print()
+    return table
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default="pretrained/default")
+    parser.add_argument("--realdata", default=str(Path(__file__).parents[2] / "shared/realdata"))
+    parser.add_argument("--draws", type=int, default=12)
+    parser.add_argument("--c-thresh", type=float, default=0.9)
+    parser.add_argument("--json", help="also write the per-sweep summary here")
+    args = parser.parse_args()
+    root = Path(args.realdata)
+    predictor = load_predictor(args.model)
+    names = sorted(p.name for p in root.iterdir() if p.suffix in (".bin", ".pcd", ".npz", ".npy"))
+    clouds = {name: read_points(root / name) for name in names}
+    _ring_table(clouds)
+    tables = {}
+    for label, drop in (("ring field as read", False), ("ring field withheld", True)):
+        sweeps = {n: dataclasses.replace(c, ring=None) if drop else c for n, c in clouds.items()}
+        tables[label] = _model_table(predictor, sweeps, args, label)
     pcap = root / PCAP[0]
     if pcap.is_file():
-        row = _pcap_row(args.model, pcap)
-        s = row["summary"]
-        print(f"{PCAP[0]} through the stream ({PCAP[1]}): {s['frames']} frames, "
-              f"{len(s['faults'])} concluded fault(s) (false alarms), levels {s['levels']}, "
-              f"max c_model {row['c_model_max']}")  # fmt: skip
+        for drop in (False, True):
+            row = _pcap_row(args.model, pcap, drop)
+            s = row["summary"]
+            print(f"{PCAP[0]} through the stream ({PCAP[1]}{', --drop-ring' if drop else ''}): "
+                  f"{s['frames']} frames, {len(s['faults'])} concluded fault(s) (false alarms), "
+                  f"levels {s['levels']}, max c_model {row['c_model_max']}")  # fmt: skip
     if args.json:
-        Path(args.json).write_text(json.dumps(table, indent=2))
+        Path(args.json).write_text(json.dumps(tables, indent=2))
 
 
 if __name__ == "__main__":

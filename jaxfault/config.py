@@ -48,7 +48,12 @@ DEFAULT_BOX = ((-50.0, 50.0), (-50.0, 50.0), (-3.0, 3.0))
 # The simulator's scene families and sensor presets, by name (jaxfault.sim checks at import
 # that it defines exactly these).
 SCENE_FAMILIES = ("highway", "urban", "rural", "campus", "indoor")
-SENSOR_PRESETS = ("hdl32e", "hdl32e_20hz", "vlp16", "vlp32c", "hdl64e", "os1_64", "os1_128")
+SENSOR_PRESETS = (
+    "hdl32e", "hdl32e_20hz", "vlp16", "vlp32c", "hdl64e", "os1_64", "os1_128", "vls128",
+    "pandar40p", "pandar64", "pandar_ot128", "pandar_qt64", "pandar_qt128", "pandar_xt16",
+    "pandar_xt32", "rs_bpearl", "rs_ruby_plus", "rs_helios", "os0_32", "os0_128", "os2_32",
+    "os2_128",
+)  # fmt: skip
 KINDS = ("sim", "directory")
 MODELS = ("hybrid", "gcn3d", "pointnet2", "pointnext", "cnn")
 GRID_MODELS = ("hybrid", "gcn3d")  # the models that can take the occupancy branch

@@ -197,6 +197,7 @@ class _Sweep:
         if np.count_nonzero(far) < 0.2 * self.n_returns:  # indoors: every return
             far = self.returns
         self.far = far
+        self.offsets: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------- geometry
@@ -211,17 +212,26 @@ def _origin_height(xyz: np.ndarray, h: np.ndarray) -> float:
     if np.count_nonzero(pick) < 200:
         return 0.0
     z, hh = xyz[pick, 2], h[pick]
-    if len(z) > 20000:
-        every = len(z) // 20000 + 1
+    if len(z) > 8000:
+        every = len(z) // 8000 + 1
         z, hh = z[::every], hh[::every]
-    best, best_score = 0.0, -np.inf
-    for dz in np.arange(-0.1, 0.1001, 0.005):
+
+    def sharpness(dz: float) -> float:
         el = np.degrees(np.arctan2(z - dz, hh))
         counts = np.bincount(((el + 91.0) / 0.02).astype(np.int64))
-        score = float(np.dot(counts, counts))
-        if score > best_score * (1.0 + 1e-3) or (abs(dz) < abs(best) and score >= best_score):
-            best, best_score = float(dz), max(score, best_score)
-    return best
+        return float(np.dot(counts, counts))
+
+    def best_of(candidates) -> tuple[float, float]:
+        best, best_score = 0.0, -np.inf
+        for dz in candidates:  # the smallest offset among near-equal scores
+            score = sharpness(float(dz))
+            if score > best_score * (1.0 + 1e-3) or (abs(dz) < abs(best) and score >= best_score):
+                best, best_score = float(dz), max(score, best_score)
+        return best, best_score
+
+    coarse, _ = best_of(np.arange(-0.1, 0.1001, 0.02))
+    fine, _ = best_of(np.clip(np.arange(coarse - 0.015, coarse + 0.0151, 0.005), -0.1, 0.1))
+    return fine
 
 
 def _geometry(sweep: _Sweep) -> Rings:
@@ -240,10 +250,9 @@ def _geometry(sweep: _Sweep) -> Rings:
             centres = near
     if len(centres) == 0:
         return Rings(np.zeros(sweep.n, np.int32), 0, "none", 0.0)
-    for _ in range(2):  # refine: centre = median of the far returns nearest to it
-        ring = _nearest(corrected, centres)
-        med = _medians(corrected[sweep.returns], ring[sweep.returns], len(centres))
-        centres = np.sort(np.where(np.isnan(med), centres, med))
+    picked = corrected[sweep.returns]
+    for _ in range(2):  # refine: centre = mean of the returns within a third of the gap
+        centres = np.sort(_cone_means(picked, centres))
     centres = _with_dead(centres)
     ring = _nearest(corrected, centres)
     layout = RingLayout("geometry", centres)
@@ -254,48 +263,45 @@ def _geometry(sweep: _Sweep) -> Rings:
 
 
 def _sector_offsets(sweep: _Sweep) -> np.ndarray:
-    """(S,) elevation offset of each azimuth sector, degrees, relative to the densest one:
-    each sector's far-return elevation histogram is aligned with its neighbour's, walking
-    round the turn; the walk's closing error is spread over it."""
+    """(S,) elevation offset of each azimuth sector, degrees: each sector's far-return
+    elevation histogram is aligned with the previous one's (within 0.16 degree), walking round
+    the turn from the densest; the walk's closing error is spread over it (cached)."""
+    if sweep.offsets is not None:
+        return sweep.offsets
     el, sector = sweep.elevation[sweep.far], sweep.sector[sweep.far]
-    low, high = float(el.min()) - 1.0, float(el.max()) + 1.0
-    bins = max(1, int((high - low) / 0.02))
-    hist = np.zeros((_SECTORS, bins))
+    sweep.offsets = np.zeros(_SECTORS)
+    low = float(el.min()) - 1.0
+    bins = max(1, int((float(el.max()) + 1.0 - low) / 0.02))
     idx = np.clip(((el - low) / 0.02).astype(np.int64), 0, bins - 1)
-    np.add.at(hist, (sector, idx), 1.0)
+    hist = np.bincount(sector * bins + idx, minlength=_SECTORS * bins).reshape(_SECTORS, bins)
     counts = hist.sum(axis=1)
     kernel = np.exp(-0.5 * (np.arange(-4, 5) / 2.0) ** 2)
-    hist = np.apply_along_axis(lambda h: np.convolve(h, kernel, mode="same"), 1, hist)
-    offsets = np.zeros(_SECTORS)
     start = int(np.argmax(counts))
-    max_shift = 8  # bins of 0.02 degree: 0.16 degree between neighbouring sectors
-    prev, prev_shift, walked = hist[start], 0, [start]
-    shifts = np.zeros(_SECTORS, np.int64)
-    for k in range(1, _SECTORS + 1):
-        s = (start + k) % _SECTORS
-        if counts[s] < 30 and s != start:
-            shifts[s] = prev_shift
-            continue
-        best, best_score = 0, -np.inf
-        for d in range(-max_shift, max_shift + 1):
-            score = np.dot(np.roll(hist[s], -d), prev)
-            if score > best_score:
-                best, best_score = d, score
-        total = prev_shift + best
-        if s == start:
-            closing = total  # should be 0: spread the walk's drift over the turn
-            break
-        shifts[s] = total
-        prev, prev_shift = hist[s], total
-        walked.append(s)
-    else:
-        closing = 0
-    if len(walked) < 4:
-        return offsets
-    order = np.array([(start + k) % _SECTORS for k in range(_SECTORS)])
-    shifts = shifts[order] - closing * np.arange(_SECTORS) / _SECTORS
-    offsets[order] = shifts * 0.02
-    return offsets - np.median(offsets)
+    walk = [(start + k) % _SECTORS for k in range(_SECTORS)]
+    valid = [s for s in walk if counts[s] >= 30]
+    if len(valid) < 4:
+        return sweep.offsets
+    hist = np.stack([np.convolve(h, kernel, mode="same") for h in hist.astype(np.float64)])
+    pairs = np.array(valid + [start])
+    prev, cur = hist[pairs[:-1]], hist[pairs[1:]]
+    max_shift = 8  # bins of 0.02 degree
+    scores = []
+    for d in range(-max_shift, max_shift + 1):  # cur shifted down by d bins against prev
+        if d >= 0:
+            scores.append(np.sum(prev[:, : bins - d] * cur[:, d:], axis=1))
+        else:
+            scores.append(np.sum(prev[:, -d:] * cur[:, : bins + d], axis=1))
+    relative = np.argmax(np.stack(scores, axis=1), axis=1) - max_shift
+    total = np.cumsum(relative)
+    closing = total[-1]  # back at the start: should be 0
+    value = dict(zip(valid, np.r_[0, total[:-1]], strict=True))
+    shift, last = np.zeros(_SECTORS), 0.0
+    for k, s in enumerate(walk):  # sectors with too few returns keep the previous one's
+        last = value.get(s, last)
+        shift[s] = last - closing * k / _SECTORS
+    offsets = shift * 0.02
+    sweep.offsets = offsets - np.median(offsets)
+    return sweep.offsets
 
 
 def _cone_peaks(sample: np.ndarray) -> np.ndarray:
@@ -364,6 +370,19 @@ def _nearest(values: np.ndarray, centres: np.ndarray) -> np.ndarray:
     upper = np.clip(np.searchsorted(centres, values), 1, len(centres) - 1)
     nearer_upper = centres[upper] - values < values - centres[upper - 1]
     return np.where(nearer_upper, upper, upper - 1).astype(np.int32)
+
+
+def _cone_means(values: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Each centre moved to the mean of the values within a third of its local gap."""
+    if len(centres) < 2:
+        return centres
+    ring = _nearest(values, centres)
+    gaps = np.diff(centres)
+    local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
+    near = np.abs(values - centres[ring]) <= local[ring] / 3.0
+    n = np.bincount(ring[near], minlength=len(centres))
+    total = np.bincount(ring[near], values[near], minlength=len(centres))
+    return np.where(n > 0, total / np.maximum(n, 1), centres)
 
 
 def _medians(values: np.ndarray, label: np.ndarray, n: int) -> np.ndarray:
@@ -651,9 +670,15 @@ def _with_layout(sweep: _Sweep, layout: RingLayout) -> Rings:
         return fresh
     ids = np.flatnonzero(alive)
     cones = fresh.layout.centres
-    remap = np.zeros(len(cones), np.int64)
     ok = ~np.isnan(cones)
-    remap[ok] = ids[_nearest(cones[ok], known[alive])]
+    nearest = _nearest(cones[ok], known[alive])
+    gaps = np.diff(known[alive]) if alive.sum() > 1 else np.ones(1)
+    local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
+    off = np.abs(cones[ok] - known[alive][nearest]) > local[nearest] / 3.0
+    if np.mean(off) > 0.2:
+        return dataclasses.replace(fresh, layout=None)  # not the sensor the layout came from
+    remap = np.zeros(len(cones), np.int64)
+    remap[ok] = ids[nearest]
     ring = remap[np.clip(fresh.ring, 0, len(cones) - 1)].astype(np.int32)
     return Rings(ring, layout.n_rings, fresh.source, fresh.confidence,
                  layout.sensor or fresh.sensor, layout)  # fmt: skip
@@ -676,7 +701,10 @@ class RingTracker:
         if ring is not None:
             return recover_rings(xyz, ring)
         if self.layout is not None:
-            return recover_rings(xyz, layout=self.layout)
+            rings = recover_rings(xyz, layout=self.layout)
+            if rings.layout is not None:
+                return rings
+            self.layout, self._seen = None, []  # another sensor: learn again
         rings = recover_rings(xyz)
         if rings.trusted and rings.layout is not None:
             self._seen.append(rings)

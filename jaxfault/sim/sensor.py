@@ -17,6 +17,7 @@ import functools
 import numpy as np
 
 from jaxfault.config import SENSOR_PRESETS
+from jaxfault.sim import tables
 
 __all__ = [
     "HDL32E_10HZ",
@@ -187,7 +188,38 @@ PRESETS: dict[str, SensorConfig] = {
     "os1_128": _preset(
         "OS1-128", _uniform(128, -21.2, 21.2), 1024, firing_period_s=0.0, max_range=120.0
     ),
-}
+    # From the drivers' calibration files (jaxfault.sim.tables); firings per turn at 10 Hz from
+    # the data sheets' horizontal resolution.
+    "vls128": _preset("VLS-128", tables.VLS128, 1800, firing_period_s=0.33e-6,
+                      max_range=245.0),
+    "pandar40p": _preset("Pandar40P", tables.PANDAR40P, 1800, firing_period_s=1.5e-6,
+                         max_range=200.0),
+    "pandar64": _preset("Pandar64", tables.PANDAR64, 1800, firing_period_s=1.0e-6, max_range=200.0),
+    "pandar_ot128": _preset("Pandar OT128", tables.PANDAR_OT128, 1800, firing_period_s=0.4e-6,
+                            max_range=200.0),
+    "pandar_qt64": _preset("PandarQT64", tables.PANDAR_QT64, 600, firing_period_s=1.5e-6,
+                           min_range=0.1, max_range=20.0),
+    "pandar_qt128": _preset("PandarQT128", tables.PANDAR_QT128, 900, firing_period_s=0.8e-6,
+                            min_range=0.05, max_range=50.0),
+    "pandar_xt16": _preset("PandarXT-16", tables.PANDAR_XT16, 2000, firing_period_s=3.0e-6,
+                           min_range=0.05, max_range=120.0),
+    "pandar_xt32": _preset("PandarXT-32", tables.PANDAR_XT32, 2000, firing_period_s=1.5e-6,
+                           min_range=0.05, max_range=120.0),
+    "rs_bpearl": _preset("RS-Bpearl", tables.RS_BPEARL, 1800, firing_period_s=1.5e-6,
+                         min_range=0.1, max_range=30.0),
+    "rs_ruby_plus": _preset("RS-Ruby Plus", tables.RS_RUBY_PLUS, 1800, firing_period_s=0.4e-6,
+                            max_range=250.0),
+    "rs_helios": _preset("RS-Helios", tables.RS_HELIOS, 1800, firing_period_s=1.5e-6,
+                         min_range=0.2, max_range=150.0),
+    "os0_32": _preset("OS0-32", tables.OS0_32, 1024, firing_period_s=0.0, min_range=0.3,
+                      max_range=50.0),
+    "os0_128": _preset("OS0-128", tables.OS0_128, 1024, firing_period_s=0.0, min_range=0.3,
+                       max_range=50.0),
+    "os2_32": _preset("OS2-32", tables.OS2_32, 1024, firing_period_s=0.0, min_range=0.8,
+                      max_range=240.0),
+    "os2_128": _preset("OS2-128", tables.OS2_128, 1024, firing_period_s=0.0, min_range=0.8,
+                       max_range=240.0),
+}  # fmt: skip
 if tuple(PRESETS) != SENSOR_PRESETS:  # the configs validate sensor names against this list
     raise RuntimeError(f"presets {tuple(PRESETS)} differ from config.SENSOR_PRESETS")
 

@@ -1,0 +1,105 @@
+"""The first command to run on your own sweeps: ``python -m jaxfault.check FILE [FILE ...]``.
+
+For each sweep (any format :func:`jaxfault.io.read_points` reads) it prints the verdict of the
+shipped model (or ``--model``), the class probabilities, where the rings came from (the file's
+ring field, the point order, a sensor's table or geometry) with what confidence, and the
+sensor model when its published elevation table matched. A sweep whose rings cannot be
+recovered is not judged: the model reads the firing grid, which needs them.
+
+``--drop-ring`` withholds a file's ring field, to see what a ring-less export of the same
+sweep gives; ``--json`` prints one JSON object per sweep instead of text.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from jaxfault import CLASSES
+from jaxfault.io import PointCloudError, read_points
+from jaxfault.rings import recover_rings
+from jaxfault.verifier import VerifierConfig
+
+__all__ = ["check_file", "main"]
+
+
+def check_file(predictor, path, *, drop_ring: bool = False, c_thresh: float | None = None) -> dict:
+    """The check of one file as a dict: ``verdict`` (``normal``, a fault class, ``not judged``
+    or ``unreadable``), ``probabilities``, ``c_model``, ``rings`` and ``reason``."""
+    c_thresh = VerifierConfig().c_thresh if c_thresh is None else c_thresh
+    out = {"file": str(path)}
+    try:
+        cloud = read_points(path)
+    except PointCloudError as exc:
+        return {**out, "verdict": "unreadable", "reason": exc.reason}
+    if len(cloud) == 0:
+        return {**out, "verdict": "unreadable", "reason": "no finite points"}
+    rings = recover_rings(cloud.xyz, None if drop_ring else cloud.ring)
+    out["points"] = len(cloud)
+    out["rings"] = rings.to_dict()
+    if not rings.trusted:
+        reason = "the rings could not be recovered, and the model reads the firing grid"
+        return {**out, "verdict": "not judged", "reason": reason}
+    probs, _ = predictor.predict_sweep(cloud.xyz, rings)
+    c_model = 1.0 - float(probs[0])
+    predicted = int(np.argmax(probs))
+    normal = predicted == 0 and c_model < c_thresh
+    verdict = (
+        "normal" if normal else CLASSES[predicted if predicted else int(np.argmax(probs[1:])) + 1]
+    )
+    return {
+        **out,
+        "verdict": verdict,
+        "probabilities": {name: round(float(p), 4) for name, p in zip(CLASSES, probs, strict=True)},
+        "c_model": round(c_model, 4),
+    }
+
+
+def _text(row: dict) -> str:
+    lines = [f"{row['file']}: {row['verdict'].upper()}"]
+    if "probabilities" in row:
+        probs = "  ".join(f"{k} {v:.3f}" for k, v in row["probabilities"].items())
+        lines.append(f"  probabilities: {probs}  (c_model {row['c_model']:.3f})")
+    if "rings" in row:
+        r = row["rings"]
+        text = f"  rings: {r['n_rings']} from {r['source']}, confidence {r['confidence']:.2f}"
+        lines.append(text + ("" if r["trusted"] else " (not trusted)"))
+        lines.append(f"  sensor: {r['sensor'] or 'no published table matched'}")
+    if row.get("reason"):
+        lines.append(f"  why: {row['reason']}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    from jaxfault.predict import DEFAULT_MODEL, load_predictor
+
+    parser = argparse.ArgumentParser(
+        prog="python -m jaxfault.check", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument("files", nargs="+", help="sweeps: .bin, .pcd.bin, .pcd, .npy, .npz")
+    parser.add_argument(
+        "--model", default=str(DEFAULT_MODEL), help="model folder (default: shipped)"
+    )
+    parser.add_argument("--drop-ring", action="store_true", help="withhold the files' ring field")
+    parser.add_argument("--c-thresh", type=float, default=VerifierConfig().c_thresh,
+                        help="a sweep is normal when 1 - p(normal) is below this")  # fmt: skip
+    parser.add_argument("--json", action="store_true", help="one JSON object per sweep")
+    args = parser.parse_args(argv)
+    try:
+        predictor = load_predictor(args.model)
+    except (OSError, ValueError) as exc:
+        print(f"error: cannot load the model {args.model}: {exc}", file=sys.stderr)
+        return 2
+    failed = 0
+    for path in args.files:
+        row = check_file(predictor, path, drop_ring=args.drop_ring, c_thresh=args.c_thresh)
+        failed += row["verdict"] == "unreadable"
+        print(json.dumps(row) if args.json else _text(row), flush=True)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

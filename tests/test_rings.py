@@ -1,0 +1,105 @@
+"""Ring recovery without a ring field: real sweeps in file order and shuffled, simulated units
+(tilted, pitching over the sweep, shuffled), streams that keep ring ids, and sweeps whose rings
+cannot be recovered."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import REALDATA
+
+from jaxfault.grid import returns_mask
+from jaxfault.io import read_points
+from jaxfault.rings import NO_RETURN, RingTracker, recover_rings, ring_accuracy
+from jaxfault.sim import PRESETS, simulate_scan
+
+# Measured by benchmarks/real.py and stated in README: strict xfails, so that a change that
+# recovers them makes the suite say so.
+KNOWN_UNRECOVERED = {
+    "rsbpearl.npz": "dome unit, per-laser parallax splits its cones: 0.40 of returns right",
+    "rsrubyplus.npz": "pairs of lasers 0.001 degree apart, thinned sweep: 0.49 of returns right",
+}
+
+
+def _ringed_sweeps():
+    if not REALDATA.is_dir():
+        return [pytest.param(None, marks=pytest.mark.skip(reason=f"no real sweeps at {REALDATA}"))]
+    names = []
+    for path in sorted(REALDATA.iterdir()):
+        if path.suffix not in (".bin", ".pcd", ".npz") or read_points(path).ring is None:
+            continue
+        marks = ()
+        if path.name in KNOWN_UNRECOVERED:
+            marks = pytest.mark.xfail(strict=True, reason=KNOWN_UNRECOVERED[path.name])
+        names.append(pytest.param(path.name, marks=marks))
+    return names
+
+
+@pytest.mark.parametrize("name", _ringed_sweeps())
+def test_real_sweep_rings_in_file_order(name):
+    cloud = read_points(REALDATA / name)
+    keep = returns_mask(cloud.xyz, NO_RETURN)
+    found = recover_rings(cloud.xyz)
+    assert found.trusted, found.describe()
+    assert ring_accuracy(found.ring[keep], cloud.ring[keep]) >= 0.99, found.describe()
+
+
+def test_ring_field_is_used_as_it_is():
+    cloud = simulate_scan(0, "urban")
+    found = recover_rings(cloud.xyz, cloud.ring)
+    assert found.source == "field" and found.confidence == 1.0
+    np.testing.assert_array_equal(found.ring, cloud.ring)
+    with pytest.raises(ValueError, match="like the sweep"):
+        recover_rings(cloud.xyz, cloud.ring[:-1])
+
+
+@pytest.mark.parametrize(
+    "name,pitch,roll",
+    [("hdl32e", 0.0, 0.0), ("vlp16", 3.0, -2.0), ("hdl64e", 0.0, 0.0), ("os1_128", 8.0, 0.0),
+     ("vls128", 0.0, 0.0), ("pandar64", -5.0, 4.0), ("os2_32", 0.0, 0.0)],
+)  # fmt: skip
+def test_simulated_units_file_order_and_shuffled(name, pitch, roll):
+    sensor = dataclasses.replace(PRESETS[name], pitch_deg=pitch, roll_deg=roll)
+    cloud = simulate_scan(3, "urban", sensor=sensor)
+    found = recover_rings(cloud.xyz)
+    assert found.trusted, found.describe()
+    assert ring_accuracy(found.ring, cloud.ring) >= 0.99, found.describe()
+    perm = np.random.default_rng(0).permutation(len(cloud))
+    shuffled = recover_rings(cloud.xyz[perm])
+    assert ring_accuracy(shuffled.ring, cloud.ring[perm]) >= 0.97, shuffled.describe()
+
+
+def test_pitching_unit_in_a_deskewed_frame():
+    """A sweep whose frame pitches by up to 1 degree over the turn (a car braking, deskewed into
+    one frame): the elevation varies with azimuth; geometry still finds the rings, shuffled."""
+    cloud = simulate_scan(5, "urban", sensor=PRESETS["hdl32e"])
+    azimuth = np.arctan2(cloud.xyz[:, 1], cloud.xyz[:, 0])
+    pitch = np.radians(1.0) * np.sin(azimuth / 2.0)  # smooth over the turn
+    x, z = cloud.xyz[:, 0], cloud.xyz[:, 2]
+    xyz = cloud.xyz.copy()
+    xyz[:, 0] = np.cos(pitch) * x + np.sin(pitch) * z
+    xyz[:, 2] = -np.sin(pitch) * x + np.cos(pitch) * z
+    perm = np.random.default_rng(1).permutation(len(xyz))
+    found = recover_rings(xyz[perm])
+    assert ring_accuracy(found.ring, cloud.ring[perm]) >= 0.95, found.describe()
+
+
+def test_stream_keeps_ring_ids_when_the_lowest_lasers_die():
+    sensor = PRESETS["vlp16"]
+    tracker = RingTracker(learn=2)
+    for seed in range(2):
+        tracker(simulate_scan(seed, "urban", sensor=sensor).xyz)
+    assert tracker.layout is not None
+    cloud = simulate_scan(7, "urban", sensor=sensor)
+    alive = cloud.ring >= 3  # the three lowest lasers dead
+    found = tracker(cloud.xyz[alive])
+    assert found.n_rings == 16
+    assert ring_accuracy(found.ring, cloud.ring[alive]) >= 0.99
+    assert np.array_equal(np.unique(found.ring), np.arange(3, 16))
+
+
+def test_noise_is_not_trusted():
+    rng = np.random.default_rng(0)
+    xyz = rng.normal(size=(20000, 3)) * np.array([20.0, 20.0, 3.0])
+    found = recover_rings(xyz)
+    assert not found.trusted, found.describe()
