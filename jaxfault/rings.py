@@ -427,9 +427,13 @@ def _ordered_rings(sweep: _Sweep, label: np.ndarray, n_labels: int, source: str,
     alive = ~np.isnan(med)
     rank = np.full(n_labels, -1, np.int64)
     order = np.argsort(np.where(alive, med, np.inf), kind="stable")
-    rank[order] = np.arange(n_labels)
+    seen = np.sort(med[alive])
+    full = _with_dead(seen)  # dead lasers leave a wider gap between their neighbours' cones
+    rank[order[: len(seen)]] = np.searchsorted(full, seen)
+    rank[order[len(seen) :]] = len(full) + np.arange(n_labels - len(seen))
+    n_labels = len(full) + n_labels - len(seen)
     ring = rank[label].astype(np.int32)
-    centres = np.sort(np.where(alive, med, np.nan))  # NaNs sort last
+    centres = np.r_[full, np.full(n_labels - len(full), np.nan)]
     conf = _confidence_labels(sweep, ring, centres)
     slot_ring = rank[layout.pop("slots")] if "slots" in layout else None
     out_layout = RingLayout(source, centres, slot_ring=slot_ring, **layout)
