@@ -76,6 +76,7 @@ class RingLayout:
       period: points per block (``blocks``) or lasers per firing (``firings``), else 0.
       slot_ring: (period,) ring of each slot of a block or of the firing order.
       sensor: the matched sensor preset's name, or None.
+      rotation: (3, 3) the turn that brings a tilted unit's spin axis onto z, or None.
     """
 
     source: str
@@ -83,6 +84,7 @@ class RingLayout:
     period: int = 0
     slot_ring: np.ndarray | None = None
     sensor: str | None = None
+    rotation: np.ndarray | None = None
 
     @property
     def n_rings(self) -> int:
@@ -130,7 +132,9 @@ class Rings:
         return text
 
 
-def recover_rings(xyz, ring=None, *, layout: RingLayout | None = None) -> Rings:
+def recover_rings(
+    xyz, ring=None, *, layout: RingLayout | None = None, levelled: bool = False
+) -> Rings:
     """Each point's ring, from the field, the point order, a known table or geometry.
 
     Args:
@@ -139,6 +143,8 @@ def recover_rings(xyz, ring=None, *, layout: RingLayout | None = None) -> Rings:
       ring: (N,) the data's ring field, if any: used as it is.
       layout: a :class:`RingLayout` from an earlier sweep of the same sensor (a stream): ring
         ids are then kept from it.
+      levelled: the frame's z is known to be the spin axis (no search for a tilted unit,
+        which runs when the rings found are less than 95 % sure).
 
     Returns:
       A :class:`Rings`.
@@ -157,6 +163,13 @@ def recover_rings(xyz, ring=None, *, layout: RingLayout | None = None) -> Rings:
     if layout is not None:
         return _with_layout(sweep, layout)
     geometry = _geometry(sweep)
+    # The apex height judged before the sectors' offsets suits units whose lasers sit at
+    # several heights (an HDL-64E's two blocks); after them, a tilted frame. The surer wins.
+    other = _Sweep(xyz, apex_first=True)
+    if other.origin_z != sweep.origin_z:
+        alternative = _geometry(other)
+        if alternative.confidence > geometry.confidence:
+            sweep, geometry = other, alternative
     candidates = [geometry]
     for method in (_blocks, _scanlines, _firings):
         found = method(sweep, geometry)
@@ -167,7 +180,85 @@ def recover_rings(xyz, ring=None, *, layout: RingLayout | None = None) -> Rings:
     ordered = [r for r in candidates[1:] if r.confidence >= geometry.confidence - 0.1]
     best = ordered[0] if ordered else geometry  # blocks, then scan lines, then firings
     table = _match_table(sweep, best)
-    return table if table is not None else best
+    best = table if table is not None else best
+    if best.confidence < 0.95 and not levelled:
+        tilted = _untilted(xyz, best)
+        # Only a clear tilt: on a level unit the band of directions leans by a degree or two
+        # towards what the scene holds, and the sector offsets already take up small tilts.
+        if (
+            tilted is not None
+            and tilted[1] >= 3.0
+            and tilted[0].confidence > best.confidence + 0.02
+        ):
+            return tilted[0]
+    return best
+
+
+def _untilted(xyz: np.ndarray, found: Rings) -> tuple[Rings, float] | None:
+    """Rings of a unit whose spin axis is not the frame's z (a tilted or upside-down unit in
+    a vehicle-frame cloud). The directions first give the axis as the band they form round it
+    (:func:`_band_axis`); then, up to three times, the rings found in the turned cloud refine
+    it (:func:`_cone_axis`). Returns the surest rings found and the tilt (degrees) of the
+    turn that gave them, or None."""
+    returns = np.linalg.norm(xyz, axis=1) >= NO_RETURN
+    if found.n_rings < 4 or np.count_nonzero(returns) < 1000:
+        return None
+    best, best_rotation, rotation = None, np.eye(3), np.eye(3)
+    ring = None  # the first axis comes from the band the directions form, not from rings
+    for _ in range(4):
+        u = xyz[returns] @ rotation.T
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        if ring is None:
+            axis = _band_axis(u)
+        else:
+            axis = _cone_axis(u, ring[returns])
+        rotation = _rotation_to_z(axis) @ rotation
+        found = recover_rings(xyz @ rotation.T, levelled=True)
+        ring = found.ring
+        if best is None or found.confidence > best.confidence:
+            best, best_rotation = found, rotation
+        if np.degrees(np.arccos(np.clip(axis[2], -1.0, 1.0))) < 0.05:
+            break
+    tilt = float(np.degrees(np.arccos(np.clip(best_rotation[2, 2], -1.0, 1.0))))
+    layout = dataclasses.replace(best.layout, rotation=best_rotation) if best.layout else None
+    return dataclasses.replace(best, layout=layout), tilt
+
+
+def _band_axis(u: np.ndarray) -> np.ndarray:
+    """The spin axis from return directions `u` (N, 3) alone: a spinning lidar's directions
+    form a band round its axis, so the axis is the direction of least variance (each azimuth
+    sector weighted alike, so that an open side does not tilt the band)."""
+    azimuth = np.arctan2(u[:, 1], u[:, 0])
+    sector = ((azimuth + np.pi) / (2 * np.pi) * 36).astype(np.int64) % 36
+    weight = 1.0 / np.bincount(sector, minlength=36)[sector]
+    mean = (weight[:, None] * u).sum(0) / weight.sum()
+    centred = u - mean
+    _, vectors = np.linalg.eigh((weight[:, None] * centred).T @ centred)
+    return vectors[:, 0] * (1.0 if vectors[2, 0] >= 0 else -1.0)
+
+
+def _cone_axis(u: np.ndarray, ring: np.ndarray) -> np.ndarray:
+    """The spin axis from return directions and their rings: the direction along which the
+    returns of one ring vary least (pooled within-ring scatter, smallest eigenvalue)."""
+    r = ring.astype(np.int64)
+    n = int(r.max()) + 1
+    counts = np.bincount(r, minlength=n).astype(np.float64)
+    means = np.stack([np.bincount(r, u[:, j], n) for j in range(3)], 1)
+    centred = u - (means / np.maximum(counts, 1.0)[:, None])[r]
+    _, vectors = np.linalg.eigh(centred.T @ centred)
+    return vectors[:, 0] * (1.0 if vectors[2, 0] >= 0 else -1.0)
+
+
+def _rotation_to_z(axis: np.ndarray) -> np.ndarray:
+    """The rotation taking unit vector `axis` (upper hemisphere) onto +z (Rodrigues)."""
+    z = np.array([0.0, 0.0, 1.0])
+    v = np.cross(axis, z)
+    sin, cos = np.linalg.norm(v), float(np.dot(axis, z))
+    if sin < 1e-12:
+        return np.eye(3)
+    k = v / sin
+    cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + sin * cross + (1 - cos) * cross @ cross
 
 
 def ring_accuracy(recovered, true) -> float:
@@ -183,27 +274,38 @@ def ring_accuracy(recovered, true) -> float:
 class _Sweep:
     """A raw sweep's per-point angles, computed once."""
 
-    def __init__(self, xyz: np.ndarray):
+    def __init__(self, xyz: np.ndarray, apex_first: bool = False):
         self.xyz = xyz
         self.n = len(xyz)
         self.returns = np.linalg.norm(xyz, axis=1) >= NO_RETURN
         self.n_returns = int(np.count_nonzero(self.returns))
         self.h = np.hypot(xyz[:, 0], xyz[:, 1])
-        self.origin_z = _origin_height(xyz[self.returns], self.h[self.returns])
-        self.elevation = np.degrees(np.arctan2(xyz[:, 2] - self.origin_z, np.maximum(self.h, 1e-9)))
         self.azimuth = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
         self.sector = np.minimum((self.azimuth / (2 * np.pi) * _SECTORS).astype(np.int64), 35)
         far = self.returns & (self.h > _FAR)
-        if np.count_nonzero(far) < 0.2 * self.n_returns:  # indoors: every return
+        if np.count_nonzero(far) < min(2000, 0.2 * self.n_returns):  # indoors: every return
             far = self.returns
         self.far = far
+        # The cone apex's height, judged on elevations already freed of the sectors' offsets
+        # (a tilt smears the cones too, and a shifted apex must not be asked to undo it).
+        self.origin_z = 0.0
+        self.elevation = np.degrees(np.arctan2(xyz[:, 2], np.maximum(self.h, 1e-9)))
         self.offsets: np.ndarray | None = None
+        offsets = np.zeros(_SECTORS) if apex_first else _sector_offsets(self)
+        self.origin_z = _origin_height(
+            xyz[self.returns], self.h[self.returns], offsets[self.sector[self.returns]]
+        )
+        if self.origin_z:
+            self.elevation = np.degrees(
+                np.arctan2(xyz[:, 2] - self.origin_z, np.maximum(self.h, 1e-9))
+            )
+            self.offsets = None
 
 
 # --------------------------------------------------------------------------- geometry
 
 
-def _origin_height(xyz: np.ndarray, h: np.ndarray) -> float:
+def _origin_height(xyz: np.ndarray, h: np.ndarray, offset: np.ndarray) -> float:
     """Height (m) of the lasers' cone apex above the frame's origin: frames often sit a few
     centimetres off the optical centre (Ouster's sensor frame is 36 mm above its lidar
     frame), which bends near returns off their cone. The offset, within +-0.1 m in 5 mm
@@ -211,13 +313,13 @@ def _origin_height(xyz: np.ndarray, h: np.ndarray) -> float:
     pick = (h > 1.0) & (h < 20.0)
     if np.count_nonzero(pick) < 200:
         return 0.0
-    z, hh = xyz[pick, 2], h[pick]
-    if len(z) > 8000:
-        every = len(z) // 8000 + 1
-        z, hh = z[::every], hh[::every]
+    z, hh, off = xyz[pick, 2], h[pick], offset[pick]
+    if len(z) > 8000:  # a subsample that does not depend on the point order
+        order = np.lexsort((z, hh))[:: len(z) // 8000 + 1]
+        z, hh, off = z[order], hh[order], off[order]
 
     def sharpness(dz: float) -> float:
-        el = np.degrees(np.arctan2(z - dz, hh))
+        el = np.degrees(np.arctan2(z - dz, hh)) - off
         counts = np.bincount(((el + 91.0) / 0.02).astype(np.int64))
         return float(np.dot(counts, counts))
 
@@ -243,9 +345,7 @@ def _geometry(sweep: _Sweep) -> Rings:
         # leave no far cone: near peaks beyond the far ones' span count too.
         near = _cone_peaks(corrected[sweep.returns])
         if len(centres) >= 2:
-            low = centres[0] - 0.5 * (centres[1] - centres[0])
-            high = centres[-1] + 0.5 * (centres[-1] - centres[-2])
-            centres = np.sort(np.concatenate([centres, near[(near < low) | (near > high)]]))
+            centres = _extend(centres, near)
         elif len(near) > len(centres):
             centres = near
     if len(centres) == 0:
@@ -254,12 +354,77 @@ def _geometry(sweep: _Sweep) -> Rings:
     for _ in range(2):  # refine: centre = mean of the returns within a third of the gap
         centres = np.sort(_cone_means(picked, centres))
     centres = _with_dead(centres)
-    ring = _nearest(corrected, centres)
+    ring = _parallax(sweep, corrected, centres, _nearest(corrected, centres))
     layout = RingLayout("geometry", centres)
     confidence = _confidence(sweep, ring, centres, offset)
     if len(centres) > 128:  # no spinning lidar has more lasers: cones split by parallax
         confidence *= 128 / len(centres)
     return Rings(ring, len(centres), "geometry", confidence, None, layout)
+
+
+def _parallax(sweep: _Sweep, corrected, centres, ring) -> np.ndarray:
+    """Rings refined for parallax: a laser whose origin sits off the frame's bends its cone as
+    ``a + b / h`` (h the horizontal distance). Twice: fit (a, b) per ring on the returns 1 m
+    out and beyond, then move each return to the ring, among its own and the two either
+    side, that predicts its elevation best. Kept only where the fit explains more returns."""
+    n = len(centres)
+    if n < 3:
+        return ring
+    pick = sweep.returns & (sweep.h > 1.0)
+    x, y = 1.0 / np.maximum(sweep.h, 1e-3), corrected
+    before = _fit_share(ring, pick, x, y, n)
+    best, best_share = ring, before[0]
+    current = ring
+    for _ in range(2):
+        a, b = _fit_share(current, pick, x, y, n)[1:]
+        options = np.clip(current[:, None] + np.arange(-2, 3)[None, :], 0, n - 1)
+        predicted = a[options] + b[options] * np.minimum(x, 1.0)[:, None]
+        error = np.where(np.isnan(predicted), np.inf, np.abs(predicted - y[:, None]))
+        current = options[np.arange(len(y)), error.argmin(axis=1)].astype(np.int32)
+        share = _fit_share(current, pick, x, y, n)[0]
+        if share > best_share:
+            best, best_share = current, share
+    return best
+
+
+def _fit_share(ring, pick, x, y, n):
+    """(share of `pick` returns within a third of the local gap of their ring's a + b x fit,
+    a (n,), b (n,)); rings without returns get NaN."""
+    r = ring[pick].astype(np.int64)
+    xs, ys = x[pick], y[pick]
+    s1 = np.bincount(r, minlength=n).astype(np.float64)
+    sx, sy = np.bincount(r, xs, n), np.bincount(r, ys, n)
+    sxx, sxy = np.bincount(r, xs * xs, n), np.bincount(r, xs * ys, n)
+    det = s1 * sxx - sx**2
+    ok = (s1 >= 10) & (det > 1e-9 * np.maximum(s1, 1) ** 2)
+    b = np.where(ok, (s1 * sxy - sx * sy) / np.where(ok, det, 1.0), 0.0)
+    a = np.where(s1 > 0, (sy - b * sx) / np.maximum(s1, 1), np.nan)
+    alive = np.flatnonzero(s1 > 0)
+    if len(alive) < 2:
+        return 0.0, a, b
+    order = alive[np.argsort(a[alive])]
+    gaps = np.diff(a[order])
+    local = np.full(n, np.inf)
+    local[order] = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
+    residual = ys - (a[r] + b[r] * xs)
+    return float(np.mean(np.abs(residual) <= local[r] / 3.0)), a, b
+
+
+def _extend(centres: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """The far cones extended by the near-return peaks beyond their span, outwards from each
+    end, each at least 0.8 of the end's far gap from the last one kept (near returns bend a
+    cone by parallax into several peaks; lasers do not crowd together past the far ones)."""
+    out = list(centres)
+    for side in (-1, 1):
+        edge = centres[0] if side < 0 else centres[-1]
+        gap = centres[1] - centres[0] if side < 0 else centres[-1] - centres[-2]
+        beyond = np.sort(near[(near - edge) * side > 0.5 * gap] * side) * side
+        last = edge
+        for peak in beyond:
+            if abs(peak - last) >= 0.8 * gap:
+                out.append(float(peak))
+                last = peak
+    return np.sort(np.asarray(out))
 
 
 def _sector_offsets(sweep: _Sweep) -> np.ndarray:
@@ -320,7 +485,9 @@ def _cone_peaks(sample: np.ndarray) -> np.ndarray:
     for sigma in (2.0, 5.0, 15.0, 40.0):  # bins of 0.01 degree
         centres = _peaks_at(counts, edges, sigma)
         gaps = np.diff(centres)
-        if len(centres) <= _MAX_LASERS and (len(gaps) < 2 or gaps.min() >= 0.3 * np.median(gaps)):
+        if len(centres) <= _MAX_LASERS and (
+            len(gaps) < 2 or np.mean(gaps < 0.3 * np.median(gaps)) <= 0.05
+        ):
             break
     return centres
 
@@ -576,29 +743,37 @@ def _firings(sweep: _Sweep, geometry: Rings) -> Rings | None:
     slot_of = np.full(n_rings, -1, np.int64)
     slot_of[np.array(cycle)] = np.arange(period)
     slot_ring = np.array(cycle, np.int64)
-    # Trusted returns fix their slot; a return between two of them takes the slot (strictly
-    # between theirs, cyclically) whose cone is nearest to its elevation.
+    # Trusted returns fix their slot; a return between two of them takes the slot (between
+    # theirs, cyclically) whose cone is nearest to its elevation, where they leave at most two
+    # slots between them (further apart, many cones compete and the geometry is as good).
     slot = np.where(sure, slot_of[g], -1)
-    slot = np.where(slot >= 0, slot, -1)
     known = np.flatnonzero(slot >= 0)
+    if len(known) < 3:
+        return None
+
+    def between(points, before, after):
+        lo, hi = slot[before], slot[after]
+        span = (hi - lo) % period  # lo .. hi inclusive: dual returns repeat a slot
+        width = 4
+        candidates = (lo[:, None] + np.arange(width)[None, :]) % period
+        allowed = np.arange(width)[None, :] <= span[:, None]
+        dist = np.abs(centres[slot_ring[candidates]] - corrected[points, None])
+        choice = candidates[np.arange(len(points)), np.where(allowed, dist, np.inf).argmin(1)]
+        return slot_ring[choice], span <= 3
+
+    # The firing order must predict the trusted returns themselves from their neighbours.
+    predicted, tight = between(known[1:-1], known[:-2], known[2:])
+    if not tight.any() or np.mean(predicted[tight] == g[known[1:-1]][tight]) < 0.99:
+        return None
     ring_out = g.copy()
-    # Only returns off their geometric cone are decided by the firing order.
     unsure = np.flatnonzero((slot < 0) & (np.abs(corrected - centres[g]) > local[g] / 3.0))
-    if len(unsure) and len(known) >= 2:
-        prev_k = known[np.clip(np.searchsorted(known, unsure) - 1, 0, len(known) - 1)]
-        next_k = known[np.clip(np.searchsorted(known, unsure), 0, len(known) - 1)]
-        lo, hi = slot[prev_k], slot[next_k]
-        # candidate slots: lo .. hi inclusive (dual returns repeat a slot), cyclically
-        span = (hi - lo) % period
-        candidates = (lo[:, None] + np.arange(period)[None, :]) % period
-        allowed = np.arange(period)[None, :] <= span[:, None]
-        allowed &= span[:, None] < period - 1  # a wrap of a whole firing: no constraint
-        allowed |= ~allowed.any(axis=1, keepdims=True)
-        cone = centres[slot_ring[candidates]]
-        dist = np.abs(cone - corrected[unsure, None])
-        dist = np.where(allowed, dist, np.inf)
-        choice = candidates[np.arange(len(unsure)), dist.argmin(axis=1)]
-        ring_out[unsure] = slot_ring[choice]
+    if len(unsure):
+        at = np.searchsorted(known, unsure)
+        before = known[np.clip(at - 1, 0, len(known) - 1)]
+        after = known[np.clip(at, 0, len(known) - 1)]
+        choice, tight = between(unsure, before, after)
+        tight &= (at > 0) & (at < len(known))
+        ring_out[unsure[tight]] = choice[tight]
     ring = geometry.ring.copy()
     ring[idx] = ring_out
     conf = _confidence_labels(sweep, ring, centres)
@@ -611,8 +786,9 @@ def _firings(sweep: _Sweep, geometry: Rings) -> Rings | None:
 
 def _match_table(sweep: _Sweep, found: Rings) -> Rings | None:
     """The found cones matched to a preset's elevation table: every found cone within a
-    third of the table's local gap of one table laser, one to one, and at least 60 % of the
-    table's lasers seen. Returns rings numbered by the table (which names the sensor)."""
+    third of the table's local gap of one table laser (a tenth on average), one to one, and
+    at least a quarter of the table's lasers seen. Returns rings numbered by the table (which
+    names the sensor)."""
     from jaxfault.sim.sensor import PRESETS
 
     if found.layout is None:
@@ -625,16 +801,18 @@ def _match_table(sweep: _Sweep, found: Rings) -> Rings | None:
     best = None
     for name, preset in PRESETS.items():
         table = np.sort(np.asarray(preset.elevations_deg, np.float64))
-        if len(table) < len(seen) or len(seen) < 0.6 * len(table):
+        if len(table) < len(seen) or len(seen) < 0.25 * len(table):
             continue
         gaps = np.diff(table)
         local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
         match = _nearest(seen, table)
         if len(np.unique(match)) != len(match):
             continue
-        err = np.abs(seen - table[match])
-        if np.all(err <= local[match] / 3.0):
-            score = float(np.mean(err / local[match]))
+        err = np.abs(seen - table[match]) / local[match]
+        # Every cone within a third of the table's local gap, and on average within a tenth:
+        # a dense table (128 lasers) must not "match" a sparse unit's cones by chance.
+        if np.all(err <= 1.0 / 3.0) and np.mean(err) <= 0.1:
+            score = float(np.mean(err))
             if best is None or score < best[0] or (score == best[0] and len(table) < best[3]):
                 best = (score, name, match, len(table), table)
     if best is None:
@@ -664,7 +842,10 @@ def _with_layout(sweep: _Sweep, layout: RingLayout) -> Rings:
         found = Rings(ring.astype(np.int32), layout.n_rings, "blocks", 1.0, layout.sensor, layout)
         conf = _confidence_labels(sweep, found.ring, np.asarray(layout.centres))
         return dataclasses.replace(found, confidence=conf)
-    fresh = recover_rings(sweep.xyz)
+    if layout.rotation is not None:
+        fresh = recover_rings(sweep.xyz @ np.asarray(layout.rotation).T, levelled=True)
+    else:
+        fresh = recover_rings(sweep.xyz, levelled=True)
     if fresh.layout is None:
         return fresh
     # Map the fresh rings' cones onto the learnt ones, nearest first.

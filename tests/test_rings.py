@@ -16,8 +16,8 @@ from jaxfault.sim import PRESETS, simulate_scan
 # Measured by benchmarks/real.py and stated in README: strict xfails, so that a change that
 # recovers them makes the suite say so.
 KNOWN_UNRECOVERED = {
-    "rsbpearl.npz": "dome unit, per-laser parallax splits its cones: 0.40 of returns right",
-    "rsrubyplus.npz": "pairs of lasers 0.001 degree apart, thinned sweep: 0.49 of returns right",
+    "rsbpearl.npz": "dome unit, its upper lasers see only near returns: 0.958 of returns right",
+    "rsrubyplus.npz": "lasers 0.1 degree apart, returns 3 m out (parallax): 0.707 right",
 }
 
 
