@@ -1,8 +1,10 @@
 """The CPU configuration: build the data, train and evaluate on a 2-core machine in 30 min.
 
 Choices (see README for the measured result): 600 simulated source scans (2,400 examples) from
-domain-randomised sensors (the seven presets it was trained on, :data:`TRAINED_SENSORS`; the
-presets added since, from the drivers' calibration tables, are not yet in it), spin rate 5-20 Hz,
+domain-randomised sensors (every preset of :data:`jaxfault.sim.PRESETS`, from the drivers'
+calibration tables; mounts level, upside down, tilted up to 30 degrees or high on a truck; a
+quarter of the ring-less scans shuffled, so that rings from geometry are trained), spin rate
+5-20 Hz,
 mounting height 0.5-2.5 m, tilt, ego body, noise, dual returns and the imperfections of real
 units; four scene families), so that the model learns the faults rather than one sensor; the paper's
 window of the 12,288 points nearest the sensor, kept at 1/12 density (1,024 points,
@@ -17,17 +19,17 @@ clusters (the paper's) or as dead lasers, with even odds.
 from jaxfault.data import DataConfig
 from jaxfault.faults import ChannelFailureConfig, FaultConfig
 from jaxfault.models import ModelConfig
+from jaxfault.sim import PRESETS
 from jaxfault.sources import SourceConfig
 from jaxfault.training import TrainConfig
-
-# The presets the shipped model was trained on (pretrained/default/config.json).
-TRAINED_SENSORS = ("hdl32e", "hdl32e_20hz", "vlp16", "vlp32c", "hdl64e", "os1_64", "os1_128")
 
 
 def get_config() -> TrainConfig:
     return TrainConfig(
         data=DataConfig(
-            source=SourceConfig(sensors=TRAINED_SENSORS, randomize=True),
+            source=SourceConfig(
+                sensors=tuple(PRESETS), randomize=True, mounts=True, shuffle_share=0.25
+            ),
             num_scans=600,
             n_input=1024,
             stride=12,

@@ -204,6 +204,13 @@ class SourceConfig:
         elevation are seen in training too. Points are in the unit's own frame, as a driver
         reports them: a tilted unit sees a tilted world.
       rotation_hz_range, height_range, tilt_deg: ranges of `randomize`.
+      mounts: with `randomize`, the mounts users have beside the level roof: a tenth of the
+        units upside down (under a bumper or a bracket), a tenth tilted by up to 30 degrees
+        (pitch and roll, a unit aimed at the road or a corner), a tenth high on a truck
+        (2.5-4 m).
+      shuffle_share: with `randomize`, the share of the scans that lose their ``ring`` field
+        whose points are also shuffled, so that rings recovered from geometry alone are seen
+        in training (the others keep the firing order a driver gives).
     """
 
     kind: str = "sim"
@@ -215,8 +222,12 @@ class SourceConfig:
     rotation_hz_range: tuple[float, float] = (5.0, 20.0)
     height_range: tuple[float, float] = (0.5, 2.5)
     tilt_deg: float = 3.0
+    mounts: bool = False
+    shuffle_share: float = 0.0
 
     def __post_init__(self):
+        if not 0.0 <= self.shuffle_share <= 1.0:
+            raise ValueError(f"shuffle_share must lie in [0, 1], got {self.shuffle_share}")
         if self.kind not in KINDS:
             raise ValueError(f"source kind must be one of {KINDS}, got {self.kind!r}")
         if self.kind == "directory" and not self.path:

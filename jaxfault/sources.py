@@ -87,7 +87,17 @@ def load_scan(config: SourceConfig, scan_id: str) -> PointCloud:
         _, family, index = scan_id.split("/")
         sensor, keep_ring = scan_sensor(config, scan_id)
         cloud = simulate_scan(int(index), family, sensor=sensor)
-        return cloud if keep_ring else dataclasses.replace(cloud, ring=None)
+        if keep_ring:
+            return cloud
+        if shuffles_points(config, scan_id):
+            order = np.random.default_rng(scan_seed(scan_id)).permutation(len(cloud))
+            fields = {f: getattr(cloud, f) for f in ("intensity", "time")}
+            cloud = dataclasses.replace(
+                cloud,
+                xyz=cloud.xyz[order],
+                **{f: None if v is None else v[order] for f, v in fields.items()},
+            )
+        return dataclasses.replace(cloud, ring=None)
     path = Path(config.path) / scan_id
     cloud = read_points(path)
     if len(cloud) == 0:
@@ -157,4 +167,20 @@ def scan_sensor(config: SourceConfig, scan_id: str):
     keeps_ring = bool(rng.random() < 0.5)
     # A quarter of the units report dual returns (strongest and last), as many run.
     sensor = dataclasses.replace(sensor, returns=2 if rng.random() < 0.25 else 1)
+    if config.mounts:  # drawn after the rest, so that the other draws stay as they were
+        kind, tilt = rng.random(), rng.uniform(-30.0, 30.0, 2)
+        if kind < 0.1:  # upside down, under a bumper or a bracket
+            sensor = dataclasses.replace(sensor, roll_deg=180.0 + sensor.roll_deg, ego_body=False)
+        elif kind < 0.2:  # aimed at the road or a corner
+            sensor = dataclasses.replace(sensor, pitch_deg=float(tilt[0]), roll_deg=float(tilt[1]))
+        elif kind < 0.3:  # high on a truck
+            sensor = dataclasses.replace(sensor, height=float(rng.uniform(2.5, 4.0)))
     return sensor, keeps_ring
+
+
+def shuffles_points(config: SourceConfig, scan_id: str) -> bool:
+    """Whether a simulated scan's points are shuffled (see ``SourceConfig.shuffle_share``)."""
+    if not (config.randomize and config.shuffle_share):
+        return False
+    rng = np.random.default_rng(np.random.SeedSequence([scan_seed(scan_id), 29]))
+    return bool(rng.random() < config.shuffle_share)
