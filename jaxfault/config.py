@@ -83,6 +83,10 @@ class ChannelFailureConfig:
       dbscan_eps, dbscan_min_samples: DBSCAN on xyz outside the band (paper: 0.5 m, 5).
         DBSCAN noise points belong to no cluster and are never removed: channel failure stays a
         removal of whole structures, unlike global occlusion's point-by-point removal.
+      dbscan_max_points: above this many points outside the band (a 128-beam sweep holds
+        several hundred thousand), DBSCAN runs on `dbscan_voxel` m voxels, each weighted by
+        its points (``sample_weight``), and every point takes its voxel's cluster: exact
+        DBSCAN keeps every neighbourhood in memory, over 20 GB for a dense 128-beam sweep.
       p_drop: range of the fraction of clusters (or of the cloud's channels) removed
         (paper: U[0.3, 0.8]).
       n_rings: laser channels assumed by the jittable :func:`ring_failure_mask` when called
@@ -101,6 +105,8 @@ class ChannelFailureConfig:
     kmeans_fit_points: int = 8192
     dbscan_eps: float = 0.5
     dbscan_min_samples: int = 5
+    dbscan_max_points: int = 60_000
+    dbscan_voxel: float = 0.1
     p_drop: tuple[float, float] = (0.3, 0.8)
     n_rings: int = 32
     band_around_ground: bool = True

@@ -274,7 +274,14 @@ def cluster_labels(xyz: np.ndarray, config: ChannelFailureConfig, seed: int):
     n_db = 0
     if outside.sum() >= config.dbscan_min_samples:
         db = DBSCAN(eps=config.dbscan_eps, min_samples=config.dbscan_min_samples)
-        db_labels = db.fit(xyz[outside].astype(np.float64)).labels_
+        points = xyz[outside].astype(np.float64)
+        if len(points) <= config.dbscan_max_points:
+            db_labels = db.fit(points).labels_
+        else:  # voxels weighted by their points (see ChannelFailureConfig.dbscan_max_points)
+            cell = np.floor(points / config.dbscan_voxel).astype(np.int64)
+            cells, voxel, weight = np.unique(cell, axis=0, return_inverse=True, return_counts=True)
+            centre = (cells + 0.5) * config.dbscan_voxel
+            db_labels = db.fit(centre, sample_weight=weight).labels_[voxel.reshape(-1)]
         labels[outside] = np.where(db_labels >= 0, db_labels + n_band, -1)
         n_db = int(db_labels.max()) + 1
     return labels, n_band + n_db

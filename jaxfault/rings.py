@@ -293,7 +293,7 @@ class _Sweep:
         self.offsets: np.ndarray | None = None
         offsets = np.zeros(_SECTORS) if apex_first else _sector_offsets(self)
         self.origin_z = _origin_height(
-            xyz[self.returns], self.h[self.returns], offsets[self.sector[self.returns]]
+            xyz[self.returns], self.h[self.returns], _offset_at(self, offsets)[self.returns]
         )
         if self.origin_z:
             self.elevation = np.degrees(
@@ -338,7 +338,7 @@ def _origin_height(xyz: np.ndarray, h: np.ndarray, offset: np.ndarray) -> float:
 
 def _geometry(sweep: _Sweep) -> Rings:
     offset = _sector_offsets(sweep)
-    corrected = sweep.elevation - offset[sweep.sector]
+    corrected = sweep.elevation - _offset_at(sweep, offset)
     centres = _cone_peaks(corrected[sweep.far])
     if sweep.far.sum() < sweep.n_returns:
         # Lasers that see only what is near (the floor round a unit on a bench, a ceiling)
@@ -427,6 +427,16 @@ def _extend(centres: np.ndarray, near: np.ndarray) -> np.ndarray:
     return np.sort(np.asarray(out))
 
 
+def _offset_at(sweep: _Sweep, offset: np.ndarray) -> np.ndarray:
+    """(N,) the sectors' elevation offsets at each point's azimuth, interpolated linearly
+    between sector centres (a step per sector would leave a tilt's residual of up to half a
+    sector's change, enough to merge an HDL-64E's lasers 0.09 degree apart)."""
+    if not np.any(offset):
+        return np.zeros(sweep.n)
+    centres = (np.arange(_SECTORS) + 0.5) * (2 * np.pi / _SECTORS)
+    return np.interp(sweep.azimuth, centres, offset, period=2 * np.pi)
+
+
 def _sector_offsets(sweep: _Sweep) -> np.ndarray:
     """(S,) elevation offset of each azimuth sector, degrees: each sector's far-return
     elevation histogram is aligned with the previous one's (within 0.16 degree), walking round
@@ -485,9 +495,9 @@ def _cone_peaks(sample: np.ndarray) -> np.ndarray:
     for sigma in (2.0, 5.0, 15.0, 40.0):  # bins of 0.01 degree
         centres = _peaks_at(counts, edges, sigma)
         gaps = np.diff(centres)
-        if len(centres) <= _MAX_LASERS and (
-            len(gaps) < 2 or np.mean(gaps < 0.3 * np.median(gaps)) <= 0.05
-        ):
+        close = int(np.sum(gaps < 0.3 * np.median(gaps))) if len(gaps) >= 2 else 0
+        # Sharp cones may show one close pair of a real table (the HDL-64E's 0.09 degree).
+        if len(centres) <= _MAX_LASERS and close <= (1 if sigma == 2.0 else 0):
             break
     return centres
 
@@ -515,14 +525,17 @@ def _peaks_at(counts, edges, sigma: float) -> np.ndarray:
 
 def _with_dead(centres: np.ndarray) -> np.ndarray:
     """Centres with interpolated entries inserted for dead lasers: a gap between peaks wider
-    than 1.8 times both its neighbours holds round(gap / the wider neighbour) - 1 lasers."""
+    than 1.8 times each of the two gaps on either side of it holds round(gap / the widest of
+    them) - 1 lasers (two on each side, so that a table whose gaps alternate, as the
+    HDL-64E's do between 0.17 and 0.37 degree, shows no dead laser)."""
     if len(centres) < 4:
         return centres
     spacing = np.diff(centres)
     out = [centres[0]]
     for i in range(len(spacing)):
         if 0 < i < len(spacing) - 1:
-            reference = max(spacing[i - 1], spacing[i + 1])
+            window = np.r_[spacing[max(0, i - 2) : i], spacing[i + 1 : i + 3]]
+            reference = float(window.max())
             if spacing[i] > 1.8 * reference:
                 missing = int(round(spacing[i] / reference)) - 1
                 out.extend(centres[i] + spacing[i] * np.arange(1, missing + 1) / (missing + 1))
@@ -571,7 +584,7 @@ def _confidence(sweep: _Sweep, ring: np.ndarray, centres: np.ndarray, offset) ->
     if len(centres) == 0:
         return 0.0
     far = sweep.far
-    corrected = sweep.elevation[far] - offset[sweep.sector[far]]
+    corrected = (sweep.elevation - _offset_at(sweep, offset))[far]
     r = np.clip(ring[far], 0, len(centres) - 1)
     if len(centres) == 1:
         return 1.0
@@ -582,7 +595,7 @@ def _confidence(sweep: _Sweep, ring: np.ndarray, centres: np.ndarray, offset) ->
 
 
 def _ring_centres(sweep: _Sweep, ring: np.ndarray, n_rings: int, offset) -> np.ndarray:
-    corrected = sweep.elevation - offset[sweep.sector]
+    corrected = sweep.elevation - _offset_at(sweep, offset)
     return _medians(corrected[sweep.far], ring[sweep.far], n_rings)
 
 
@@ -710,7 +723,7 @@ def _firings(sweep: _Sweep, geometry: Rings) -> Rings | None:
     g = geometry.ring[idx].astype(np.int64)
     centres = geometry.layout.centres
     offset = _sector_offsets(sweep)
-    corrected = sweep.elevation[idx] - offset[sweep.sector[idx]]
+    corrected = (sweep.elevation - _offset_at(sweep, offset))[idx]
     gaps = np.diff(centres)
     local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
     sure = (np.abs(corrected - centres[g]) <= local[g] / 4.0) & sweep.far[idx]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import REALDATA
 
-from jaxfault import check, stream
+from jaxfault import CLASSES, check, stream
 from jaxfault.io import read_points, write_points
 from jaxfault.predict import DEFAULT_MODEL, load_predictor
 from jaxfault.verifier import Verifier, VerifierConfig
@@ -38,7 +38,8 @@ def test_stream_directory_verdict_equals_predict_cloud(shipped, name, tmp_path):
     verdict = verifier.observe(frame.xyz, frame.timestamp, ring=frame.ring)
     expected = shipped.predict_cloud(cloud)
     if verifier.last_rings.trusted:
-        np.testing.assert_allclose(verdict.probabilities, expected, atol=1e-5)
+        got = [verdict.probabilities[name] for name in CLASSES]
+        np.testing.assert_allclose(got, expected, atol=1e-5)
     else:  # rings not recovered: the model does not judge
         assert verdict.probabilities is None
 

@@ -16,8 +16,8 @@ from jaxfault.sim import PRESETS, simulate_scan
 # Measured by benchmarks/real.py and stated in README: strict xfails, so that a change that
 # recovers them makes the suite say so.
 KNOWN_UNRECOVERED = {
-    "rsbpearl.npz": "dome unit, its upper lasers see only near returns: 0.958 of returns right",
-    "rsrubyplus.npz": "lasers 0.1 degree apart, returns 3 m out (parallax): 0.707 right",
+    "rsbpearl.npz": "dome unit, its upper lasers see only near returns: 0.901 of returns right",
+    "rsrubyplus.npz": "lasers 0.1 degree apart, returns 3 m out (parallax): 0.680 right",
 }
 
 
@@ -53,13 +53,9 @@ def test_ring_field_is_used_as_it_is():
         recover_rings(cloud.xyz, cloud.ring[:-1])
 
 
-_HDL64E = pytest.param("hdl64e", 0.0, 0.0, marks=pytest.mark.xfail(
-    strict=True, reason="simulated HDL-64E: 0.946 of returns right (README)"))  # fmt: skip
-
-
 @pytest.mark.parametrize(
     "name,pitch,roll",
-    [("hdl32e", 0.0, 0.0), ("vlp16", 3.0, -2.0), _HDL64E, ("os1_128", 8.0, 0.0),
+    [("hdl32e", 0.0, 0.0), ("vlp16", 3.0, -2.0), ("hdl64e", 0.0, 0.0), ("os1_128", 8.0, 0.0),
      ("vls128", 0.0, 0.0), ("pandar64", -5.0, 4.0), ("os2_32", 0.0, 0.0)],
 )  # fmt: skip
 def test_simulated_units_file_order_and_shuffled(name, pitch, roll):
