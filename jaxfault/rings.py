@@ -445,6 +445,8 @@ def _sector_offsets(sweep: _Sweep) -> np.ndarray:
         return sweep.offsets
     el, sector = sweep.elevation[sweep.far], sweep.sector[sweep.far]
     sweep.offsets = np.zeros(_SECTORS)
+    if len(el) < 100:
+        return sweep.offsets
     low = float(el.min()) - 1.0
     bins = max(1, int((float(el.max()) + 1.0 - low) / 0.02))
     idx = np.clip(((el - low) / 0.02).astype(np.int64), 0, bins - 1)

@@ -35,13 +35,15 @@ KNOWN_FAULTY_NORMAL = {
 KNOWN_MISSED_FAULTS: dict[tuple[str, str], str] = {}
 
 
-def _sweeps():
+# The same with the ring field withheld (rings recovered, jaxfault.rings).
+KNOWN_FAULTY_NORMAL_WITHOUT_RING = dict(KNOWN_FAULTY_NORMAL)
+
+
+def _sweeps(known=KNOWN_FAULTY_NORMAL):
     folder = REALDATA if REALDATA.is_dir() else None
     names = sorted(p.name for p in folder.iterdir() if p.suffix in SUFFIXES) if folder else []
     return [
-        pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=KNOWN_FAULTY_NORMAL[n]))
-        if n in KNOWN_FAULTY_NORMAL
-        else n
+        pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=known[n])) if n in known else n
         for n in names
     ]
 
@@ -50,12 +52,24 @@ def test_every_shared_real_sweep_is_checked(realdata):
     names = sorted(p.name for p in realdata.iterdir() if p.suffix in SUFFIXES)
     # The known misses name files the folder holds (the parametrised test reads them all).
     assert names and set(KNOWN_FAULTY_NORMAL) <= set(names)
+    assert set(KNOWN_FAULTY_NORMAL_WITHOUT_RING) <= set(names)
+
+
+def _assert_normal(probs, name):
+    c_model = 1.0 - float(probs[0])
+    called = CLASSES[int(np.argmax(probs))]
+    assert called == "normal" and c_model < C_THRESH, f"{name}: {called}, c_model {c_model:.3f}"
 
 
 @pytest.mark.parametrize("name", _sweeps())
 def test_shipped_model_calls_the_real_normal_sweep_normal(shipped, realdata, name):
-    c_model = 1.0 - float(shipped.predict_cloud(read_points(realdata / name))[0])
-    assert c_model < C_THRESH, f"{name} called faulty: c_model {c_model:.3f}"
+    _assert_normal(shipped.predict_cloud(read_points(realdata / name)), name)
+
+
+@pytest.mark.parametrize("name", _sweeps(KNOWN_FAULTY_NORMAL_WITHOUT_RING))
+def test_shipped_model_calls_the_real_normal_sweep_normal_without_its_ring(shipped, realdata, name):
+    cloud = read_points(realdata / name)
+    _assert_normal(shipped.predict_sweep(cloud.xyz, None)[0], name)
 
 
 VARIANTS = ("channel_failure/clusters", "channel_failure/rings", "global_occlusion",

@@ -104,3 +104,11 @@ def test_noise_is_not_trusted():
     xyz = rng.normal(size=(20000, 3)) * np.array([20.0, 20.0, 3.0])
     found = recover_rings(xyz)
     assert not found.trusted, found.describe()
+
+
+@pytest.mark.parametrize("n", [0, 1, 20, 150])
+def test_sweeps_with_few_or_no_returns(n):
+    xyz = np.zeros((400, 3))  # no-returns at the origin
+    xyz[:n] = np.random.default_rng(0).normal(size=(n, 3)) * 5.0
+    found = recover_rings(xyz)
+    assert found.ring.shape == (400,) and not found.trusted, found.describe()
