@@ -1,35 +1,34 @@
 """The CPU configuration: build the data, train and evaluate on a 2-core machine in 30 min.
 
 Choices (see README for the measured result): 600 simulated source scans (2,400 examples) from
-domain-randomised sensors (every preset of :data:`jaxfault.sim.PRESETS`, from the drivers'
-calibration tables; mounts level, upside down, tilted up to 30 degrees or high on a truck; a
-quarter of the ring-less scans shuffled, so that rings from geometry are trained), spin rate
-5-20 Hz,
-mounting height 0.5-2.5 m, tilt, ego body, noise, dual returns and the imperfections of real
-units; four scene families), so that the model learns the faults rather than one sensor; the paper's
-window of the 12,288 points nearest the sensor, kept at 1/12 density (1,024 points,
+domain-randomised sensors (the seven presets of :data:`TRAINED_SENSORS`; a quarter of the
+ring-less scans shuffled, so that rings recovered from geometry are trained too), spin rate 5-20
+Hz, mounting height 0.5-2.5 m, tilt, ego body, noise, dual returns and the imperfections of real
+units; four scene families), so that the model learns the faults rather than one sensor; the
+paper's window of the 12,288 points nearest the sensor, kept at 1/12 density (1,024 points,
 ``stride=12``); a narrow hybrid (width 32, 2 heads, keys/values on 1/8 of the points, 4 graph
 convolutions of width 32) with the CPU options ``point_features``, ``pool="sectors"``,
 ``gcn_norm`` and the occupancy branch over the sweep's firing-grid occupancy (returns against
-the sensor's own firing slots; see :class:`jaxfault.models.ModelConfig`); batch 16, Adam with
-a one-epoch warm-up to 3e-3 and a cosine decay over 16 epochs. Channel failure is drawn by
+the sensor's own firing slots; see :class:`jaxfault.models.ModelConfig`); batch 16, Adam with a
+one-epoch warm-up to 3e-3 and a cosine decay over 16 epochs. Channel failure is drawn by
 clusters (the paper's) or as dead lasers, with even odds.
 """
 
 from jaxfault.data import DataConfig
 from jaxfault.faults import ChannelFailureConfig, FaultConfig
 from jaxfault.models import ModelConfig
-from jaxfault.sim import PRESETS
 from jaxfault.sources import SourceConfig
 from jaxfault.training import TrainConfig
+
+# The presets of the shipped model. Every preset with the new mounts (SourceConfig.mounts) was
+# measured as well and is worse on the real sweeps at this scale (README, "Real sensors").
+TRAINED_SENSORS = ("hdl32e", "hdl32e_20hz", "vlp16", "vlp32c", "hdl64e", "os1_64", "os1_128")
 
 
 def get_config() -> TrainConfig:
     return TrainConfig(
         data=DataConfig(
-            source=SourceConfig(
-                sensors=tuple(PRESETS), randomize=True, mounts=True, shuffle_share=0.25
-            ),
+            source=SourceConfig(sensors=TRAINED_SENSORS, randomize=True, shuffle_share=0.25),
             num_scans=600,
             n_input=1024,
             stride=12,

@@ -628,28 +628,11 @@ def _confidence_labels(sweep, ring, centres) -> float:
     sits off the frame's, as the HDL-64E's do), and a return is on its cone when it lies
     within a third of the local gap of that fit."""
     pick = sweep.returns & (sweep.h > 1.0)
-    r = ring[pick].astype(np.int64)
-    n = max(int(r.max()) + 1 if len(r) else 0, len(centres))
-    if len(r) == 0 or n < 2:
+    n = max(int(ring[pick].max()) + 1 if pick.any() else 0, len(centres))
+    if not pick.any() or n < 2:
         return 0.0
-    x, y = 1.0 / sweep.h[pick], sweep.elevation[pick]
-    s1 = np.bincount(r, minlength=n).astype(np.float64)
-    sx, sy = np.bincount(r, x, n), np.bincount(r, y, n)
-    sxx, sxy = np.bincount(r, x * x, n), np.bincount(r, x * y, n)
-    det = s1 * sxx - sx**2
-    b = np.where(
-        det > 1e-12 * np.maximum(s1, 1) ** 2, (s1 * sxy - sx * sy) / np.where(det, det, 1), 0
-    )
-    a = np.where(s1 > 0, (sy - b * sx) / np.maximum(s1, 1), np.nan)
-    alive = np.flatnonzero(s1 > 0)
-    if len(alive) < 2:
-        return 0.0
-    order = alive[np.argsort(a[alive])]
-    gaps = np.diff(a[order])
-    local = np.full(n, np.inf)
-    local[order] = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
-    residual = y - (a[r] + b[r] * x)
-    return float(np.mean(np.abs(residual) <= local[r] / 3.0))
+    x = 1.0 / np.maximum(sweep.h, 1e-3)
+    return _fit_share(ring, pick, x, sweep.elevation, n)[0]
 
 
 # --------------------------------------------------------------------------- point order
