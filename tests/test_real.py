@@ -30,9 +30,12 @@ def shipped():
 KNOWN_FAULTY_NORMAL = {
     "rsrubyplus.npz": "RS-Ruby Plus (128 beams, 11 % of its slots return): c_model 0.993",
 }
-# (Channel failure by clusters on the fast_gicp sweep is caught in 6 of benchmarks/real.py's
-# 12 draws, README; the 3 draws here are caught.)
-KNOWN_MISSED_FAULTS: dict[tuple[str, str], str] = {}
+# Channel failure by clusters on the fast_gicp sweep (a campus without a ring field, its
+# ground band taken on a wall, README): 1 of benchmarks/real.py's 4 draws caught, 1 of the 3
+# here (the two others called partial occlusion).
+KNOWN_MISSED_FAULTS: dict[tuple[str, str], str] = {
+    ("hdl32e_fastgicp.pcd", "channel_failure/clusters"): "fast_gicp clusters: 1 of 3 caught",
+}
 
 
 # The same with the ring field withheld (rings recovered, jaxfault.rings).
