@@ -674,8 +674,8 @@ def _scanlines(sweep: _Sweep, geometry: Rings) -> Rings | None:
     forward = np.count_nonzero(step > 0) > len(step) / 2
     if not forward:
         step = -step
-    if np.mean(np.abs(step) < 0.05) < 0.95:
-        return None  # consecutive returns are not neighbours along a line
+    if np.mean(np.abs(step) < 0.05) < 0.95 or np.mean(step < 0) > 0.05:
+        return None  # consecutive returns are not neighbours along one line, turning one way
     turns = float(np.sum(np.maximum(step, 0.0))) / (2 * np.pi)
     lines = int(round(turns))
     if not 4 <= lines <= _MAX_LASERS or abs(turns - lines) > 0.3:
