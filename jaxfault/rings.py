@@ -359,6 +359,8 @@ def _geometry(sweep: _Sweep) -> Rings:
     confidence = _confidence(sweep, ring, centres, offset)
     if len(centres) > 128:  # no spinning lidar has more lasers: cones split by parallax
         confidence *= 128 / len(centres)
+    if len(centres) < 4:  # a cloud whose cones were not found, not a unit with 1-3 lasers
+        confidence = 0.0
     return Rings(ring, len(centres), "geometry", confidence, None, layout)
 
 
