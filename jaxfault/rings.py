@@ -598,16 +598,14 @@ def _confidence(sweep: _Sweep, ring: np.ndarray, centres: np.ndarray, offset) ->
     return float(np.mean(ok)) if len(ok) else 0.0
 
 
-def _ring_centres(sweep: _Sweep, ring: np.ndarray, n_rings: int, offset) -> np.ndarray:
-    corrected = sweep.elevation - _offset_at(sweep, offset)
-    return _medians(corrected[sweep.far], ring[sweep.far], n_rings)
+def _ring_centres(sweep: _Sweep, ring: np.ndarray, n_rings: int) -> np.ndarray:
+    return _medians(sweep.elevation[sweep.far], ring[sweep.far], n_rings)
 
 
 def _ordered_rings(sweep: _Sweep, label: np.ndarray, n_labels: int, source: str, **layout):
     """Rings from order labels (slot or line ids): ids ranked by their cone's elevation;
     labels without returns (dead lasers) are ranked by the geometry's gaps, else last."""
-    offset = np.zeros(_SECTORS)
-    med = _ring_centres(sweep, label, n_labels, offset)
+    med = _ring_centres(sweep, label, n_labels)
     alive = ~np.isnan(med)
     rank = np.full(n_labels, -1, np.int64)
     order = np.argsort(np.where(alive, med, np.inf), kind="stable")
