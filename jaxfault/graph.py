@@ -11,9 +11,10 @@ Euclidean distance, nearest first. Two algorithms compute the same answer:
   O(N^2) time, O(N * block_size) peak extra memory, never an N x N matrix. This is the path on
   accelerators, where the callback would cost a host round trip.
 
-``method="auto"`` picks ``tree`` when the default backend is the CPU and ``blocked`` otherwise;
-inside ``with auto_method("blocked"):`` it picks the given method while functions are traced
-(the exporter uses this: a serialized artifact cannot hold a host callback).
+``method="auto"`` picks ``tree`` when the default backend is the CPU and ``blocked`` otherwise.
+The method is always an argument: a model passes its ``knn_method`` down to every search, so
+what a traced function computes never depends on state outside its arguments (the exporter
+passes ``blocked``: a serialized artifact cannot hold a host callback).
 
 Conventions, the same for both methods:
 
@@ -29,7 +30,6 @@ Conventions, the same for both methods:
 
 from __future__ import annotations
 
-import contextlib
 import functools
 
 import jax
@@ -37,22 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["auto_method", "gather_neighbours", "knn", "knn_query"]
+__all__ = ["METHODS", "gather_neighbours", "knn", "knn_query"]
 
 METHODS = ("auto", "tree", "blocked")
-_AUTO: list[str] = []  # a stack of methods that "auto" resolves to while set
-
-
-@contextlib.contextmanager
-def auto_method(method: str):
-    """Makes ``method="auto"`` resolve to `method` (``tree`` or ``blocked``) while tracing."""
-    if method not in METHODS[1:]:
-        raise ValueError(f"method must be tree or blocked, got {method!r}")
-    _AUTO.append(method)
-    try:
-        yield
-    finally:
-        _AUTO.pop()
 
 
 def knn(
@@ -97,9 +84,7 @@ def _checked(method: str, k: int, points, valid):
     valid = jnp.ones(points.shape[:-1], bool) if valid is None else jnp.asarray(valid, bool)
     if valid.shape != points.shape[:-1]:
         raise ValueError(f"valid must have shape {points.shape[:-1]}, got {valid.shape}")
-    if method == "auto" and _AUTO:
-        method = _AUTO[-1]
-    elif method == "auto":
+    if method == "auto":
         method = "tree" if jax.default_backend() == "cpu" else "blocked"
     return method, points, valid
 

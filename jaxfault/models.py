@@ -1,7 +1,9 @@
 """The hybrid 3D-GCN + Transformer network and the Table I baselines, behind one interface.
 
 Every model is an ``nnx.Module`` called as ``model(points[B, N, 3], valid[B, N], grid=None, *,
-key=None)`` and returns logits ``[B, 4]`` over :data:`jaxfault.CLASSES`; ``grid[B, G, S, 4]`` is
+key=None, knn_method="auto")`` and returns logits ``[B, 4]`` over :data:`jaxfault.CLASSES`;
+``knn_method`` is the neighbour search of every kNN inside (:mod:`jaxfault.graph`, the same
+neighbours whichever it is), and ``grid[B, G, S, 4]`` is
 the sweep's firing-grid occupancy (:mod:`jaxfault.grid`), read only by a hybrid or 3D-GCN
 built with ``occupancy=True`` and ignored by every other model. A key means training behaviour
 (dropout, batch statistics, keyed random subsets); ``key=None`` is evaluation: deterministic,
@@ -17,7 +19,8 @@ import jax.numpy as jnp
 from flax import nnx
 
 from jaxfault.config import MODELS, ModelConfig
-from jaxfault.graph import auto_method, gather_neighbours, knn
+from jaxfault.graph import METHODS as KNN_METHODS
+from jaxfault.graph import gather_neighbours, knn
 from jaxfault.nn.gcn import GraphConv, Pool, SurfaceConv
 from jaxfault.nn.sampling import select_subset
 from jaxfault.nn.setabstraction import InvResMLP, SetAbstraction, SharedMLP
@@ -137,8 +140,8 @@ class Hybrid(nnx.Module):
     def _norm(self, i, x):
         return x if self.norms is None else self.norms[i](x)
 
-    def __call__(self, points, valid, grid=None, *, key=None):
-        neighbours = knn(points, self.k, valid)
+    def __call__(self, points, valid, grid=None, *, key=None, knn_method="auto"):
+        neighbours = knn(points, self.k, valid, method=knn_method)
         local = self.surface(points, neighbours, valid)
         if self.embed is not None:
             local = local + self.embed(point_scale_features(points, neighbours, valid))
@@ -210,17 +213,17 @@ class GCN3D(nnx.Module):
             self.occupancy = None
         self.head = _Head(pooled, (256,), c.num_classes, 0.3, rngs=rngs)
 
-    def __call__(self, points, valid, grid=None, *, key=None):
+    def __call__(self, points, valid, grid=None, *, key=None, knn_method="auto"):
         k_pool1, k_pool2, k_head = _keys(key, 3)
-        nb = knn(points, self.k, valid)
+        nb = knn(points, self.k, valid, method=knn_method)
         f = jax.nn.relu(self.conv0(points, nb, valid))
         f = jax.nn.relu(self.conv1(points, nb, valid, f))
-        points, valid, f = self.pool1(points, valid, f, key=k_pool1)
-        nb = knn(points, self.k, valid)
+        points, valid, f = self.pool1(points, valid, f, key=k_pool1, knn_method=knn_method)
+        nb = knn(points, self.k, valid, method=knn_method)
         f = jax.nn.relu(self.conv2(points, nb, valid, f))
         f = jax.nn.relu(self.conv3(points, nb, valid, f))
-        points, valid, f = self.pool2(points, valid, f, key=k_pool2)
-        nb = knn(points, self.k, valid)
+        points, valid, f = self.pool2(points, valid, f, key=k_pool2, knn_method=knn_method)
+        nb = knn(points, self.k, valid, method=knn_method)
         f = self.conv4(points, nb, valid, f)
         pooled = _masked_max(f, valid)
         if self.occupancy is not None:
@@ -242,10 +245,10 @@ class PointNet2(nnx.Module):
         self.sa3 = SetAbstraction(None, 0.0, 0, 256, (256, 512, 1024), rngs=rngs)
         self.head = _Head(1024, (512, 256), c.num_classes, c.dropout, rngs=rngs)
 
-    def __call__(self, points, valid, grid=None, *, key=None):
+    def __call__(self, points, valid, grid=None, *, key=None, knn_method="auto"):
         k1, k2, k3, k_head = _keys(key, 4)
-        p1, v1, f1 = self.sa1(points, valid, None, key=k1)
-        p2, v2, f2 = self.sa2(p1, v1, f1, key=k2)
+        p1, v1, f1 = self.sa1(points, valid, None, key=k1, knn_method=knn_method)
+        p2, v2, f2 = self.sa2(p1, v1, f1, key=k2, knn_method=knn_method)
         return self.head(self.sa3(p2, v2, f2, key=k3), key=k_head)
 
 
@@ -266,13 +269,13 @@ class PointNeXt(nnx.Module):
         self.downs, self.blocks = nnx.List(downs), nnx.List(blocks)
         self.head = _Head(widths[-1], c.next_head, c.num_classes, c.dropout, rngs=rngs)
 
-    def __call__(self, points, valid, grid=None, *, key=None):
+    def __call__(self, points, valid, grid=None, *, key=None, knn_method="auto"):
         keys = iter(_keys(key, len(self.downs) + sum(map(len, self.blocks)) + 1))
         f = self.stem(points, valid, train=key is not None)
         for down, blocks in zip(self.downs, self.blocks, strict=True):
-            points, valid, f = down(points, valid, f, key=next(keys))
+            points, valid, f = down(points, valid, f, key=next(keys), knn_method=knn_method)
             for block in blocks:
-                f = block(points, valid, f, key=next(keys))
+                f = block(points, valid, f, key=next(keys), knn_method=knn_method)
         return self.head(_masked_max(f, valid), key=next(keys))
 
 
@@ -312,7 +315,8 @@ class CNN(nnx.Module):
         self.dropout = nnx.Dropout(c.dropout)
         self.out = nnx.Linear(widths[-1], c.num_classes, rngs=rngs)
 
-    def __call__(self, points, valid, grid=None, *, key=None):
+    def __call__(self, points, valid, grid=None, *, key=None, knn_method="auto"):
+        del knn_method  # no neighbour search: the one interface of every model
         x = range_image(points, valid, self.image, self.elevation)
         for i, (conv, norm) in enumerate(zip(self.convs, self.norms, strict=True)):
             x = jax.nn.relu(norm(conv(x), use_running_average=key is None))
@@ -358,15 +362,11 @@ def make_predict(graphdef, knn_method: str = "auto"):
         what it computes never depends on what was traced before (a serialized artifact
         needs ``blocked``: a KD-tree callback cannot be exported).
     """
-    if knn_method not in ("auto", "tree", "blocked"):
-        raise ValueError(f"knn_method must be auto, tree or blocked, got {knn_method!r}")
+    if knn_method not in KNN_METHODS:
+        raise ValueError(f"knn_method must be one of {KNN_METHODS}, got {knn_method!r}")
 
     @jax.jit
     def predict(params, rest, points, valid, grid=None):
-        model = nnx.merge(graphdef, params, rest)
-        if knn_method == "auto":
-            return model(points, valid, grid)
-        with auto_method(knn_method):
-            return model(points, valid, grid)
+        return nnx.merge(graphdef, params, rest)(points, valid, grid, knn_method=knn_method)
 
     return predict

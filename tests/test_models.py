@@ -133,6 +133,23 @@ def test_jit_equals_eager_and_pure_predict(model):
     np.testing.assert_allclose(jitted, eager, rtol=1e-5, atol=1e-5)
 
 
+def test_knn_method_reaches_every_neighbour_search(model):
+    name, m = model
+    points, valid = cloud(4)
+    graphdef, params, rest = split_model(m)
+    logits = {}
+    for method in ("tree", "blocked"):
+        predict = make_predict(graphdef, knn_method=method)
+        jaxpr = str(jax.make_jaxpr(predict)(params, rest, points, valid))
+        # A model with a kNN that ignored the argument would keep a host callback.
+        # (The CNN has no kNN.)
+        assert ("pure_callback" in jaxpr) == (method == "tree" and name != "cnn"), method
+        logits[method] = predict(params, rest, points, valid)
+    np.testing.assert_allclose(logits["blocked"], logits["tree"], rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="knn_method"):
+        make_predict(graphdef, knn_method="kd")
+
+
 def test_one_trace_per_shape():
     m = create_model(small("hybrid"), rngs=nnx.Rngs(0))
     graphdef, params, rest = split_model(m)

@@ -138,8 +138,8 @@ class Pool(nnx.Module):
         self.rate = rate
         self.neighbour_num = neighbour_num
 
-    def __call__(self, points, valid, features, *, key=None):
-        neighbours = knn(points, self.neighbour_num, valid)
+    def __call__(self, points, valid, features, *, key=None, knn_method="auto"):
+        neighbours = knn(points, self.neighbour_num, valid, method=knn_method)
         pooled = jnp.max(gather_neighbours(features, neighbours), axis=2)
         m = max(1, points.shape[1] // self.rate)
         idx, sub_valid = select_subset(points, valid, m, key, rate=self.rate)

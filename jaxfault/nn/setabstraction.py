@@ -28,9 +28,12 @@ def fps_centroids(points, valid, m: int, key=None):
     return jax.vmap(lambda p, v, s: farthest_point_indices(p, v, m, s[0]))(points, valid, start)
 
 
-def group(centroids, points, valid, features, radius: float, nsample: int):
-    """Grouped inputs (B, M, nsample, 3 + C): offsets / radius, then neighbour features."""
-    idx = knn_query(centroids, points, nsample, valid)
+def group(
+    centroids, points, valid, features, radius: float, nsample: int, knn_method: str = "auto"
+):
+    """Grouped inputs (B, M, nsample, 3 + C): offsets / radius, then neighbour features;
+    `knn_method` is the neighbour search (:mod:`jaxfault.graph`)."""
+    idx = knn_query(centroids, points, nsample, valid, method=knn_method)
     offsets = gather_neighbours(points, idx) - centroids[:, :, None, :]
     far = jnp.sum(jnp.square(offsets), axis=-1) > radius * radius
     idx = jnp.where(far, idx[..., :1], idx)
@@ -80,7 +83,7 @@ class SetAbstraction(nnx.Module):
         self.npoint, self.stride, self.radius, self.nsample = npoint, stride, radius, nsample
         self.mlp = SharedMLP(in_features + 3, widths, rngs=rngs)
 
-    def __call__(self, points, valid, features, *, key=None):
+    def __call__(self, points, valid, features, *, key=None, knn_method="auto"):
         train = key is not None
         npoint = max(1, points.shape[1] // self.stride) if self.stride else self.npoint
         if npoint is None:
@@ -93,7 +96,7 @@ class SetAbstraction(nnx.Module):
             count = -(-jnp.sum(valid, axis=1) // self.stride)
             c_valid = c_valid & (jnp.arange(npoint)[None, :] < count[:, None])
         centroids = jnp.where(c_valid[..., None], _take(points, idx), 0.0)
-        grouped = group(centroids, points, valid, features, self.radius, self.nsample)
+        grouped = group(centroids, points, valid, features, self.radius, self.nsample, knn_method)
         mask = jnp.broadcast_to(c_valid[..., None], grouped.shape[:-1])
         x = jnp.max(self.mlp(grouped, mask, train=train), axis=2)
         return centroids, c_valid, jnp.where(c_valid[..., None], x, 0.0)
@@ -110,9 +113,9 @@ class InvResMLP(nnx.Module):
         self.local = SharedMLP(width + 3, (width,), rngs=rngs)
         self.pointwise = SharedMLP(width, (width * expansion, width), rngs=rngs)
 
-    def __call__(self, points, valid, features, *, key=None):
+    def __call__(self, points, valid, features, *, key=None, knn_method="auto"):
         train = key is not None
-        grouped = group(points, points, valid, features, self.radius, self.nsample)
+        grouped = group(points, points, valid, features, self.radius, self.nsample, knn_method)
         mask = jnp.broadcast_to(valid[..., None], grouped.shape[:-1])
         x = jnp.max(self.local(grouped, mask, train=train), axis=2)
         x = self.pointwise(x, valid, train=train, last_relu=False)
