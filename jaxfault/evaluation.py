@@ -56,13 +56,13 @@ def _latency(predictor: Predictor, data: dict, samples: int) -> dict:
 
 
 def plot_confusion(matrix: np.ndarray, path: str | os.PathLike, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """Saves `matrix` (rows true, columns predicted) as an image: counts and row shares."""
+    # A Figure without pyplot: no backend is chosen or switched for the caller.
+    from matplotlib.figure import Figure
 
     norm = matrix / np.maximum(matrix.sum(axis=1, keepdims=True), 1)
-    fig, ax = plt.subplots(figsize=(6.5, 5.5), constrained_layout=True)
+    fig = Figure(figsize=(6.5, 5.5), layout="constrained")
+    ax = fig.subplots()
     ax.imshow(norm, cmap="Blues", vmin=0, vmax=1)
     names = [c.replace("_", "\n") for c in CLASSES]
     ax.set_xticks(range(len(CLASSES)), names)
@@ -82,7 +82,6 @@ def plot_confusion(matrix: np.ndarray, path: str | os.PathLike, title: str) -> N
             )
     ax.set_title(title)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def evaluate_predictor(

@@ -155,15 +155,14 @@ def _real_results(predictor, clouds: Mapping, draws: int, c_thresh: float) -> di
 
 def plot_confusions(rows: Sequence[dict], path: str | os.PathLike) -> None:
     """One figure, one confusion-matrix panel per row (rows = true, columns = predicted)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # A Figure without pyplot: no backend is chosen or switched for the caller.
+    from matplotlib.figure import Figure
 
     n = len(rows)
     cols = min(n, 3)
     height = -(-n // cols)
-    fig, axes = plt.subplots(height, cols, figsize=(4.2 * cols, 4.0 * height), squeeze=False)
+    fig = Figure(figsize=(4.2 * cols, 4.0 * height))
+    axes = fig.subplots(height, cols, squeeze=False)
     short = [c.split("_")[0] for c in CLASSES]
     for ax, row in zip(axes.ravel()[:n], rows, strict=True):
         matrix = np.asarray(row["confusion"])
@@ -183,7 +182,6 @@ def plot_confusions(rows: Sequence[dict], path: str | os.PathLike) -> None:
     fig.supylabel("true")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def run_table1(

@@ -3,6 +3,8 @@
 import dataclasses
 import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import jax
@@ -355,3 +357,21 @@ def test_evaluate_a_folder_of_own_sweeps(trained, tmp_path, capsys):
     manifest = json.loads((out / "data" / "manifest.json").read_text())
     assert manifest["config"]["source"] == {**manifest["config"]["source"], "kind": "directory"}
     assert sum(manifest["counts"]["test"].values()) == report["examples"] > 0
+
+
+def test_plots_leave_the_matplotlib_backend_alone(tmp_path):
+    # A library function must not pick (or switch) the caller's backend: no pyplot at all.
+    code = """
+import sys
+import numpy as np
+from jaxfault.evaluation import plot_confusion
+from jaxfault.table1 import plot_confusions
+matrix = np.arange(16).reshape(4, 4)
+plot_confusion(matrix, sys.argv[1] + "/one.png", "one")
+row = {"model": "hybrid", "sampling": "fps", "accuracy": 0.5, "confusion": matrix.tolist()}
+plot_confusions([row, row], sys.argv[1] + "/rows.png")
+assert "matplotlib.pyplot" not in sys.modules
+"""
+    subprocess.run([sys.executable, "-c", code, str(tmp_path)], check=True, timeout=120)
+    for name in ("one.png", "rows.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
