@@ -72,8 +72,6 @@ __all__ = [
     "update",
 ]
 
-FAULT_CLASSES = stages.FAULT_CLASSES
-
 
 class Level(enum.IntEnum):
     """``diagnostic_msgs/DiagnosticStatus`` levels."""
@@ -221,7 +219,7 @@ class VerifierState:
     timer_counter: int = 0
     lidar_counter: int = 0
     clean_counter: int = 0
-    class_votes: tuple[float, ...] = (0.0,) * len(FAULT_CLASSES)
+    class_votes: tuple[float, ...] = (0.0,) * len(stages.FAULT_CLASSES)
     location: dict | None = None
     latched: tuple[ConcludedFault, ...] = ()
     stages: tuple[tuple[str, object], ...] = ()
@@ -415,7 +413,7 @@ def conclude(
     elif any(f is not None for f in timer_flags):
         timer_counter = 0
 
-    votes = np.zeros(len(FAULT_CLASSES))
+    votes = np.zeros(len(stages.FAULT_CLASSES))
     location = None
     if lidar_flag:
         if state.lidar_counter:
@@ -435,7 +433,7 @@ def conclude(
         message = f"data acquisition error: {timer_counter} consecutive timer flags ({why})"
         new.append(ConcludedFault("acquisition_error", None, frame, timestamp, message))
     if lidar_counter > config.l_counter_thresh and "lidar_fault" not in kinds:
-        fault_class = FAULT_CLASSES[int(np.argmax(votes))] if np.any(votes > 0) else None
+        fault_class = stages.FAULT_CLASSES[int(np.argmax(votes))] if np.any(votes > 0) else None
         named = fault_class or "too few points"
         where = f" at {describe_location(location)}" if location else ""
         message = f"lidar fault ({named}){where}: {lidar_counter} consecutive flagged frames"
