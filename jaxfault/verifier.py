@@ -44,6 +44,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import json
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -691,11 +692,22 @@ class Verifier:
 
 
 def dumps(verdict: Verdict, **extra) -> str:
-    """One JSON line for a verdict (NaN becomes null)."""
-    return json.dumps({**verdict.to_dict(), **extra}, default=_json_default, allow_nan=False)
+    """One JSON line for a verdict and the `extra` fields: NaN and infinite floats become
+    null (at any depth, numpy scalars included), so the line is strict JSON."""
+    return json.dumps(_finite_json({**verdict.to_dict(), **extra}), allow_nan=False)
 
 
-def _json_default(value):
-    if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return value.item()
-    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+def _finite_json(value):
+    """`value` with dicts, lists and tuples walked, numpy scalars and arrays made Python
+    values, and non-finite floats replaced by None."""
+    if isinstance(value, dict):
+        return {k: _finite_json(x) for k, x in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_json(x) for x in value]
+    if isinstance(value, np.ndarray):
+        return _finite_json(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

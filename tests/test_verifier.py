@@ -123,6 +123,21 @@ def test_nonfinite_timestamp_is_reported():
     json.loads(v.dumps(verdict))
 
 
+def test_dumps_writes_nonfinite_floats_as_null():
+    _, (verdict,) = run(frames([NORMAL]))
+    extra = {
+        "latency_ms": float("nan"),
+        "nested": {"a": [1.0, float("inf"), (np.float32("nan"), np.float64(-np.inf))]},
+        "scalars": [np.float32(0.5), np.int64(3), np.bool_(True)],
+        "array": np.array([np.nan, 2.0]),
+    }
+    line = json.loads(v.dumps(verdict, **extra))  # strict JSON: no NaN or Infinity tokens
+    assert line["latency_ms"] is None
+    assert line["nested"] == {"a": [1.0, None, [None, None]]}
+    assert line["scalars"] == [0.5, 3, True] and line["array"] == [None, 2.0]
+    assert line["level"] == "OK" and line["frame"] == 0
+
+
 def test_gap_noted_in_message():
     obs = frames([NORMAL]) + frames([NORMAL], start=2.0)
     _, verdicts = run(obs)
