@@ -24,8 +24,6 @@ Each shard depends only on the config and its scan ids, never on the number of w
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import functools
 import hashlib
 import json
 import logging
@@ -49,15 +47,8 @@ from jaxfault.faults import (
     PartialOcclusionConfig,
     apply_fault,
 )
-from jaxfault.grid import grid_features, returns_mask
-from jaxfault.preprocess import (
-    distance_sample_host,
-    farthest_point_sample,
-    pad_to_bucket,
-    range_filter_host,
-)
-from jaxfault.rings import recover_rings
 from jaxfault.sources import SkippedScan, SourceConfig, iter_scans, list_scans, scan_seed
+from jaxfault.sweep import measure, returns
 
 __all__ = ["SPLITS", "DataConfig", "build_dataset", "load_split", "main"]
 
@@ -80,44 +71,31 @@ def assign_splits(scan_ids: list[str], config: DataConfig) -> dict[str, list[str
     return {name: sorted(part) for name, part in zip(SPLITS, parts, strict=True)}
 
 
-@functools.partial(jax.jit, static_argnames="n")
-def _fps(points, valid, n, key):
-    return farthest_point_sample(points, valid, n, key)
-
-
 def _example_key(config: DataConfig, scan_id: str, class_id: int) -> jax.Array:
     key = jax.random.fold_in(jax.random.key(config.seed), scan_seed(scan_id))
     return jax.random.fold_in(key, class_id)
 
 
 def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
-    """The four examples (normal + each fault) of one source scan, preprocessed."""
+    """The four examples (normal + each fault) of one source scan, measured as the predictor
+    measures a sweep (:func:`jaxfault.sweep.measure`)."""
     # A fault of the sensor acts on every return it gives (a dirty window does not know the
-    # range filter); the model's points are then range-filtered, the grid counts every return.
-    if cloud.ring is None:
-        # Rings recovered from the raw sweep, in its point order, with their real error: the
-        # predictor does the same for a sweep without a ring field.
-        cloud = dataclasses.replace(cloud, ring=recover_rings(cloud.xyz).ring)
-    returns = cloud.select(returns_mask(cloud.xyz, config.grid_min_range))
+    # range filter), with the rings they came with or were recovered with.
+    cloud = returns(cloud, config)
     examples = []
     for class_id in range(len(CLASSES)):
         key = _example_key(config, scan_id, class_id)
-        faulted, info = apply_fault(class_id, returns, key, config.faults)
-        boxed = faulted.select(range_filter_host(faulted.xyz, config.box, config.min_range))
-        if config.sampling == "distance":
-            out, out_valid = distance_sample_host(boxed.xyz, None, config.n_input, config.stride)
-        else:
-            padded, pvalid = pad_to_bucket(boxed.xyz)
-            out, out_valid = _fps(padded, pvalid, config.n_input, jax.random.fold_in(key, 99))
+        faulted, info = apply_fault(class_id, cloud, key, config.faults)
+        sweep = measure(faulted.xyz, faulted.ring, config, key=jax.random.fold_in(key, 99))
         examples.append(
             {
-                "points": np.asarray(out),
-                "valid": np.asarray(out_valid),
-                "grid": grid_features(faulted.xyz, faulted.ring, config.grid),
+                "points": np.asarray(sweep.points),
+                "valid": np.asarray(sweep.valid),
+                "grid": sweep.grid,
                 "label": class_id,
                 "scan_id": scan_id,
                 "params": json.dumps(info.params, sort_keys=True),
-                "n_points": len(boxed),
+                "n_points": sweep.n_points,
             }
         )
     return examples

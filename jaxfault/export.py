@@ -3,22 +3,24 @@
     python -m jaxfault.export [--model pretrained/default] [--out exported/default]
 
 writes ``detector.jaxexport`` and ``detector.json`` into the output folder. The artifact is
-``detect(xyz float32[N, 3], valid bool[N]) -> probabilities float32[4]`` for one raw sweep,
-with the range filter, distance sampling and the network inside and the weights baked in; N
-is symbolic (any N >= 1: the artifact pads a small sweep with invalid rows itself). It
-needs only ``jax`` to run, not this package::
+``detect(xyz float32[N, 3], valid bool[N], ring int32[N]) -> probabilities float32[4]`` for
+one raw sweep, with everything of :func:`jaxfault.sweep.measure` inside: the returns, the
+firing-grid occupancy per ring and sector, the range filter, distance sampling and the
+network, with the weights baked in. N is symbolic (any N >= 1: the artifact pads a small
+sweep itself); `valid` marks the rows that are points (pad a stream's sweeps to a few fixed
+sizes with false rows, so that a runtime compiles for a few shapes only). A model without an
+occupancy branch exports ``detect(xyz, valid)``. It needs only ``jax`` to run, not this
+package::
 
     import jax, numpy as np
     detect = jax.export.deserialize(open("detector.jaxexport", "rb").read())
-    probs = detect.call(xyz.astype(np.float32), np.ones(len(xyz), bool))
+    probs = detect.call(xyz.astype(np.float32), np.ones(len(xyz), bool), ring.astype(np.int32))
 
-The kNN graph is computed in XLA (the blocked method) because a serialized artifact cannot call
-back into Python; its answers equal the CPU KD-tree's, up to the order of tied neighbours.
-
-A model with an occupancy branch (the shipped one) exports ``detect(xyz, valid, grid)``: the
-sweep's firing-grid occupancy ``grid float32[G, S, 4]`` is a host computation (a sort per ring
-and a histogram mode, :func:`jaxfault.grid.grid_features` on the range-filtered returns, or
-``Predictor.grid(xyz, ring)``), so it is an input of the artifact, not part of it.
+`ring` is each point's laser ring (0 = lowest beam, below 256): the sensor's ring field, or,
+for a sweep without one, the rings :func:`jaxfault.rings.recover_rings` finds on the host
+(recovery searches and matches tables; it is not traced). The kNN graph is computed in XLA
+(the blocked method) because a serialized artifact cannot call back into Python; its answers
+equal the CPU KD-tree's, up to the order of tied neighbours.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import jax.numpy as jnp
 
 from jaxfault import CLASSES, __version__
 from jaxfault.models import make_predict
-from jaxfault.preprocess import distance_sample, range_filter
+from jaxfault.sweep import traced
 
 __all__ = ["export_predictor", "sampling_window"]
 
@@ -59,29 +61,23 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
     if data.sampling != "distance":
         raise ValueError("only distance-sampling models can be exported")
 
-    uses_grid = getattr(predictor, "uses_grid", False)
+    uses_grid = predictor.uses_grid
 
     # Its own jitted function with the XLA kNN: the predictor's (KD-tree callback, already
     # traced when the predictor has run) cannot be serialized.
     logits_fn = make_predict(predictor.graphdef, knn_method="blocked")
 
-    window = sampling_window(predictor)
-
-    def detect(xyz, valid, *grid):
-        # Padded inside: a sweep smaller than the sampling window is as valid as any.
-        xyz = jnp.concatenate([xyz, jnp.zeros((window, 3), xyz.dtype)])
-        valid = jnp.concatenate([valid, jnp.zeros((window,), bool)])
-        keep = range_filter(xyz, valid, data.box, data.min_range)
-        points, sampled = distance_sample(xyz, keep, data.n_input, data.stride)
-        extra = (grid[0][None],) if grid else ()
+    def detect(xyz, valid, *ring):
+        ring = ring[0] if ring else jnp.zeros(xyz.shape[:1], jnp.int32)
+        points, sampled, grid = traced(xyz, valid, ring, data)
+        extra = (grid[None],) if uses_grid else ()
         logits = logits_fn(predictor.params, predictor.rest, points[None], sampled[None], *extra)
         return jax.nn.softmax(logits, axis=-1)[0]
 
     (n,) = jax.export.symbolic_shape("n")
     args = (jax.ShapeDtypeStruct((n, 3), jnp.float32), jax.ShapeDtypeStruct((n,), jnp.bool_))
-    grid_shape = (data.grid.ring_groups, data.grid.sectors, 4)
     if uses_grid:
-        args += (jax.ShapeDtypeStruct(grid_shape, jnp.float32),)
+        args += (jax.ShapeDtypeStruct((n,), jnp.int32),)
     exported = jax.export.export(jax.jit(detect), platforms=tuple(platforms))(*args)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -89,17 +85,17 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
     artifact.write_bytes(exported.serialize())
     inputs = {
         "xyz": {"shape": ["N", 3], "dtype": "float32", "unit": "m, sensor frame"},
-        "valid": {"shape": ["N"], "dtype": "bool"},
+        "valid": {"shape": ["N"], "dtype": "bool", "meaning": "false for padding rows"},
         "sampling_window": sampling_window(predictor),
     }
     if uses_grid:
-        inputs["grid"] = {
-            "shape": list(grid_shape),
-            "dtype": "float32",
-            "computed_by": "jaxfault.grid.grid_features of the range-filtered returns "
-            "(Predictor.grid(xyz, ring))",
+        inputs["ring"] = {
+            "shape": ["N"],
+            "dtype": "int32",
+            "meaning": "laser ring, 0 = lowest beam, below 256: the ring field, or "
+            "jaxfault.rings.recover_rings(xyz).ring for a sweep without one",
         }
-    names = ["xyz", "valid"] + (["grid"] if uses_grid else [])
+    names = ["xyz", "valid"] + (["ring"] if uses_grid else [])
     meta = {
         "artifact": ARTIFACT,
         "function": f"detect({', '.join(names)}) -> probabilities",
@@ -110,6 +106,8 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
             "min_range": data.min_range,
             "n_input": data.n_input,
             "stride": data.stride,
+            "grid_min_range": data.grid_min_range,
+            "grid": {"ring_groups": data.grid.ring_groups, "sectors": data.grid.sectors},
         },
         "platforms": list(exported.platforms),
         "calling_convention_version": exported.calling_convention_version,

@@ -286,9 +286,127 @@ def _gap_counts(a, r, diff, same, n_rings, step, sectors):
 def returns_mask(xyz, min_range: float) -> np.ndarray:
     """bool (N,): the points at least `min_range` from the sensor, the sweep's returns (nearer
     ones are no-return placeholders); what faults act on and the grid counts."""
-    return np.linalg.norm(np.asarray(xyz, np.float64).reshape(-1, 3), axis=1) >= min_range
+    distance = np.linalg.norm(np.asarray(xyz, np.float64).reshape(-1, 3), axis=1)
+    return np.isfinite(distance) & (distance >= min_range)
 
 
 def grid_features(xyz, ring=None, config: GridConfig = GridConfig()) -> np.ndarray:
     """float32 (G, S, 4): :func:`occupancy_grid`'s features alone."""
     return occupancy_grid(xyz, ring, config).features
+
+
+# --- the traced form --------------------------------------------------------------------------
+#
+# The same grid in jax.numpy, for a sweep padded to a fixed size with a mask, so that a
+# compiled artifact can measure it itself. It runs in float64 (inside ``jax.enable_x64``,
+# whatever the caller's setting) because the host form does: a return within a float32
+# rounding of a sector's edge, or a gap within one of half a slot, would otherwise be counted
+# in another cell. Every step mirrors the host form above.
+
+MAX_RINGS = 256  # ring ids the traced grid counts (0 .. MAX_RINGS - 1)
+_LOG_BINS = 1400  # > log(40000 / 50) / 0.005 + 1: every histogram bin of _sorted_step
+
+
+def grid_features_jnp(xyz, keep, ring, config: GridConfig = GridConfig()):
+    """float32 (G, S, 4): :func:`grid_features` of the returns ``xyz[keep]`` with rings
+    ``ring[keep]``, in jax.numpy (traceable, any fixed N; rings outside 0 .. MAX_RINGS - 1
+    are not counted). Equal to the host form up to float64 rounding."""
+    import jax
+    import jax.numpy as jnp
+
+    with jax.enable_x64(True):
+        return _grid_jnp(jnp, jax.lax, xyz, keep, ring, config).astype(jnp.float32)
+
+
+def _grid_jnp(jnp, lax, xyz, keep, ring, config: GridConfig):
+    s, g = config.sectors, config.ring_groups
+    two_pi = 2 * np.pi
+    xyz = jnp.asarray(xyz).astype(jnp.float64)
+    ring = jnp.asarray(ring).astype(jnp.int64)
+    keep = jnp.asarray(keep, bool) & (ring >= 0) & (ring < MAX_RINGS)
+    n_rings = jnp.max(jnp.where(keep, ring, -1)) + 1
+    azimuth = jnp.mod(jnp.arctan2(xyz[:, 1], xyz[:, 0]), two_pi)
+    # Sorted by ring, then azimuth; the points that are not returns last (ring MAX_RINGS).
+    r, a = lax.sort((jnp.where(keep, ring, MAX_RINGS), azimuth), num_keys=2, is_stable=True)
+    ok = r < MAX_RINGS
+    gap, same = jnp.diff(a), (r[1:] == r[:-1]) & ok[1:]
+
+    # _sorted_step: the mode of the log gaps (numpy's histogram, bin for bin), then the median
+    # of the gaps within 3 % of it.
+    usable = same & (gap > two_pi / 40000) & (gap < two_pi / 50)
+    log_gap = jnp.log(jnp.where(usable, gap, 1.0))
+    low = jnp.min(jnp.where(usable, log_gap, jnp.inf))
+    high = jnp.max(jnp.where(usable, log_gap, -jnp.inf))
+    bins = jnp.floor((high - low) / 0.005).astype(jnp.int64) + 1
+    flat = high == low
+    first, last = jnp.where(flat, low - 0.5, low), jnp.where(flat, high + 0.5, high)
+    width = (last - first) / bins
+    index = (((log_gap - first) / (last - first)) * bins).astype(jnp.int64)
+    index = jnp.clip(index, 0, bins - 1)
+
+    def edge(i):  # np.linspace(first, last, bins + 1)[i]
+        return jnp.where(i >= bins, last, i * width + first)
+
+    index = jnp.where(log_gap < edge(index), index - 1, index)
+    index = jnp.where((log_gap >= edge(index + 1)) & (index != bins - 1), index + 1, index)
+    counts = (
+        jnp.zeros(_LOG_BINS, jnp.int64).at[jnp.where(usable, index, _LOG_BINS)].add(1, mode="drop")
+    )
+    mode = jnp.min(jnp.where(counts == jnp.max(counts), jnp.arange(_LOG_BINS), _LOG_BINS))
+    centre = jnp.exp((edge(mode) + edge(mode + 1)) / 2.0)
+    near = usable & (jnp.abs(gap / centre - 1.0) < 0.03)
+    n_near = jnp.sum(near)
+    ordered = jnp.sort(jnp.where(near, gap, jnp.inf))
+    median = (ordered[jnp.maximum(n_near - 1, 0) // 2] + ordered[n_near // 2]) / 2.0
+    step = jnp.where(n_near > 0, median, centre)
+    step = jnp.where(jnp.sum(usable) < 50, 0.0, step)
+    measured = step > 0
+    step = jnp.where(measured, step, 1.0)
+
+    # _returns_per_firing: runs of returns of one ring within 2 % of a step.
+    new = jnp.concatenate([jnp.ones(1, bool), ~same | (gap >= _SAME_FIRING * step)])
+    run = jnp.cumsum(new) - 1
+    size = jnp.zeros(r.shape, jnp.int64).at[run].add(ok.astype(jnp.int64))
+    starts = new & ok
+    n_runs = jnp.maximum(jnp.sum(starts), 1)
+    held = jnp.minimum(size[run], _MAX_RETURNS)
+    per_firing = 1
+    for k in range(2, _MAX_RETURNS + 1):
+        share = jnp.sum(starts & (held >= k)) / n_runs
+        per_firing = jnp.where(share >= _MODE_SHARE, k, per_firing)
+
+    def per_cell(ring_of, sector_of, weight):
+        flat = jnp.where(weight > 0, ring_of * s + sector_of, MAX_RINGS * s)
+        out = jnp.zeros(MAX_RINGS * s, jnp.float64).at[flat].add(weight, mode="drop")
+        return out.reshape(MAX_RINGS, s)
+
+    def sector_of(angle):
+        return jnp.minimum((angle / two_pi * s).astype(jnp.int64), s - 1)
+
+    cells = per_cell(r, sector_of(a), ok.astype(jnp.float64)) / per_firing
+    # _gap_counts: runs of missing slots within a ring, and each ring's wrap-around gap.
+    ends = ok & jnp.concatenate([~same, jnp.ones(1, bool)])  # the last return of its ring
+    ring_first = jnp.full(MAX_RINGS + 1, jnp.inf).at[r].min(a)
+    wrap = ring_first[r] + two_pi - a
+    start = jnp.concatenate([a[:-1], a])
+    length = jnp.concatenate([gap, wrap])
+    counted = jnp.concatenate([same, ends])
+    ring_of = jnp.concatenate([r[:-1], r])
+    missing = jnp.rint(length / step) - 1
+    short = per_cell(ring_of, sector_of(start), (counted & (missing >= 1) & (missing <= 2)) * 1.0)
+    medium = per_cell(ring_of, sector_of(start), (counted & (missing >= 3) & (missing <= 8)) * 1.0)
+
+    # grid_from_cells
+    firings = jnp.round(two_pi / step)
+    occupancy = jnp.minimum(cells / (firings / s), 1.0)
+    returned = jnp.maximum(cells, 1.0)
+    rings = jnp.arange(MAX_RINGS)
+    member = rings < n_rings
+    group = jnp.where(member, (rings * g) // jnp.maximum(n_rings, 1), g)
+    members = jnp.zeros(g + 1).at[group].add(1.0)[:g]
+    channels = (occupancy, (occupancy < 0.25) * 1.0, short / returned, medium / returned)
+    features = (
+        jnp.stack([jnp.zeros((g + 1, s)).at[group].add(c)[:g] for c in channels], axis=-1)
+        / jnp.maximum(members, 1.0)[:, None, None]
+    )
+    return jnp.where(measured & (n_rings > 0), features, 0.0)

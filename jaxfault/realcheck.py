@@ -18,8 +18,8 @@ import numpy as np
 
 from jaxfault import CLASSES
 from jaxfault.faults import FaultConfig, apply_fault
-from jaxfault.grid import returns_mask
 from jaxfault.io import PointCloud
+from jaxfault.sweep import returns
 
 __all__ = ["FAULT_VARIANTS", "SweepResult", "check_sweeps", "fault_variants", "summarise"]
 
@@ -65,11 +65,6 @@ class SweepResult:
         return 1.0 - self.probabilities[0]
 
 
-def _returns(cloud: PointCloud, data) -> PointCloud:
-    """The sweep's returns, the cloud faults act on (as in the dataset builder)."""
-    return cloud.select(returns_mask(cloud.xyz, data.grid_min_range))
-
-
 def check_sweeps(
     predictor, clouds: Mapping[str, PointCloud], *, draws: int = 12, seed: int = 0
 ) -> list[SweepResult]:
@@ -86,13 +81,13 @@ def check_sweeps(
     results = []
     root = jax.random.key(seed)
     for s, (name, cloud) in enumerate(clouds.items()):
-        returns = _returns(cloud, data)
-        probs = predictor.predict_cloud(returns)
+        cloud = returns(cloud, data)
+        probs = predictor.predict_cloud(cloud)
         results.append(SweepResult(name, "normal", -1, 0, int(np.argmax(probs)), _tuple(probs)))
         for v, (variant, class_id, config) in enumerate(fault_variants(data.faults)):
             for i in range(draws):
                 key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, s), v), i)
-                faulted, _ = apply_fault(class_id, returns, key, config)
+                faulted, _ = apply_fault(class_id, cloud, key, config)
                 probs = predictor.predict_cloud(faulted)
                 results.append(
                     SweepResult(name, variant, i, class_id, int(np.argmax(probs)), _tuple(probs))

@@ -52,9 +52,9 @@ import numpy as np
 from jaxfault import CLASSES, stages
 from jaxfault.config import DataConfig
 from jaxfault.grid import rings_from_table
-from jaxfault.predict import check_sweep, prepare, sweep_cells
 from jaxfault.rings import Rings, RingTracker
 from jaxfault.ros import time_span
+from jaxfault.sweep import Sweep, check_sweep, measure
 
 __all__ = [
     "ConcludedFault",
@@ -559,8 +559,10 @@ class Verifier:
     """The stepwise verifier for a stream of sweeps.
 
     Args:
-      predictor: a :class:`jaxfault.predict.Predictor` (or anything with ``preprocess`` and
-        ``predict``); None runs stages 1 and 2 only.
+      predictor: a :class:`jaxfault.predict.Predictor`, or any model with its four members:
+        ``data`` (the :class:`jaxfault.config.DataConfig` that sweeps are measured with),
+        ``uses_grid`` (whether it reads the grid), ``predict_measured(sweep) -> probs (4,)``
+        and ``warmup()``; None runs stages 1 and 2 only.
       config: thresholds.
       on_fault: called as ``on_fault(fault, verdict)`` once per concluded fault.
       on_clear: called as ``on_clear(fault, verdict)`` when a latched fault clears.
@@ -641,54 +643,37 @@ class Verifier:
     def warmup(self) -> None:
         """Compiles the model for its input shape, so the first frame's latency does not
         include compilation (a no-op without a model)."""
-        if self.predictor is None or not hasattr(self.predictor, "config"):
-            return
-        data = self.predictor.config.data
-        n = data.n_input
-        inputs = (np.zeros((1, n, 3), np.float32), np.zeros((1, n), bool))
-        if getattr(self.predictor, "uses_grid", False):
-            inputs += (np.zeros((1, data.grid.ring_groups, data.grid.sectors, 4), np.float32),)
-        self.predictor.predict(*inputs)
+        if self.predictor is not None:
+            self.predictor.warmup()
 
     def _measure(self, xyz, ring=None):
-        """``(points in range, probabilities or None, cells or None)`` of one sweep: the
-        returns per ring and sector are measured once, for the occupancy stage and the
-        model's grid input alike; the model is not run when the point count fails."""
+        """``(points in range, probabilities or None, cells or None)`` of one sweep, measured
+        once (:func:`jaxfault.sweep.measure`) for the stages and the model alike; the model is
+        not run when the point count fails."""
         xyz = check_sweep(xyz)
         if ring is None and self.elevations_deg is not None:
             ring = rings_from_table(xyz, self.elevations_deg)
         rings = self.rings(xyz, ring)
         self.last_rings = rings
-        ring = rings.ring
-        data = self.predictor.config.data if hasattr(self.predictor, "config") else DataConfig()
-        needs_grid = getattr(self.predictor, "uses_grid", False)
-        if self.predictor is None:
-            points, valid, n_points = prepare(xyz, data)
-        elif hasattr(self.predictor, "config"):
-            # The sampling runs on the device while the host measures the cells below.
-            points, valid, n_points = self.predictor.prepare(xyz, on_device=True)
-        else:
-            points, valid, n_points = self.predictor.prepare(xyz)
-        cells = None
-        if self.config.occupancy or needs_grid:
-            cells = sweep_cells(xyz, ring, data)
+        model = self.predictor
+        data = DataConfig() if model is None else model.data
+        needs_grid = model is not None and model.uses_grid
+        # The sampling runs on the device while the host measures the cells.
+        sweep = measure(xyz, rings, data, cells=self.config.occupancy or needs_grid, on_device=True)
+        n_points = sweep.n_points
+        judged = model is not None and n_points >= stages.count_threshold(
+            self.state.reference, self.config
+        )
         if not rings.trusted:
             # Rings that could not be recovered: the occupancy stage and a model that reads
             # the firing grid do not judge this sweep (no "dead rings" that do not exist).
-            if needs_grid or n_points < count_threshold(self.state, self.config):
+            if needs_grid or not judged:
                 return n_points, None, None
-            return n_points, self._probabilities(points, valid), None
-        if self.predictor is None or n_points < count_threshold(self.state, self.config):
-            return n_points, None, cells
-        grid = self.predictor.grid(xyz, ring, cells) if needs_grid else None
-        return n_points, self._probabilities(points, valid, grid), cells
+            return n_points, self._probabilities(sweep), None
+        return n_points, self._probabilities(sweep) if judged else None, sweep.cells
 
-    def _probabilities(self, points, valid, grid=None):
-        if self.predictor is None:
-            return None
-        inputs = (points[None], valid[None]) + (() if grid is None else (grid[None],))
-        probs = np.asarray(self.predictor.predict(*inputs)[0])
-        return tuple(float(v) for v in probs)
+    def _probabilities(self, sweep: Sweep) -> tuple[float, ...]:
+        return tuple(float(v) for v in np.asarray(self.predictor.predict_measured(sweep)))
 
 
 def dumps(verdict: Verdict, **extra) -> str:

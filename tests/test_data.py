@@ -153,14 +153,15 @@ def test_cli_build(tmp_path, capsys):
 
 def test_example_grids_count_every_return_of_the_sweep():
     from jaxfault.data import make_examples
-    from jaxfault.predict import sweep_grid
+    from jaxfault.sweep import measure
 
     cloud = simulate_scan(3, "urban")
     config = DataConfig(n_input=128, box=((-20.0, 20.0), (-20.0, 20.0), (-3.0, 1.0)))
     examples = make_examples("sim/urban/000003", cloud, config)
     # The normal example's grid is the grid the predictor computes for the raw sweep: the
     # returns the smaller box leaves out still count as returned.
-    np.testing.assert_array_equal(examples[0]["grid"], sweep_grid(cloud.xyz, cloud.ring, config))
+    grid = measure(cloud.xyz, cloud.ring, config).grid
+    np.testing.assert_array_equal(examples[0]["grid"], grid)
     inside = cloud.select(np.asarray(range_filter(cloud.xyz, None, config.box, 1.0)))
     assert (
         grid_features(inside.xyz, inside.ring)[..., 0].mean() < examples[0]["grid"][..., 0].mean()

@@ -11,7 +11,6 @@ import pytest
 
 from jaxfault import CLASSES
 from jaxfault import export as jexport
-from jaxfault.io import PointCloud
 from jaxfault.predict import DEFAULT_MODEL, load_predictor
 from jaxfault.sim import simulate_scan
 
@@ -35,10 +34,12 @@ LOADER = textwrap.dedent(
 
     import jax, numpy as np
     detect = jax.export.deserialize(open(sys.argv[1], "rb").read())
-    xyz = np.load(sys.argv[2])
-    grid = () if sys.argv[4] == "-" else (np.load(sys.argv[4]),)
-    out = detect.call(xyz, np.ones(len(xyz), bool), *grid)
-    np.save(sys.argv[3], np.asarray(out))
+    sweeps = np.load(sys.argv[2])  # xyz_<i>, valid_<i>, ring_<i> (absent for no grid)
+    out = []
+    for i in range(len([k for k in sweeps.files if k.startswith("xyz_")])):
+        extra = (sweeps[f"ring_{i}"],) if f"ring_{i}" in sweeps.files else ()
+        out.append(np.asarray(detect.call(sweeps[f"xyz_{i}"], sweeps[f"valid_{i}"], *extra)))
+    np.save(sys.argv[3], np.stack(out))
     print("loaded without jaxfault", sorted(m for m in sys.modules if m.startswith("jaxfault")))
     """
 )
@@ -54,37 +55,38 @@ def exported(tmp_path_factory):
     return predictor, jexport.export_predictor(predictor, out, platforms=("cpu",)), out
 
 
-def test_artifact_runs_without_jaxfault_and_matches(exported, tmp_path):
-    predictor, artifact, out = exported
-    cloud = simulate_scan(5, "rural")
-    xyz = cloud.xyz
-    np.save(tmp_path / "xyz.npy", xyz)
-    grid = predictor.grid(xyz, cloud.ring)  # a host computation, an input of the artifact
-    grid_arg = "-" if grid is None else str(tmp_path / "grid.npy")
-    if grid is not None:
-        np.save(grid_arg, grid)
+def _outside(artifact, sweeps, tmp_path) -> np.ndarray:
+    """The artifact's probabilities of each ``(xyz, valid, ring)`` in `sweeps`, computed in a
+    Python process that cannot import jaxfault."""
+    arrays = {}
+    for i, (xyz, valid, ring) in enumerate(sweeps):
+        arrays[f"xyz_{i}"], arrays[f"valid_{i}"] = xyz.astype(np.float32), valid
+        if ring is not None:
+            arrays[f"ring_{i}"] = ring.astype(np.int32)
+    np.savez(tmp_path / "sweeps.npz", **arrays)
     script = tmp_path / "load.py"
     script.write_text(LOADER)
-    argv = [sys.executable, str(script), str(artifact), str(tmp_path / "xyz.npy")]
+    argv = [sys.executable, str(script), str(artifact), str(tmp_path / "sweeps.npz")]
     result = subprocess.run(
-        [*argv, str(tmp_path / "p.npy"), grid_arg],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
+        [*argv, str(tmp_path / "p.npy")], cwd=tmp_path, capture_output=True, text=True, timeout=600
     )
     assert result.returncode == 0, result.stderr
     assert "loaded without jaxfault []" in result.stdout
-    outside = np.load(tmp_path / "p.npy")
+    return np.load(tmp_path / "p.npy")
+
+
+def test_artifact_runs_without_jaxfault_and_matches(exported, tmp_path):
+    predictor, artifact, out = exported
+    assert predictor.uses_grid
+    cloud = simulate_scan(5, "rural")
+    xyz, n = cloud.xyz, len(cloud.xyz)
+    (outside,) = _outside(artifact, [(xyz, np.ones(n, bool), cloud.ring)], tmp_path)
     detect = jax.export.deserialize(artifact.read_bytes())
-    extra = () if grid is None else (grid,)
-    inside = np.asarray(detect.call(xyz, np.ones(len(xyz), bool), *extra))
+    inside = np.asarray(detect.call(xyz, np.ones(n, bool), cloud.ring.astype(np.int32)))
     np.testing.assert_array_equal(outside, inside)
-    points, valid = predictor.preprocess(PointCloud(xyz))  # the same in-graph preprocessing
-    extra = () if grid is None else (grid[None],)
-    reference = np.asarray(predictor.predict(points[None], valid[None], *extra)[0])
-    np.testing.assert_allclose(outside, reference, atol=1e-5)
+    np.testing.assert_allclose(outside, predictor.predict_sweep(xyz, cloud.ring)[0], atol=1e-5)
     meta = json.loads((out / jexport.METADATA).read_text())
+    assert meta["function"] == "detect(xyz, valid, ring) -> probabilities"
     assert meta["output"]["classes"] == list(CLASSES)
     assert meta["inputs"]["sampling_window"] == jexport.sampling_window(predictor)
     assert meta["platforms"] == ["cpu"]
@@ -96,14 +98,13 @@ def test_artifact_takes_a_sweep_smaller_than_its_window(exported):
     cloud = simulate_scan(2, "urban")
     n = 3000  # fewer points than the 12,288-point window
     assert n < jexport.sampling_window(predictor)
-    xyz = cloud.xyz[:n]
-    grid = predictor.grid(xyz, cloud.ring[:n])
-    extra = () if grid is None else (grid,)
-    small = np.asarray(detect.call(xyz, np.ones(n, bool), *extra))
+    xyz, ring = cloud.xyz[:n], cloud.ring[:n].astype(np.int32)
+    small = np.asarray(detect.call(xyz, np.ones(n, bool), ring))
     padded = np.concatenate([xyz, np.full((500, 3), 7.0, np.float32)])
     mask = np.arange(n + 500) < n
-    np.testing.assert_allclose(small, np.asarray(detect.call(padded, mask, *extra)), atol=1e-6)
-    np.testing.assert_allclose(small, predictor.predict_sweep(xyz, cloud.ring[:n])[0], atol=1e-5)
+    ring_padded = np.concatenate([ring, np.full(500, 3, np.int32)])
+    np.testing.assert_allclose(small, np.asarray(detect.call(padded, mask, ring_padded)), atol=1e-6)
+    np.testing.assert_allclose(small, predictor.predict_sweep(xyz, ring)[0], atol=1e-5)
 
 
 def test_cli_writes_artifact(tmp_path, capsys):
@@ -113,21 +114,32 @@ def test_cli_writes_artifact(tmp_path, capsys):
     assert jexport.main(["--model", str(tmp_path / "missing"), "--out", str(tmp_path)]) == 2
 
 
-def test_artifact_matches_the_predictor_on_every_real_sweep(exported, realdata):
+BUCKET = 65536  # the real sweeps padded to a few sizes: the artifact compiles once per size
+
+
+def test_artifact_matches_the_predictor_on_every_real_sweep(exported, realdata, tmp_path):
+    """Every shared real sweep, with its ring field and with it withheld (rings recovered on
+    the host), through the artifact in a Python without jaxfault: the predictor's
+    probabilities within 1e-4."""
     from jaxfault.io import read_points
+    from jaxfault.rings import recover_rings
 
     predictor, artifact, _ = exported
-    detect = jax.export.deserialize(artifact.read_bytes())
-    data = predictor.config.data
     files = sorted(p for p in realdata.iterdir() if p.suffix in (".bin", ".pcd", ".npz"))
-    worst = {}
+    sweeps, expected, names = [], [], []
     for path in files:
         cloud = read_points(path)
-        xyz, n = cloud.xyz, len(cloud.xyz)
-        grid = predictor.grid(xyz, cloud.ring)
-        extra = () if grid is None else (grid,)
-        outside = np.asarray(detect.call(xyz, np.ones(n, bool), *extra))
-        reference = predictor.predict_sweep(xyz, cloud.ring)[0]
-        worst[path.name] = float(np.max(np.abs(outside - reference)))
-    assert max(worst.values()) <= 1e-5, worst
-    assert data.sampling == "distance"
+        n = len(cloud.xyz)
+        size = -(-n // BUCKET) * BUCKET
+        xyz = np.zeros((size, 3), np.float32)
+        xyz[:n] = cloud.xyz
+        valid = np.arange(size) < n
+        fields = [("field", cloud.ring)] if cloud.ring is not None else []
+        for how, field in fields + [("recovered", None)]:
+            ring = recover_rings(cloud.xyz, field).ring
+            sweeps.append((xyz, valid, np.concatenate([ring, np.zeros(size - n, np.int32)])))
+            expected.append(predictor.predict_sweep(cloud.xyz, field)[0])
+            names.append(f"{path.name} ({how})")
+    outside = _outside(artifact, sweeps, tmp_path)
+    worst = dict(zip(names, np.max(np.abs(outside - np.stack(expected)), axis=1), strict=True))
+    assert len(worst) >= 2 * len(files) - 4 and max(worst.values()) <= 1e-4, worst

@@ -164,10 +164,14 @@ def test_distance_sample_stride_keeps_the_same_window_thinner():
 
 
 @pytest.mark.parametrize("stride", [1, 12])
-def test_host_prepare_equals_distance_sample(stride):
+def test_host_sampling_equals_distance_sample(stride):
     from jaxfault.data import DataConfig
-    from jaxfault.predict import prepare
     from jaxfault.sim import simulate_scan
+    from jaxfault.sweep import measure
+
+    def prepare(xyz, data):
+        sweep = measure(xyz, None, data, cells=False)
+        return sweep.points, sweep.valid, sweep.n_points
 
     xyz = simulate_scan(2, "urban").xyz
     xyz = np.concatenate([xyz, xyz[:500], np.full((3, 3), np.nan, np.float32)])  # ties, NaN

@@ -13,6 +13,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from jaxfault import stream
+from jaxfault.config import DataConfig
 from jaxfault.io import PointCloud, write_points
 from jaxfault.sim import simulate_scan, simulate_sequence
 from jaxfault.sim.pcap import write_pcap
@@ -339,14 +340,17 @@ def test_boolean_verifier_options_on_the_command_line(tmp_path):
 
 def test_run_stream_counts_onsets_and_stale(tmp_path):
     class Fixed:
+        data = DataConfig(n_input=4)
+        uses_grid = False
+
         def __init__(self):
             self.probs = np.array([[0.9, 0.05, 0.03, 0.02]])
 
-        def prepare(self, xyz):
-            return np.zeros((4, 3)), np.ones(4, bool), len(xyz)
+        def predict_measured(self, sweep):
+            return self.probs[0]
 
-        def predict(self, points, valid):
-            return self.probs
+        def warmup(self):
+            pass
 
     predictor = Fixed()
     xyz = small_cloud(0)
@@ -413,12 +417,12 @@ def test_cli_sim_with_shipped_model_diagnostics(capsys):
 
 
 def test_simulated_sweep_passes_default_count_threshold():
-    from jaxfault.data import DataConfig
-    from jaxfault.predict import prepare
+    from jaxfault.sweep import measure
 
     for hz, sensor in ((20, HDL32E_20HZ),):
         cloud = simulate_scan(0, "highway", sensor=sensor)
-        assert prepare(cloud.xyz, DataConfig())[2] > VerifierConfig().n_thresh, hz
+        sweep = measure(cloud.xyz, cloud.ring, DataConfig(), cells=False)
+        assert sweep.n_points > VerifierConfig().n_thresh, hz
 
 
 def test_cli_user_errors_are_one_line_and_exit_2(tmp_path, capsys):

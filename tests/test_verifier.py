@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from jaxfault import verifier as v
+from jaxfault.config import DataConfig
 
 CONFIG = v.VerifierConfig(
     n_thresh=100, t_thresh=0.15, t_counter_thresh=2, c_thresh=0.5, l_counter_thresh=2,
@@ -168,15 +169,21 @@ def test_state_is_immutable_and_update_is_pure():
 
 
 class FakePredictor:
+    """The model interface the verifier uses, with fixed probabilities."""
+
+    data = DataConfig(n_input=8)
+    uses_grid = False
+
     def __init__(self, probs):
         self.probs = probs
+        self.warm = False
 
-    def prepare(self, xyz):
-        n = len(xyz)
-        return np.zeros((8, 3)), np.ones(8, bool), n
+    def predict_measured(self, sweep):
+        assert sweep.points.shape == (8, 3)
+        return np.asarray(self.probs)
 
-    def predict(self, points, valid):
-        return np.asarray([self.probs])
+    def warmup(self):
+        self.warm = True
 
 
 def test_verifier_class_callbacks():
@@ -213,7 +220,9 @@ def test_config_validation():
 
 def test_warmup_is_a_noop_without_a_model():
     v.Verifier(config=CONFIG).warmup()
-    v.Verifier(FakePredictor(NORMAL), CONFIG).warmup()  # no config: nothing to compile
+    ver = v.Verifier(FakePredictor(NORMAL), CONFIG)
+    ver.warmup()
+    assert ver.predictor.warm
 
 
 def test_sweep_with_an_error_is_still_counted_and_classified():

@@ -1,0 +1,186 @@
+"""One raw sweep (and its optional ring field) -> everything the model and the stages need.
+
+This module is the one owner of that step. The dataset builder (after the fault is applied),
+the predictor, the verifier, the real-sweep checks and the exported artifact all call it, so
+they cannot drift apart:
+
+1. **Returns.** Points at least ``data.grid_min_range`` from the sensor are its returns;
+   nearer ones are no-return placeholders (:func:`returns`). Faults act on the returns.
+2. **Rings.** The ring field where the data carry one, else recovered from the whole raw sweep
+   in its own point order (:func:`jaxfault.rings.recover_rings`), before anything is filtered.
+3. **Cells and grid.** Returns and gap runs per ring and sector
+   (:func:`jaxfault.grid.ring_cells`) and the firing-grid occupancy the model reads
+   (:func:`jaxfault.grid.grid_from_cells`).
+4. **Model points.** The range filter (``data.box``, ``data.min_range``) and sampling
+   (distance or FPS) to ``data.n_input`` points with a mask.
+
+:func:`measure` is the host form (NumPy, float64 where it counts). :func:`traced` is the same
+computation in ``jax.numpy`` for a sweep padded to a fixed size with a valid mask and a given
+ring, the half that the exported artifact runs; it is tested equal to :func:`measure`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxfault.config import DataConfig
+from jaxfault.grid import RingCells, grid_features_jnp, grid_from_cells, returns_mask, ring_cells
+from jaxfault.io import PointCloud
+from jaxfault.preprocess import (
+    distance_sample,
+    distance_sample_host,
+    farthest_point_sample,
+    pad_to_bucket,
+    range_filter,
+    range_filter_host,
+)
+from jaxfault.rings import Rings, recover_rings
+
+__all__ = ["Sweep", "check_sweep", "measure", "returns", "traced"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """One measured sweep.
+
+    Attributes:
+      points, valid: (n_input, 3) float32 and (n_input,) bool, the model's sampled points
+        (NumPy, or device arrays still being computed where :func:`measure` was asked
+        ``on_device``).
+      n_points: returns in the range filter's box (what the point-count stage checks).
+      rings: the sweep's :class:`jaxfault.rings.Rings` (None where cells were not asked for).
+      cells: returns and gap runs per ring and sector (None where not asked for).
+      grid: float32 (G, S, 4) firing-grid occupancy (None where cells were not asked for).
+    """
+
+    points: np.ndarray
+    valid: np.ndarray
+    n_points: int
+    rings: Rings | None = None
+    cells: RingCells | None = None
+    grid: np.ndarray | None = None
+
+
+def check_sweep(xyz) -> np.ndarray:
+    """`xyz` as an array, or ValueError unless it is a numeric (N, 3) array."""
+    xyz = np.asarray(xyz)
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or not np.issubdtype(xyz.dtype, np.number):
+        raise ValueError(f"a sweep must be a numeric (N, 3) array, got {xyz.dtype} {xyz.shape}")
+    return xyz
+
+
+def _rings(xyz: np.ndarray, ring) -> Rings:
+    if isinstance(ring, Rings):
+        found = ring
+    else:
+        if ring is not None:
+            ring = np.asarray(ring)
+            if ring.shape != (len(xyz),) or not np.issubdtype(ring.dtype, np.integer):
+                raise ValueError(
+                    f"ring must be ({len(xyz)},) integers like the sweep, got {ring.dtype} "
+                    f"{ring.shape}"
+                )
+            if len(ring) and ring.min() < 0:
+                raise ValueError(f"ring ids must be >= 0, got {int(ring.min())}")
+        found = recover_rings(xyz, ring)
+    if found.ring.shape != (len(xyz),):
+        raise ValueError(f"rings must be ({len(xyz)},) like the sweep, got {found.ring.shape}")
+    return found
+
+
+def returns(cloud: PointCloud, data: DataConfig) -> PointCloud:
+    """The sweep's returns, the cloud faults act on, each with its ring: the cloud's ring
+    field, or rings recovered from the whole raw sweep (in its point order, with their real
+    error) where it has none."""
+    if cloud.ring is None:
+        cloud = dataclasses.replace(cloud, ring=recover_rings(cloud.xyz).ring)
+    return cloud.select(returns_mask(cloud.xyz, data.grid_min_range))
+
+
+@functools.partial(jax.jit, static_argnames="n")
+def _fps(points, valid, n, key):
+    return farthest_point_sample(points, valid, n, key)
+
+
+def _sample(xyz: np.ndarray, data: DataConfig, on_device: bool, key):
+    keep = range_filter_host(xyz, data.box, data.min_range)
+    n_points = int(np.count_nonzero(keep))
+    if data.sampling == "distance":
+        points, valid = distance_sample_host(
+            xyz, keep, data.n_input, data.stride, on_device=on_device
+        )
+    else:
+        padded, pvalid = pad_to_bucket(xyz[keep])
+        key = jax.random.key(0) if key is None else key
+        points, valid = _fps(padded, pvalid, data.n_input, key)
+        if not on_device:
+            points, valid = np.asarray(points), np.asarray(valid)
+    return points, valid, n_points
+
+
+def measure(
+    xyz,
+    ring,
+    data: DataConfig,
+    *,
+    cells: bool = True,
+    on_device: bool = False,
+    key: jax.Array | None = None,
+) -> Sweep:
+    """Measures one raw sweep.
+
+    Args:
+      xyz: (N, 3) points in the sensor frame, metres, in the order the source stored them
+        (no-return placeholders may be kept at the origin).
+      ring: (N,) the data's ring field, the sweep's :class:`jaxfault.rings.Rings` where
+        already recovered (a stream's :class:`jaxfault.rings.RingTracker`), or None: rings
+        are then recovered from the sweep itself.
+      data: the model's data config (range filter, sampling, grid shape).
+      cells: measure rings, cells and the grid (False: model points only, for a model
+        without an occupancy branch and no occupancy stage).
+      on_device: the sampled points stay device arrays, still computing while the host
+        measures the cells.
+      key: FPS start key (FPS sampling only; default ``key(0)``).
+
+    Raises:
+      ValueError: `xyz` is not a numeric (N, 3) array, or `ring` does not fit it.
+    """
+    xyz = check_sweep(xyz).astype(np.float32, copy=False)
+    points, valid, n_points = _sample(xyz, data, on_device, key)
+    if not cells:
+        return Sweep(points, valid, n_points)
+    rings = _rings(xyz, ring)
+    keep = returns_mask(xyz, data.grid_min_range)
+    measured = ring_cells(xyz[keep], rings.ring[keep], data.grid.sectors)
+    grid = grid_from_cells(measured, data.grid).features
+    return Sweep(points, valid, n_points, rings, measured, grid)
+
+
+def traced(xyz, valid, ring, data: DataConfig):
+    """:func:`measure` in ``jax.numpy``, traceable, for a sweep padded to any fixed size:
+    ``(points[n_input, 3], sampled[n_input], grid[G, S, 4])``.
+
+    Args:
+      xyz: float32 (N, 3); valid: bool (N,), false for padding rows; ring: int (N,), each
+        point's ring (from the field, or recovered on the host).
+      data: distance sampling only (the deployed model's).
+    """
+    if data.sampling != "distance":
+        raise ValueError("the traced sweep supports distance sampling only")
+    window = data.n_input * data.stride
+    # Padded inside: a sweep smaller than the sampling window is as valid as any.
+    xyz = jnp.concatenate([jnp.asarray(xyz, jnp.float32), jnp.zeros((window, 3), jnp.float32)])
+    valid = jnp.concatenate([jnp.asarray(valid, bool), jnp.zeros((window,), bool)])
+    ring = jnp.concatenate([jnp.asarray(ring, jnp.int32), jnp.zeros((window,), jnp.int32)])
+    keep = range_filter(xyz, valid, data.box, data.min_range)
+    points, sampled = distance_sample(xyz, keep, data.n_input, data.stride)
+    with jax.enable_x64(True):  # returns_mask measures in float64
+        distance = jnp.linalg.norm(xyz.astype(jnp.float64), axis=1)
+        is_return = valid & jnp.isfinite(distance) & (distance >= data.grid_min_range)
+    grid = grid_features_jnp(xyz, is_return, ring, data.grid)
+    return points, sampled, grid
