@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxfault import CLASSES
+from jaxfault import C_THRESH, CLASSES
 from jaxfault.grid import returns_mask
 from jaxfault.io import read_points
 from jaxfault.predict import load_predictor
@@ -129,7 +129,7 @@ def main() -> None:
     parser.add_argument("--model", default="pretrained/default")
     parser.add_argument("--realdata", default=str(Path(__file__).parents[2] / "shared/realdata"))
     parser.add_argument("--draws", type=int, default=12)
-    parser.add_argument("--c-thresh", type=float, default=0.9)
+    parser.add_argument("--c-thresh", type=float, default=C_THRESH)
     parser.add_argument("--json", help="also write the per-sweep summary here")
     args = parser.parse_args()
     root = Path(args.realdata)

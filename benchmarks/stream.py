@@ -44,14 +44,17 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxfault import scoring, stream
+from jaxfault import stream
+from jaxfault.faults import FAULT_VARIANTS
 from jaxfault.grid import RingCells
+from jaxfault.monitor import Verifier, VerifierConfig, init, scoring, update
 from jaxfault.predict import DEFAULT_MODEL, load_predictor
-from jaxfault.verifier import Verifier, VerifierConfig, init, update
 
 FAMILIES = ("urban", "highway", "rural")
-FAULTS = ("channel_failure/rings", "channel_failure/clusters", "global_occlusion",
-          "partial_occlusion")  # fmt: skip
+# Each variant's episodes take seeds 10_000 + 100 * slot + episode: the slots the published
+# figures were drawn with.
+SEED_SLOT = {"channel_failure/rings": 0, "channel_failure/clusters": 1, "global_occlusion": 2,
+             "partial_occlusion": 3}  # fmt: skip
 ONSET, EPISODE = 10, 30
 OFF_ROWS = ((0.9, 3), (0.95, 2), (0.95, 3))  # replayed with the occupancy stage off
 GAP_S = 3.0  # between the normal drive's segments: each new scene is a new drive
@@ -212,11 +215,11 @@ def bench_rate(predictor, config, hz, args, pool):
     warm = Verifier(predictor, config)
     for xyz, ring, duration, *_ in _segment((999, 3, "urban", (), hz)):
         warm.observe(xyz, 0.0, duration=duration, ring=ring)
-    latencies, episodes, rows = [], [], {kind: [] for kind in FAULTS}
+    latencies, episodes, rows = [], [], {kind: [] for kind in FAULT_VARIANTS}
     jobs = []
-    for k, kind in enumerate(FAULTS):
+    for kind in FAULT_VARIANTS:
         for e in range(args.episodes):
-            seed = 10_000 + 100 * k + e
+            seed = 10_000 + 100 * SEED_SLOT[kind] + e
             jobs.append((seed, EPISODE, FAMILIES[e % 3], ((kind, ONSET, None),), hz))
     start = time.perf_counter()
     for job, frames in zip(jobs, _segments(pool, jobs), strict=True):
@@ -303,7 +306,7 @@ def bench_pcap(model, path, config):
     print("| injected | frames | lidar faults concluded | frames to alarm | class | localised | "
           "location |")  # fmt: skip
     print("| --- | --- | --- | --- | --- | --- | --- |")
-    for fault in ("none", *FAULTS):
+    for fault in ("none", *FAULT_VARIANTS):
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "out.jsonl"
             argv = ["--source", "pcap", "--path", str(path), "--lidar-model", "VLP16",

@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 
 from jaxfault.io import PointCloud, write_points
-from jaxfault.stream import PCAP_MODELS, pcap_frames
+from jaxfault.monitor.frames import PCAP_MODELS, pcap_frames
 
 
 def main() -> None:

@@ -18,10 +18,9 @@ import sys
 
 import numpy as np
 
-from jaxfault import CLASSES
+from jaxfault import C_THRESH, CLASSES, c_model, flags_fault
 from jaxfault.io import PointCloudError, read_points
 from jaxfault.rings import recover_rings
-from jaxfault.verifier import VerifierConfig
 
 __all__ = ["check_file", "main"]
 
@@ -29,7 +28,7 @@ __all__ = ["check_file", "main"]
 def check_file(predictor, path, *, drop_ring: bool = False, c_thresh: float | None = None) -> dict:
     """The check of one file as a dict: ``verdict`` (``normal``, a fault class, ``not judged``
     or ``unreadable``), ``probabilities``, ``c_model``, ``rings`` and ``reason``."""
-    c_thresh = VerifierConfig().c_thresh if c_thresh is None else c_thresh
+    c_thresh = C_THRESH if c_thresh is None else c_thresh
     out = {"file": str(path)}
     try:
         cloud = read_points(path)
@@ -44,17 +43,14 @@ def check_file(predictor, path, *, drop_ring: bool = False, c_thresh: float | No
         reason = "the rings could not be recovered, and the model reads the firing grid"
         return {**out, "verdict": "not judged", "reason": reason}
     probs, _ = predictor.predict_sweep(cloud.xyz, rings)
-    c_model = 1.0 - float(probs[0])
-    predicted = int(np.argmax(probs))
-    normal = predicted == 0 and c_model < c_thresh
-    verdict = (
-        "normal" if normal else CLASSES[predicted if predicted else int(np.argmax(probs[1:])) + 1]
-    )
+    # The verifier's rule: flagged or normal, and a flagged sweep's most likely fault.
+    flagged = flags_fault(probs, c_thresh)
+    verdict = CLASSES[int(np.argmax(probs[1:])) + 1] if flagged else "normal"
     return {
         **out,
         "verdict": verdict,
         "probabilities": {name: round(float(p), 4) for name, p in zip(CLASSES, probs, strict=True)},
-        "c_model": round(c_model, 4),
+        "c_model": round(c_model(probs), 4),
     }
 
 
@@ -84,7 +80,7 @@ def main(argv=None) -> int:
         "--model", default=str(DEFAULT_MODEL), help="model folder (default: shipped)"
     )
     parser.add_argument("--drop-ring", action="store_true", help="withhold the files' ring field")
-    parser.add_argument("--c-thresh", type=float, default=VerifierConfig().c_thresh,
+    parser.add_argument("--c-thresh", type=float, default=C_THRESH,
                         help="a sweep is normal when 1 - p(normal) is below this")  # fmt: skip
     parser.add_argument("--json", action="store_true", help="one JSON object per sweep")
     args = parser.parse_args(argv)

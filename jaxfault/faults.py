@@ -37,6 +37,8 @@ from jaxfault.preprocess import pad_to_bucket
 CLASS_ID = {name: i for i, name in enumerate(CLASSES)}
 
 __all__ = [
+    "CHANNEL_METHODS",
+    "FAULT_VARIANTS",
     "ChannelFailureConfig",
     "FaultConfig",
     "FaultInfo",
@@ -45,6 +47,7 @@ __all__ = [
     "PartialOcclusionConfig",
     "apply_fault",
     "channel_failure",
+    "fault_variant",
     "global_occlusion",
     "global_occlusion_mask",
     "partial_occlusion",
@@ -325,3 +328,39 @@ def apply_fault(
     if name == "normal":
         return cloud, FaultInfo(0, {}, np.zeros(len(cloud), bool))
     return GENERATORS[name](cloud, key_or_seed, getattr(config, name))
+
+
+# --- fault variants ------------------------------------------------------------------------
+#
+# A variant is a fault class with, for a channel failure, the method that draws it:
+# ``class[/method]``. One table serves a stream's injected faults, the real-sweep checks and
+# the stream benchmark.
+
+CHANNEL_METHODS = ("clusters", "rings", "mixed")
+# The variants every real sweep and benchmark episode is tested with, in this order.
+FAULT_VARIANTS = (
+    "channel_failure/clusters",
+    "channel_failure/rings",
+    "global_occlusion",
+    "partial_occlusion",
+)
+
+
+def fault_variant(name: str, base: FaultConfig = FaultConfig()) -> tuple[int, FaultConfig]:
+    """``(class id, config)`` of a variant ``class[/method]``: `base` with the channel
+    failure's method set where the name gives one.
+
+    Raises:
+      ValueError: an unknown class, or a method that is not a channel failure's.
+    """
+    fault_class, _, method = name.partition("/")
+    if fault_class not in CLASSES[1:]:
+        raise ValueError(f"unknown fault class {fault_class!r}; one of {CLASSES[1:]}")
+    if method:
+        if fault_class != "channel_failure" or method not in CHANNEL_METHODS:
+            raise ValueError(
+                f"{name!r}: only channel_failure takes a method ({', '.join(CHANNEL_METHODS)})"
+            )
+        channel = dataclasses.replace(base.channel_failure, method=method)
+        base = dataclasses.replace(base, channel_failure=channel)
+    return CLASSES.index(fault_class), base

@@ -16,32 +16,17 @@ from collections.abc import Mapping
 import jax
 import numpy as np
 
-from jaxfault import CLASSES
-from jaxfault.faults import FaultConfig, apply_fault
+from jaxfault import C_THRESH, CLASSES, c_model, flags_fault
+from jaxfault.faults import FAULT_VARIANTS, FaultConfig, apply_fault, fault_variant
 from jaxfault.io import PointCloud
 from jaxfault.sweep import returns
 
 __all__ = ["FAULT_VARIANTS", "SweepResult", "check_sweeps", "fault_variants", "summarise"]
 
-# The generators a real sweep is tested with.
-FAULT_VARIANTS = ("channel_failure/clusters", "channel_failure/rings", "global_occlusion",
-                  "partial_occlusion")  # fmt: skip
-
 
 def fault_variants(base: FaultConfig) -> list[tuple[str, int, FaultConfig]]:
-    """The four generators of :data:`FAULT_VARIANTS` as (name, class id, config)."""
-
-    def channel(method: str) -> FaultConfig:
-        channel = dataclasses.replace(base.channel_failure, method=method)
-        return dataclasses.replace(base, channel_failure=channel)
-
-    rings, clusters = channel("rings"), channel("clusters")
-    return [
-        ("channel_failure/clusters", 1, clusters),
-        ("channel_failure/rings", 1, rings),
-        ("global_occlusion", 2, base),
-        ("partial_occlusion", 3, base),
-    ]
+    """The variants of :data:`jaxfault.faults.FAULT_VARIANTS` as (name, class id, config)."""
+    return [(name, *fault_variant(name, base)) for name in FAULT_VARIANTS]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +47,7 @@ class SweepResult:
 
     @property
     def c_model(self) -> float:
-        return 1.0 - self.probabilities[0]
+        return c_model(self.probabilities)
 
 
 def check_sweeps(
@@ -99,7 +84,7 @@ def _tuple(probs) -> tuple[float, ...]:
     return tuple(float(p) for p in np.asarray(probs))
 
 
-def summarise(results: list[SweepResult], c_thresh: float) -> dict:
+def summarise(results: list[SweepResult], c_thresh: float = C_THRESH) -> dict:
     """Per sweep: accuracy over all its examples, recall per class, the normal sweep's
     ``c_model`` and whether it is called normal at `c_thresh` (``c_model < c_thresh``)."""
     out = {}
@@ -120,6 +105,6 @@ def summarise(results: list[SweepResult], c_thresh: float) -> dict:
             "recall": recall,
             "variants": variants,
             "normal_c_model": normal.c_model,
-            "normal_ok": normal.c_model < c_thresh,
+            "normal_ok": not flags_fault(normal.probabilities, c_thresh),
         }
     return out

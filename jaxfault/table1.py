@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxfault import CLASSES
+from jaxfault import C_THRESH, CLASSES
 from jaxfault.evaluation import evaluate_predictor
 from jaxfault.predict import load_predictor
 from jaxfault.training import TrainConfig, train_and_evaluate
@@ -191,7 +191,7 @@ def run_table1(
     *,
     realdata: str | os.PathLike | None = None,
     real_draws: int = 4,
-    c_thresh: float = 0.9,
+    c_thresh: float = C_THRESH,
     progress: bool = True,
 ) -> list[dict]:
     """Trains and evaluates every row (see the module doc); returns their results.

@@ -89,7 +89,7 @@ def test_json_round_trip(name):
 def test_inference_imports_no_training_code():
     # flax.nnx itself imports optax (nnx.Optimizer), so optax cannot be checked here.
     code = (
-        "import sys, jaxfault.verifier\n"
+        "import sys, jaxfault.monitor, jaxfault.predict\n"
         "bad = [m for m in ('sklearn', 'tqdm', 'jaxfault.training', 'jaxfault.sim',\n"
         "       'jaxfault.data', 'jaxfault.faults', 'jaxfault.sources') if m in sys.modules]\n"
         "print(bad)\n"

@@ -9,11 +9,11 @@ import pytest
 from conftest import REALDATA
 
 from jaxfault import CLASSES
+from jaxfault.config import VerifierConfig
 from jaxfault.io import read_points
 from jaxfault.predict import load_predictor
 from jaxfault.realcheck import check_sweeps
 from jaxfault.sim import FAMILIES, HDL32E_20HZ, simulate_scan
-from jaxfault.verifier import VerifierConfig
 
 SHIPPED = Path(__file__).resolve().parents[1] / "pretrained" / "default"
 C_THRESH = VerifierConfig().c_thresh

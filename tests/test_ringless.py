@@ -11,8 +11,8 @@ from conftest import REALDATA
 
 from jaxfault import CLASSES, check, stream
 from jaxfault.io import read_points, write_points
+from jaxfault.monitor import Verifier, VerifierConfig
 from jaxfault.predict import DEFAULT_MODEL, load_predictor
-from jaxfault.verifier import Verifier, VerifierConfig
 
 SUFFIXES = (".bin", ".pcd", ".npz")
 

@@ -2,7 +2,7 @@
 
 import pytest
 
-from jaxfault.scoring import episodes, false_alarms, in_time
+from jaxfault.monitor.scoring import episodes, false_alarms, in_time
 
 
 def test_episodes_frames_to_alarm_and_misses():

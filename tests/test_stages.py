@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from jaxfault import stages
 from jaxfault import verifier as v
 from jaxfault.grid import RingCells
+from jaxfault.monitor import stages, to_diagnostic
 
 CONFIG = v.VerifierConfig()
 NORMAL = (0.97, 0.01, 0.01, 0.01)
@@ -138,7 +138,7 @@ def test_location_reaches_the_diagnostic_and_the_json_line():
     _, verdicts = drive([cells()] * 10 + [cells(sectors=(12, 13, 14))] * 4)
     fault = verdicts[-1].faults[0]
     assert fault.location == {"kind": "sectors", "azimuth_deg": [[120.0, 150.0]]}
-    values = {kv["key"]: kv["value"] for kv in verdicts[-1].to_diagnostic()["values"]}
+    values = {kv["key"]: kv["value"] for kv in to_diagnostic(verdicts[-1])["values"]}
     assert values["fault.blockage_range_deg"] == "120,150"
     assert values["fault.location"] == "azimuth 120-150 deg"
     assert values["fault.class"] == "partial_occlusion"
@@ -146,7 +146,7 @@ def test_location_reaches_the_diagnostic_and_the_json_line():
     assert line["fault"]["location"]["azimuth_deg"] == [[120.0, 150.0]]
     assert line["stages"]["occupancy"]["detail"]["azimuth_deg"] == [[120.0, 150.0]]
     _, thinned = drive([cells()] * 10 + [cells(thin=0.6)] * 4)
-    values = {kv["key"]: kv["value"] for kv in thinned[-1].to_diagnostic()["values"]}
+    values = {kv["key"]: kv["value"] for kv in to_diagnostic(thinned[-1])["values"]}
     assert values["fault.location"] == "whole sweep" and values["fault.class"] == "global_occlusion"
 
 

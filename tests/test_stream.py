@@ -14,11 +14,11 @@ from scipy.spatial import cKDTree
 
 from jaxfault import stream
 from jaxfault.config import DataConfig
-from jaxfault.io import PointCloud, write_points
+from jaxfault.io import PointCloud, PointCloudError, write_points
+from jaxfault.monitor import Verifier, VerifierConfig
 from jaxfault.sim import simulate_scan, simulate_sequence
 from jaxfault.sim.pcap import write_pcap
 from jaxfault.sim.sensor import HDL32E_20HZ
-from jaxfault.verifier import Verifier, VerifierConfig
 
 SMALL = VerifierConfig(n_thresh=100, l_counter_thresh=1, t_counter_thresh=1, clear_frames=2)
 
@@ -166,11 +166,11 @@ def _msg(fields, n=2, step=12, data=None, height=1):
 
 def test_pointcloud2_errors_and_layouts():
     xyz_f = _fields(("x", 0, 7), ("y", 4, 7), ("z", 8, 7))
-    with pytest.raises(stream.PointCloudError, match="unknown datatype 9"):
+    with pytest.raises(PointCloudError, match="unknown datatype 9"):
         stream.pointcloud2_xyz(_msg(_fields(("x", 0, 9), ("y", 4, 7), ("z", 8, 7))))
-    with pytest.raises(stream.PointCloudError, match="ends beyond point_step 8"):
+    with pytest.raises(PointCloudError, match="ends beyond point_step 8"):
         stream.pointcloud2_xyz(_msg(xyz_f, step=8))
-    with pytest.raises(stream.PointCloudError, match="not a float"):
+    with pytest.raises(PointCloudError, match="not a float"):
         stream.pointcloud2_xyz(_msg(_fields(("x", 0, 7), ("y", 4, 7), ("z", 8, 5))))
     # Big-endian float64 organised cloud (2 rows) with NaN placeholders and a ns time field.
     rec = np.dtype([("x", ">f8"), ("y", ">f8"), ("z", ">f8"), ("t", ">u4")])
@@ -436,3 +436,21 @@ def test_cli_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
         assert stream.main([*argv, "--model", "none"]) == 2
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err and err.count("\n") == 1
+
+
+def test_cli_reads_a_verifier_config_file_and_flags_override_it(tmp_path):
+    config = tmp_path / "front.py"
+    config.write_text(
+        "from jaxfault.config import VerifierConfig\n\n"
+        "def get_config():\n"
+        "    return VerifierConfig(hardware_id='front_lidar', name='front')\n"
+    )
+    out = tmp_path / "out.jsonl"
+    argv = ["--source", "sim", "--frames", "2", "--model", "none", "--diagnostic"]
+    argv += ["--config", str(config), "--name", "front lidar", "--output", str(out)]
+    assert stream.main(argv) == 0
+    lines = [json.loads(line) for line in out.read_text().splitlines()]
+    assert {(d["hardware_id"], d["name"]) for d in lines[:-1]} == {("front_lidar", "front lidar")}
+    not_a_config = tmp_path / "notes.py"
+    not_a_config.write_text("def get_config():\n    return 3\n")
+    assert stream.main(["--source", "sim", "--model", "none", "--config", str(not_a_config)]) == 2

@@ -147,7 +147,7 @@ def test_gap_noted_in_message():
 
 def test_diagnostic_status_shape_and_json():
     _, verdicts = run(frames([PARTIAL] * 3))
-    diag = verdicts[2].to_diagnostic(CONFIG)
+    diag = v.to_diagnostic(verdicts[2], CONFIG)
     assert set(diag) == {"level", "name", "message", "hardware_id", "values"}
     assert diag["level"] == 2 and diag["hardware_id"] == "lidar"
     values = {kv["key"]: kv["value"] for kv in diag["values"]}

@@ -2,7 +2,7 @@
 
 As optax's ``GradientTransformation`` pairs ``init`` and ``update``, a :class:`Stage` pairs
 ``init(config) -> state`` and ``update(state, frame, config) -> (state, StageResult)``. The
-verifier (:mod:`jaxfault.verifier`) runs :data:`STAGES` in order on every frame and turns their
+verifier (:mod:`jaxfault.monitor.core`) runs :data:`STAGES` in order on every frame and turns their
 results into conclusions in one function; a new stage is a new pair here and an entry in that
 list. ``frame`` is a :class:`StageInput`: the frame's observation, the results of the stages
 before this one, and whether a fault was latched before this frame. A stage learns (its
@@ -32,7 +32,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from jaxfault import CLASSES
+from jaxfault import CLASSES, c_model, flags_fault
 
 __all__ = [
     "FAULT_CLASSES",
@@ -43,7 +43,6 @@ __all__ = [
     "StageResult",
     "analyse_occupancy",
     "is_finite",
-    "stage_names",
 ]
 
 FAULT_CLASSES = CLASSES[1:]
@@ -82,7 +81,7 @@ class StageResult:
 @dataclasses.dataclass(frozen=True)
 class StageInput:
     """A stage's view of one frame: the observation (a
-    :class:`jaxfault.verifier.FrameObservation`), the results of the earlier stages, whether
+    :class:`jaxfault.monitor.core.FrameObservation`), the results of the earlier stages, whether
     a fault was latched before the frame, and the frame's own error (bad timestamp, truncated
     packets), None when well formed."""
 
@@ -394,9 +393,8 @@ def _model_update(state, frame: StageInput, config):
     if not np.all(np.isfinite(p)):
         error = "model probabilities are not finite"
         return state, StageResult(None, None, config.c_thresh, error=error)
-    c_model = float(1.0 - p[0])
-    flag = c_model >= config.c_thresh
-    return state, StageResult(flag, c_model, config.c_thresh, votes=tuple(map(float, p[1:])))
+    flag = flags_fault(p, config.c_thresh)
+    return state, StageResult(flag, c_model(p), config.c_thresh, votes=tuple(map(float, p[1:])))
 
 
 def is_finite(x) -> bool:
@@ -413,7 +411,3 @@ STAGES: tuple[Stage, ...] = (
     Stage("model_confidence", _stateless_init, _model_update),
     Stage("occupancy", _occupancy_init, _occupancy_update),
 )
-
-
-def stage_names() -> tuple[str, ...]:
-    return tuple(stage.name for stage in STAGES)

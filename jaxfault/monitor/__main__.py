@@ -1,0 +1,5 @@
+import sys
+
+from jaxfault.monitor.cli import main
+
+sys.exit(main())

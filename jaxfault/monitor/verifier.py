@@ -1,0 +1,154 @@
+"""The verifier for a stream of sweeps: measures each sweep once, runs the core, calls back.
+
+:class:`Verifier` wraps the pure core (:mod:`jaxfault.monitor.core`): it measures a sweep
+(:func:`jaxfault.sweep.measure`: points in range, rings kept from sweep to sweep, returns per
+ring and sector, the model's input), calls the model only when the point count passes, and
+delivers concluded faults to callbacks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from jaxfault.config import DataConfig, VerifierConfig
+from jaxfault.grid import rings_from_table
+from jaxfault.monitor import stages
+from jaxfault.monitor.core import (
+    ConcludedFault,
+    FrameObservation,
+    Level,
+    Verdict,
+    init,
+    tick,
+    update,
+)
+from jaxfault.rings import Rings, RingTracker
+from jaxfault.ros import time_span
+from jaxfault.sweep import Sweep, check_sweep, measure
+
+__all__ = ["FaultCallback", "Verifier"]
+
+FaultCallback = Callable[[ConcludedFault, Verdict], None]
+
+
+class Verifier:
+    """The stepwise verifier for a stream of sweeps.
+
+    Args:
+      predictor: a :class:`jaxfault.predict.Predictor`, or any model with its four members:
+        ``data`` (the :class:`jaxfault.config.DataConfig` that sweeps are measured with),
+        ``uses_grid`` (whether it reads the grid), ``predict_measured(sweep) -> probs (4,)``
+        and ``warmup()``; None runs stages 1 and 2 only.
+      config: thresholds.
+      on_fault: called as ``on_fault(fault, verdict)`` once per concluded fault.
+      on_clear: called as ``on_clear(fault, verdict)`` when a latched fault clears.
+      elevations_deg: the sensor's laser elevation table (say, a preset's
+        ``elevations_deg``): sweeps that come without rings get theirs from it
+        (:func:`jaxfault.grid.rings_from_table`) instead of from their own elevation peaks,
+        so that dead lowest or highest lasers do not shift the ring ids.
+    """
+
+    def __init__(
+        self,
+        predictor=None,
+        config: VerifierConfig = VerifierConfig(),
+        *,
+        on_fault: FaultCallback | None = None,
+        on_clear: FaultCallback | None = None,
+        elevations_deg=None,
+    ):
+        self.predictor = predictor
+        self.elevations_deg = None if elevations_deg is None else tuple(map(float, elevations_deg))
+        self.config = config
+        self.on_fault = on_fault
+        self.on_clear = on_clear
+        self.state = init(config)
+        self.last_observation: FrameObservation | None = None
+        self.rings = RingTracker()  # keeps ring ids from sweep to sweep
+        self.last_rings: Rings | None = None
+
+    @property
+    def level(self) -> Level:
+        if self.state.frame < 0:
+            return Level.STALE
+        return Level.ERROR if self.state.latched else Level.OK
+
+    def observe(
+        self,
+        xyz,
+        timestamp: float,
+        *,
+        duration: float | None = None,
+        error: str | None = None,
+        ring: np.ndarray | None = None,
+    ) -> Verdict:
+        """Runs one sweep: ``xyz`` (N, 3) or a :class:`jaxfault.io.PointCloud` (its ring and,
+        without `duration`, the span of its time field are used), or None for a frame that
+        could not be read; `ring` (N,) the per-point laser ring where the source has one, else
+        rings come from `elevations_deg` or the sweep's own elevation peaks. A sweep that
+        comes with an `error` (say, a few truncated packets) is still counted and classified;
+        the error marks the frame."""
+        if hasattr(xyz, "xyz") and hasattr(xyz, "ring"):  # a PointCloud
+            cloud = xyz
+            xyz, ring = cloud.xyz, cloud.ring if ring is None else ring
+            duration = time_span(cloud.time) if duration is None else duration
+        n_points, probabilities, cells = 0, None, None
+        if xyz is not None:
+            try:
+                n_points, probabilities, cells = self._measure(xyz, ring)
+            except ValueError as exc:
+                error = error or str(exc)
+        obs = FrameObservation(timestamp, n_points, duration, probabilities, error, cells)
+        return self.push(obs)
+
+    def push(self, obs: FrameObservation) -> Verdict:
+        """Feeds a ready observation through the core and the callbacks."""
+        self.last_observation = obs
+        self.state, verdict = update(self.state, obs, self.config)
+        for fault in verdict.new_faults:
+            if self.on_fault is not None:
+                self.on_fault(fault, verdict)
+        for fault in verdict.cleared:
+            if self.on_clear is not None:
+                self.on_clear(fault, verdict)
+        return verdict
+
+    def tick(self, now: float) -> Verdict | None:
+        return tick(self.state, now, self.config)
+
+    def warmup(self) -> None:
+        """Compiles the model for its input shape, so the first frame's latency does not
+        include compilation (a no-op without a model)."""
+        if self.predictor is not None:
+            self.predictor.warmup()
+
+    def _measure(self, xyz, ring=None):
+        """``(points in range, probabilities or None, cells or None)`` of one sweep, measured
+        once (:func:`jaxfault.sweep.measure`) for the stages and the model alike; the model is
+        not run when the point count fails."""
+        xyz = check_sweep(xyz)
+        if ring is None and self.elevations_deg is not None:
+            ring = rings_from_table(xyz, self.elevations_deg)
+        rings = self.rings(xyz, ring)
+        self.last_rings = rings
+        model = self.predictor
+        data = DataConfig() if model is None else model.data
+        needs_grid = model is not None and model.uses_grid
+        # The sampling runs on the device while the host measures the cells.
+        sweep = measure(xyz, rings, data, cells=self.config.occupancy or needs_grid, on_device=True)
+        n_points = sweep.n_points
+        judged = model is not None and n_points >= stages.count_threshold(
+            self.state.reference, self.config
+        )
+        if not rings.trusted:
+            # Rings that could not be recovered: the occupancy stage and a model that reads
+            # the firing grid do not judge this sweep (no "dead rings" that do not exist).
+            if needs_grid or not judged:
+                return n_points, None, None
+            return n_points, self._probabilities(sweep), None
+        return n_points, self._probabilities(sweep) if judged else None, sweep.cells
+
+    def _probabilities(self, sweep: Sweep) -> tuple[float, ...]:
+        return tuple(float(v) for v in np.asarray(self.predictor.predict_measured(sweep)))
