@@ -12,7 +12,7 @@ Each real sweep is classified as it is (it must be called normal: ``c_model < c_
 with --draws keyed draws of each fault generator on it (channel failure by clusters and by
 rings, global occlusion, partial occlusion; applied after the range filter, as the dataset
 builder does). Then the real VLP-16 pcap runs through the stream CLI
-(``python -m jaxfault.stream --source pcap --lidar-model VLP16``) and its false alarms are
+(``python -m jaxfault.stream --source pcap --sensor vlp16``) and its false alarms are
 counted. Prints one table (and the pcap's line); figures are deterministic for a model.
 """
 
@@ -52,14 +52,14 @@ SENSORS = {
     "rsbpearl.npz": "RS-Bpearl",
     "rsrubyplus.npz": "RS-Ruby Plus",
 }
-PCAP = ("vlp16_veloview.pcap", "VLP16")
+PCAP = ("vlp16_veloview.pcap", "vlp16")
 
 
 def _pcap_row(model: str, path: Path, drop_ring: bool = False) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "lines.jsonl"
         cmd = [sys.executable, "-m", "jaxfault.stream", "--source", "pcap", "--path", str(path),
-               "--lidar-model", PCAP[1], "--model", model, "--output", str(out)]  # fmt: skip
+               "--sensor", PCAP[1], "--model", model, "--output", str(out)]  # fmt: skip
         cmd += ["--drop-ring"] if drop_ring else []
         subprocess.run(cmd, check=True)
         lines = [json.loads(line) for line in out.read_text().splitlines()]

@@ -309,7 +309,7 @@ def bench_pcap(model, path, config):
     for fault in ("none", *FAULT_VARIANTS):
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "out.jsonl"
-            argv = ["--source", "pcap", "--path", str(path), "--lidar-model", "VLP16",
+            argv = ["--source", "pcap", "--path", str(path), "--sensor", "vlp16",
                     "--model", str(model), "--output", str(out)]  # fmt: skip
             if fault != "none":
                 argv += ["--fault", f"{fault}@{ONSET}"]
@@ -326,7 +326,7 @@ def bench_pcap(model, path, config):
         where = "-"
         if fault != "none" and first:
             injected = stream.inject_faults(
-                stream.pcap_frames(str(path), model="VLP16"), ((fault, ONSET, None),)
+                stream.pcap_frames(str(path), sensor="vlp16"), ((fault, ONSET, None),)
             )
             params = next(f.fault for f in injected if f.fault is not None)
             where = localised(fault, params, first.get("location"))

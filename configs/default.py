@@ -4,7 +4,7 @@ Choices (see README for the measured result): 600 simulated source scans (2,400 
 domain-randomised sensors (the seven presets of :data:`TRAINED_SENSORS`; a quarter of the
 ring-less scans shuffled, so that rings recovered from geometry are trained too), spin rate 5-20
 Hz, mounting height 0.5-2.5 m, tilt, ego body, noise, dual returns and the imperfections of real
-units; four scene families), so that the model learns the faults rather than one sensor; the
+units; five scene families), so that the model learns the faults rather than one sensor; the
 paper's window of the 12,288 points nearest the sensor, kept at 1/12 density (1,024 points,
 ``stride=12``); a narrow hybrid (width 32, 2 heads, keys/values on 1/8 of the points, 4 graph
 convolutions of width 32) with the CPU options ``point_features``, ``pool="sectors"``,
@@ -14,11 +14,14 @@ one-epoch warm-up to 3e-3 and a cosine decay over 16 epochs. Channel failure is 
 clusters (the paper's) or as dead lasers, with even odds.
 """
 
-from jaxfault.data import DataConfig
-from jaxfault.faults import ChannelFailureConfig, FaultConfig
-from jaxfault.models import ModelConfig
-from jaxfault.sources import SourceConfig
-from jaxfault.training import TrainConfig
+from jaxfault.config import (
+    ChannelFailureConfig,
+    DataConfig,
+    FaultConfig,
+    ModelConfig,
+    SourceConfig,
+    TrainConfig,
+)
 
 # The presets of the shipped model. Every preset with the new mounts (SourceConfig.mounts) was
 # measured as well and is worse on the real sweeps at this scale (README, "Real sensors").

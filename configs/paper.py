@@ -1,9 +1,7 @@
 """The paper's settings, for an accelerator: 7,000 normal + 21,000 faulty scans, N = 12,000,
 k = 16, 2 Transformer layers, F = 64, batch 16, Adam 1e-3, 100 epochs."""
 
-from jaxfault.data import DataConfig
-from jaxfault.models import ModelConfig
-from jaxfault.training import TrainConfig
+from jaxfault.config import DataConfig, ModelConfig, TrainConfig
 
 
 def get_config() -> TrainConfig:

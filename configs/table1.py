@@ -16,7 +16,7 @@ import dataclasses
 import importlib.util
 from pathlib import Path
 
-from jaxfault.training import TrainConfig
+from jaxfault.config import TrainConfig
 
 
 def get_config() -> TrainConfig:

@@ -1,8 +1,6 @@
 """Tiny configuration for the end-to-end test: a few steps, checkpoint, resume, evaluate."""
 
-from jaxfault.data import DataConfig
-from jaxfault.models import ModelConfig
-from jaxfault.training import TrainConfig
+from jaxfault.config import DataConfig, ModelConfig, TrainConfig
 
 
 def get_config() -> TrainConfig:

@@ -1,7 +1,7 @@
 """Write the sweeps of a Velodyne pcap as one ``.npz`` file each (xyz, intensity-free, ring,
 timestamp), ready for ``--config.data.source.kind=directory`` training or fine-tuning.
 
-    python examples/pcap_to_scans.py --pcap drive.pcap --out scans/ [--lidar-model VLP16]
+    python examples/pcap_to_scans.py --pcap drive.pcap --out scans/ [--sensor vlp16]
         [--first 0] [--count 1000]
 
 Sweeps with an error (truncated packets, empty) are skipped and counted. File names are the
@@ -22,16 +22,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
-    parser.add_argument("--pcap", required=True)
-    parser.add_argument("--out", required=True)
-    parser.add_argument("--lidar-model", default="HDL32E", choices=sorted(PCAP_MODELS))
-    parser.add_argument("--first", type=int, default=0, help="first sweep to write (default 0)")
-    parser.add_argument("--count", type=int, default=10**9, help="sweeps to write (default all)")
+    parser.add_argument("--pcap", required=True, help="the Velodyne capture")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument(
+        "--sensor", default="hdl32e", choices=list(PCAP_MODELS), help="the sensor preset decoded"
+    )
+    parser.add_argument("--first", type=int, default=0, help="first sweep to write")
+    parser.add_argument("--count", type=int, default=10**9, help="most sweeps to write")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     written, skipped, stamps = 0, 0, []
-    for frame in pcap_frames(args.pcap, model=args.lidar_model):
+    for frame in pcap_frames(args.pcap, sensor=args.sensor):
         if frame.index < args.first or written >= args.count:
             continue
         if frame.error is not None or frame.xyz is None or len(frame.xyz) == 0:

@@ -38,6 +38,7 @@ __all__ = [
     "SourceConfig",
     "TrainConfig",
     "VerifierConfig",
+    "apply_overrides",
     "from_json",
     "load_config",
     "parse_value",
@@ -46,16 +47,19 @@ __all__ = [
 
 # ((x_min, x_max), (y_min, y_max), (z_min, z_max)) in metres, sensor frame.
 DEFAULT_BOX = ((-50.0, 50.0), (-50.0, 50.0), (-3.0, 3.0))
-# The simulator's scene families and sensor presets, by name (jaxfault.sim checks at import
-# that it defines exactly these).
+# The simulator's scene families, by name (jaxfault.sim.scene takes them from here).
 SCENE_FAMILIES = ("highway", "urban", "rural", "campus", "indoor")
-SENSOR_PRESETS = (
-    "hdl32e", "hdl32e_20hz", "vlp16", "vlp32c", "hdl64e", "os1_64", "os1_128", "vls128",
-    "pandar40p", "pandar64", "pandar_ot128", "pandar_qt64", "pandar_qt128", "pandar_xt16",
-    "pandar_xt32", "rs_bpearl", "rs_ruby_plus", "rs_helios", "os0_32", "os0_128", "os2_32",
-    "os2_128",
-)  # fmt: skip
 KINDS = ("sim", "directory")
+
+
+def sensor_presets() -> tuple[str, ...]:
+    """The sensor names, one vocabulary everywhere (``--sensor``, ``--sensors``,
+    ``SourceConfig.sensors``): the keys of :data:`jaxfault.sim.PRESETS`, the one list."""
+    from jaxfault.sim.sensor import PRESETS  # NumPy only
+
+    return tuple(PRESETS)
+
+
 MODELS = ("hybrid", "gcn3d", "pointnet2", "pointnext", "cnn")
 GRID_MODELS = ("hybrid", "gcn3d")  # the models that can take the occupancy branch
 
@@ -242,9 +246,10 @@ class SourceConfig:
         unknown = set(self.families) - set(SCENE_FAMILIES)
         if unknown:
             raise ValueError(f"unknown scene families {sorted(unknown)}; known: {SCENE_FAMILIES}")
-        unknown = set(self.sensors) - set(SENSOR_PRESETS)
+        known = sensor_presets()
+        unknown = set(self.sensors) - set(known)
         if unknown or not self.sensors:
-            raise ValueError(f"unknown sensors {sorted(unknown)}; known: {SENSOR_PRESETS}")
+            raise ValueError(f"unknown sensors {sorted(unknown)}; known: {known}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -594,7 +599,16 @@ def load_config(path: str | os.PathLike, overrides: list[str] = ()) -> TrainConf
     spec = importlib.util.spec_from_file_location("jaxfault_config", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    config = module.get_config()
+    return apply_overrides(module.get_config(), overrides)
+
+
+def apply_overrides(config, overrides: list[str] = ()):
+    """`config` (any config dataclass) with ``key.sub=value`` overrides applied; all
+    overrides of one section are applied together.
+
+    Raises:
+      ValueError: a malformed override, an unknown field or a value of the wrong type.
+    """
     tree: dict = {}
     for item in overrides:
         key, sep, value = item.partition("=")

@@ -87,12 +87,28 @@ def test_json_round_trip(name):
 
 
 def test_inference_imports_no_training_code():
-    # flax.nnx itself imports optax (nnx.Optimizer), so optax cannot be checked here.
+    # flax.nnx itself imports optax (nnx.Optimizer), so optax cannot be checked here. The
+    # simulator's sensor presets are the sensor vocabulary the configs and ring recovery share.
     code = (
         "import sys, jaxfault.monitor, jaxfault.predict\n"
-        "bad = [m for m in ('sklearn', 'tqdm', 'jaxfault.training', 'jaxfault.sim',\n"
+        "bad = [m for m in ('sklearn', 'tqdm', 'jaxfault.training',\n"
         "       'jaxfault.data', 'jaxfault.faults', 'jaxfault.sources') if m in sys.modules]\n"
         "print(bad)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_config_files_import_no_training_stack():
+    code = (
+        "import sys\n"
+        "from jaxfault.config import load_config\n"
+        "for name in ('default', 'paper', 'test', 'table1', 'verifier'):\n"
+        "    load_config(f'configs/{name}.py')\n"
+        "print([m for m in ('jaxfault.training', 'jaxfault.models', 'jaxfault.data', 'flax',\n"
+        "       'optax', 'jax') if m in sys.modules])\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT
+    )
     assert out.stdout.strip() == "[]", out.stdout + out.stderr

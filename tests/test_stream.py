@@ -227,17 +227,17 @@ def test_pcap_frames_roundtrip_and_truncated_packet(tmp_path):
 
 def test_real_vlp16_pcap_decodes_with_rings_and_raises_no_alarm(realdata, tmp_path, capsys):
     path = realdata / "vlp16_veloview.pcap"
-    frames = list(stream.pcap_frames(str(path), model="VLP16"))
+    frames = list(stream.pcap_frames(str(path), sensor="vlp16"))
     assert len(frames) >= 50
     whole = [f for f in frames if f.error is None and len(f.xyz) > 10_000]
     assert len(whole) >= 49
     assert all(f.ring is not None and set(np.unique(f.ring)) <= set(range(16)) for f in whole)
     assert whole[1].duration == pytest.approx(0.05, abs=0.005)  # 20 Hz
-    with pytest.raises(ValueError, match="pcap model"):
-        list(stream.pcap_frames(str(path), model="HDL99"))
+    with pytest.raises(ValueError, match="pcap.s sensor"):
+        list(stream.pcap_frames(str(path), sensor="hdl99"))
     # The shipped model through the CLI: a real normal recording raises no fault.
     out = tmp_path / "lines.jsonl"
-    args = ["--source", "pcap", "--path", str(path), "--lidar-model", "VLP16"]
+    args = ["--source", "pcap", "--path", str(path), "--sensor", "vlp16"]
     assert stream.main([*args, "--output", str(out)]) == 0
     summary = json.loads(out.read_text().splitlines()[-1])["summary"]
     assert summary["frames"] >= 50 and summary["faults"] == [], summary["faults"]
@@ -300,7 +300,7 @@ def test_real_vlp16_pcap_with_a_fault_from_frame_10_is_concluded_and_located(
 ):
     path = str(realdata / "vlp16_veloview.pcap")
     out = tmp_path / "lines.jsonl"
-    argv = ["--source", "pcap", "--path", path, "--lidar-model", "VLP16", "--fault",
+    argv = ["--source", "pcap", "--path", path, "--sensor", "vlp16", "--fault",
             f"{fault}@10", "--output", str(out)]  # fmt: skip
     assert stream.main(argv) == 0
     summary = json.loads(out.read_text().splitlines()[-1])["summary"]
@@ -308,7 +308,7 @@ def test_real_vlp16_pcap_with_a_fault_from_frame_10_is_concluded_and_located(
     assert onset["onset"] == 10 and onset["frames_to_alarm"] <= 5, onset
     (concluded,) = [f for f in summary["faults"] if f["kind"] == "lidar_fault"]
     truth = next(f for f in stream.inject_faults(
-        stream.pcap_frames(path, model="VLP16"), (stream.parse_fault(f"{fault}@10"),)
+        stream.pcap_frames(path, sensor="vlp16"), (stream.parse_fault(f"{fault}@10"),)
     ) if f.fault is not None).fault  # fmt: skip
     location = concluded["location"]
     if fault == "channel_failure/rings":

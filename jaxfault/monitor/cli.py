@@ -30,6 +30,8 @@ from jaxfault.monitor.run import run_stream
 
 __all__ = ["main"]
 
+_LIDAR_MODELS = {"HDL32E": "hdl32e", "VLP16": "vlp16", "VLP32C": "vlp32c"}  # --lidar-model
+
 
 def _frames_from_args(args) -> Iterator[StreamFrame]:
     faults = tuple(parse_fault(spec) for spec in args.fault)
@@ -49,7 +51,7 @@ def _frames_from_args(args) -> Iterator[StreamFrame]:
     elif args.source == "rosbag":
         frames = rosbag_frames(args.path, topic=args.topic)
     else:
-        frames = pcap_frames(args.path, model=args.lidar_model)
+        frames = pcap_frames(args.path, sensor=args.sensor or "hdl32e")
     return inject_faults(frames, faults, args.seed) if faults else frames
 
 
@@ -57,14 +59,12 @@ def _elevations(args):
     """The elevation table of ``--sensor`` for a recorded source (None for sim or none)."""
     if args.sensor is None:
         return None
-    from jaxfault.config import SENSOR_PRESETS
+    from jaxfault.sim.sensor import PRESETS
 
-    if args.sensor not in SENSOR_PRESETS:
-        raise ValueError(f"unknown --sensor {args.sensor!r}; known: {SENSOR_PRESETS}")
+    if args.sensor not in PRESETS:
+        raise ValueError(f"unknown --sensor {args.sensor!r}; known: {', '.join(PRESETS)}")
     if args.source == "sim":
         return None
-    from jaxfault.sim import PRESETS
-
     return PRESETS[args.sensor].elevations_deg
 
 
@@ -105,11 +105,8 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--source", required=True, choices=("directory", "rosbag", "pcap", "sim"))
     parser.add_argument("--path", help="scan directory, bag (file or ROS2 folder) or pcap")
-    parser.add_argument(
-        "--lidar-model",
-        default="HDL32E",
-        choices=sorted(PCAP_MODELS),
-        help="pcap: the Velodyne model to decode as (its packets' model byte is overridden)",
+    parser.add_argument(  # the first name of --sensor for a pcap, still understood
+        "--lidar-model", choices=sorted(_LIDAR_MODELS), help=argparse.SUPPRESS
     )
     parser.add_argument("--topic", help="PointCloud2 topic of a bag (needed if it has several)")
     parser.add_argument("--rate", type=float, default=10.0, help="directory frame rate, Hz")
@@ -127,8 +124,9 @@ def main(argv=None) -> int:
     parser.add_argument("--rotation-hz", type=float, default=10.0, help="sim: spin rate, Hz")
     parser.add_argument(
         "--sensor",
-        help="a sensor preset (jaxfault.sim.PRESETS; sim: the one simulated, hdl32e by default; "
-        "other sources: its elevation table gives rings to sweeps that carry none)",
+        help="the sensor, a preset name (jaxfault.sim.PRESETS, README's table): sim: the one "
+        "simulated; pcap: the one decoded (" + ", ".join(PCAP_MODELS) + "); both hdl32e by "
+        "default; other sources: its elevation table gives rings to sweeps that carry none",
     )
     parser.add_argument(
         "--model", default=str(_default_model()),
@@ -151,6 +149,10 @@ def main(argv=None) -> int:
             help=f"verifier {field.name} (default {field.default})",
         )  # fmt: skip
     args = parser.parse_args(argv)
+    if args.lidar_model is not None:
+        sensor = _LIDAR_MODELS[args.lidar_model]
+        print(f"note: --lidar-model is now --sensor {sensor}", file=sys.stderr)
+        args.sensor = args.sensor or sensor
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         config = _verifier_config(args)

@@ -176,27 +176,33 @@ def rosbag_frames(path: str, *, topic: str | None = None) -> Iterator[StreamFram
 # --- Velodyne pcap ----------------------------------------------------------------------
 
 
-# Factory byte (the last of a data packet) of the models whose packets carry one.
-PCAP_MODELS = {"HDL32E": 0x21, "VLP16": 0x22, "PuckHiRes": 0x24, "VLP32C": 0x28}
+# The sensor presets whose pcap this reader decodes: velodyne-decoder's model and the factory
+# byte (the last of a data packet) of each.
+PCAP_MODELS = {
+    "hdl32e": ("HDL32E", 0x21),
+    "hdl32e_20hz": ("HDL32E", 0x21),
+    "vlp16": ("VLP16", 0x22),
+    "vlp32c": ("VLP32C", 0x28),
+}
 
 
-def pcap_frames(path: str, *, port: int = 2368, model: str = "HDL32E") -> Iterator[StreamFrame]:
+def pcap_frames(path: str, *, port: int = 2368, sensor: str = "hdl32e") -> Iterator[StreamFrame]:
     """Sweeps of a Velodyne pcap, decoded with ``velodyne-decoder``. The timestamp is the
     sweep's (its last firing's) and the duration is the span of its packets' timestamps; each
     point's ring comes with it. Data packets on `port` that are not 1,206 bytes long are
     counted as truncated and named in the error of the sweep they fall in.
 
     Args:
-      model: the sensor (a key of :data:`PCAP_MODELS`). The packets' own model byte is
-        overwritten with this one, for recordings whose byte is wrong (some VLP-16 captures
-        read HDL-32E).
+      sensor: the sensor preset (a key of :data:`PCAP_MODELS`). The packets' own model byte
+        is overwritten with its one, for recordings whose byte is wrong (some VLP-16
+        captures read HDL-32E).
     """
     import dpkt
     import velodyne_decoder as vd
 
-    if model not in PCAP_MODELS:
-        raise ValueError(f"pcap model must be one of {sorted(PCAP_MODELS)}, got {model!r}")
-    factory = PCAP_MODELS[model]
+    if sensor not in PCAP_MODELS:
+        raise ValueError(f"a pcap's sensor must be one of {sorted(PCAP_MODELS)}, got {sensor!r}")
+    model, factory = PCAP_MODELS[sensor]
     decoder = vd.StreamDecoder(vd.Config(model=getattr(vd.Model, model)))
     index, bad, stamps = 0, 0, []
 

@@ -16,7 +16,6 @@ import functools
 
 import numpy as np
 
-from jaxfault.config import SENSOR_PRESETS
 from jaxfault.sim import tables
 
 __all__ = [
@@ -220,8 +219,6 @@ PRESETS: dict[str, SensorConfig] = {
     "os2_128": _preset("OS2-128", tables.OS2_128, 1024, firing_period_s=0.0, min_range=0.8,
                        max_range=240.0),
 }  # fmt: skip
-if tuple(PRESETS) != SENSOR_PRESETS:  # the configs validate sensor names against this list
-    raise RuntimeError(f"presets {tuple(PRESETS)} differ from config.SENSOR_PRESETS")
 
 
 def at_rate(sensor: SensorConfig, rotation_hz: float) -> SensorConfig:
