@@ -18,18 +18,24 @@ Layout of a build directory::
 
 Shards are written atomically (temporary file, then rename), so a killed build leaves only
 complete shards; rerunning the same command skips them and produces byte-identical results.
+SIGTERM or Ctrl-C stops a build with workers at once: its workers are terminated, and a worker
+whose parent is gone exits by itself.
 Each shard depends only on the config and its scan ids, never on the number of workers.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import logging
 import multiprocessing
 import os
+import signal
 import sys
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -199,11 +205,22 @@ def build_dataset(
             bar.update(len(ids))
     else:
         context = multiprocessing.get_context("spawn")  # JAX is multithreaded: never fork it
-        with ProcessPoolExecutor(workers, mp_context=context) as pool:
-            futures = {pool.submit(_build_shard, path, ids, config): len(ids) for path, ids in todo}
-            for future in as_completed(futures):
-                future.result()
-                bar.update(futures[future])
+        with (
+            _exit_on_sigterm(),
+            ProcessPoolExecutor(
+                workers, mp_context=context, initializer=_exit_with_parent, initargs=(os.getpid(),)
+            ) as pool,
+        ):
+            try:
+                futures = {
+                    pool.submit(_build_shard, path, ids, config): len(ids) for path, ids in todo
+                }
+                for future in as_completed(futures):
+                    future.result()
+                    bar.update(futures[future])
+            except (KeyboardInterrupt, SystemExit):
+                _terminate_workers(pool)
+                raise
     bar.close()
     manifest = _manifest(out, tasks, config)
     tmp = out / "manifest.json.tmp"
@@ -212,6 +229,48 @@ def build_dataset(
     if manifest["skipped"]:
         logger.warning("%d scan(s) skipped; see manifest.json", len(manifest["skipped"]))
     return manifest
+
+
+@contextlib.contextmanager
+def _exit_on_sigterm():
+    """Inside, SIGTERM raises SystemExit(143) in this process, so that the build stops its
+    workers on the way out (left alone, SIGTERM ends the process and orphans them). A no-op
+    off the main thread, where no signal handler can be set."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate_workers(pool: ProcessPoolExecutor) -> None:
+    """Cancels the shards not started and terminates the workers: leaving the pool would wait
+    for every queued shard. A shard cut short leaves no file (shards are written atomically)."""
+    # ProcessPoolExecutor has no public way to end running tasks before Python 3.14's
+    # terminate_workers(); its processes are in _processes until shutdown.
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Worker initializer: the worker exits when `parent` is no longer its parent (killed
+    outright, say), instead of finishing its shard as an orphan."""
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
 
 
 def _manifest(out: Path, tasks, config: DataConfig) -> dict:
