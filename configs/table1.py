@@ -3,13 +3,11 @@
 Every row of ``python evaluate.py --table1 --config configs/table1.py --workdir table1
 --realdata ../shared/realdata`` trains on the data of :mod:`configs.default` (600 simulated
 scans from domain-randomised sensors, 1,024 points, channel failure by clusters or dead lasers)
-with the same batch, warm-up and cosine schedule, for 7 epochs: measured on this project's
-2-core CPU (batch 16, 105 steps an epoch) before the grid ran: hybrid 0.58 s a step, 3D-GCN
-0.87 (1.0 with the occupancy branch), PointNet++ 1.83, PointNeXt 0.56. The CNN runs at half its
-paper widths (stages 32-192, 0.84 M parameters against 3.32 M): at full width a step took
-3.9 x as long (17.1 against 4.4 s, back to back), which alone would put one CNN row past 2
-hours. In the grid itself the step rates were 2-2.5 x slower than these (README, "Table I,
-measured"). The other baselines keep the paper's widths; the hybrid keeps the main job's.
+with the same batch, warm-up and cosine schedule, for 7 epochs: the length that the step times
+measured on this project's 2-core CPU before the grid ran allowed. The CNN runs at half its
+paper widths (stages 32-192, 0.84 M parameters against 3.32 M): at full width one CNN row alone
+would have run past 2 hours. The other baselines keep the paper's widths; the hybrid keeps the
+main job's. The step times, and those of the grid itself: README, "Table I, measured".
 """
 
 import dataclasses

@@ -422,8 +422,8 @@ class VerifierConfig:
     Attributes:
       n_thresh: minimum points in range per sweep until the sensor's own reference is
         learnt (and never less after): an absolute floor. Sensors differ by an order of
-        magnitude (a VLP-16 at 20 Hz gives about 14,000 returns, an OS1-128 over 100,000),
-        so the floor is low: 1,000 points is a sensor that has all but stopped returning.
+        magnitude in returns per sweep (README: the counts of the shared real sweeps), so the
+        floor is low: a sensor that has all but stopped returning.
       n_thresh_fraction: once `reference_frames` clean frames have been seen, the count
         threshold is this fraction of their median point count (but at least `n_thresh`):
         the expectation is learnt from the sensor itself, at its own rate, beam count and
@@ -435,10 +435,9 @@ class VerifierConfig:
       t_counter_thresh: more consecutive timer flags than this conclude an acquisition error.
       c_thresh: model confidence ``1 - p(normal)`` that sets a lidar-fault flag.
       l_counter_thresh: more consecutive lidar-fault flags than this conclude a lidar fault.
-        These two come from ``benchmarks/stream.py``'s replay of 10,000 normal frames and 48
-        fault episodes through the shipped model: the pair with the fewest false alarms (2)
-        among those that miss no more episodes than any setting does (1), concluding in a
-        median of 4 frames (README).
+        These two come from ``benchmarks/stream.py``'s replay of normal frames and fault
+        episodes through the shipped model: the pair with the fewest false alarms among those
+        that miss no more episodes than any setting does (README: the replay and its figures).
       clear_frames: consecutive clean frames that clear a latched fault.
       stale_timeout: seconds without a frame before the level turns STALE.
       occupancy: run the occupancy stage (False: the paper's three stages only).
