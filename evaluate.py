@@ -24,6 +24,7 @@ from pathlib import Path
 from jaxfault.config import overrides_help
 from jaxfault.data import build_dataset
 from jaxfault.evaluation import evaluate_predictor
+from jaxfault.io import is_scan_file
 from jaxfault.predict import load_predictor
 from jaxfault.sources import SourceConfig
 from jaxfault.table1 import ROWS, parse_rows, run_table1
@@ -136,8 +137,7 @@ def _main(argv=None):
 
 
 def _has_scans(folder: Path) -> bool:
-    suffixes = (".bin", ".pcd", ".npy", ".npz")
-    return folder.is_dir() and any(p.suffix in suffixes for p in folder.rglob("*") if p.is_file())
+    return folder.is_dir() and any(is_scan_file(p) for p in folder.rglob("*"))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ import numpy as np
 
 from jaxfault.config import DataConfig
 from jaxfault.grid import returns_mask
-from jaxfault.io import read_points
+from jaxfault.io import is_scan_file, read_points
 from jaxfault.sim import FAMILIES, PRESETS, simulate_scan
 from jaxfault.sim.realism import occupancy_statistics
 from jaxfault.sources import SourceConfig, load_scan
@@ -51,7 +51,7 @@ def main() -> None:
           "> 8 slot runs | dead rings between live |")  # fmt: skip
     print("|---|---:|---:|---:|---:|---:|---:|")
     root = Path(args.realdata)
-    for path in sorted(p for p in root.iterdir() if p.suffix in (".bin", ".pcd", ".npz")):
+    for path in sorted(p for p in root.iterdir() if is_scan_file(p)):
         print(_row(f"real {path.name}", [_stats(read_points(path))]))
     clean = [_stats(simulate_scan(s, FAMILIES[s % len(FAMILIES)])) for s in range(args.seeds)]
     print(_row("sim HDL-32E preset, clean", clean))

@@ -19,7 +19,7 @@ import sys
 import numpy as np
 
 from jaxfault import C_THRESH, CLASSES, c_model, flags_fault
-from jaxfault.io import PointCloudError, read_points
+from jaxfault.io import SUFFIX_TEXT, PointCloudError, read_points
 from jaxfault.rings import recover_rings
 
 __all__ = ["check_file", "main"]
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m jaxfault.check", description=__doc__.split("\n\n")[0]
     )
-    parser.add_argument("files", nargs="+", help="sweeps: .bin, .pcd.bin, .pcd, .npy, .npz")
+    parser.add_argument("files", nargs="+", help=f"sweeps: {SUFFIX_TEXT}")
     parser.add_argument(
         "--model", default=str(DEFAULT_MODEL), help="model folder (default: shipped)"
     )

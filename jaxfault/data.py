@@ -46,14 +46,8 @@ from tqdm import tqdm
 import jaxfault
 from jaxfault import CLASSES
 from jaxfault.config import DataConfig
-from jaxfault.faults import (
-    ChannelFailureConfig,
-    FaultConfig,
-    GlobalOcclusionConfig,
-    PartialOcclusionConfig,
-    apply_fault,
-)
-from jaxfault.sources import SkippedScan, SourceConfig, iter_scans, list_scans, scan_seed
+from jaxfault.faults import apply_fault
+from jaxfault.sources import SkippedScan, iter_scans, list_scans, scan_seed
 from jaxfault.sweep import measure, returns
 
 __all__ = ["SPLITS", "DataConfig", "build_dataset", "load_split", "main"]
@@ -324,50 +318,57 @@ def load_split(out: str | os.PathLike, split: str) -> dict[str, np.ndarray]:
     return {k: np.concatenate(v) for k, v in parts.items()}
 
 
-def main(argv: list[str] | None = None) -> None:
+def _build_config(args, rest: list[str]) -> DataConfig:
+    """The DataConfig of ``--config`` (its ``get_config()``: a TrainConfig's data, or a
+    DataConfig) or the defaults, with ``--config.data.FIELD=VALUE`` overrides, as train.py
+    reads them: the same line builds the data a training run would."""
+    from jaxfault.config import TrainConfig, apply_overrides, load_config
+
+    overrides = []
+    for item in rest:
+        if not item.startswith("--config."):
+            raise ValueError(
+                f"unrecognised argument {item!r} (overrides are --config.data.FIELD=V)"
+            )
+        overrides.append(item[len("--config.") :])
+    base = TrainConfig() if args.config is None else load_config(args.config)
+    if isinstance(base, DataConfig):
+        base = TrainConfig(data=base)
+    if not isinstance(base, TrainConfig):
+        raise ValueError(f"{args.config}: get_config() must return a TrainConfig or DataConfig")
+    return apply_overrides(base, overrides).data
+
+
+def main(argv: list[str] | None = None) -> int:
+    from jaxfault.config import overrides_help
+
     parser = argparse.ArgumentParser(
         prog="python -m jaxfault.data", description="Build the labelled fault dataset."
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    b = sub.add_parser("build", help="build or resume a dataset")
-    defaults = DataConfig()
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    b = sub.add_parser(
+        "build",
+        help="build or resume a dataset",
+        description="Build or resume the dataset of a config: the one train.py builds for the "
+        "same --config and --config.data.* overrides (e.g. --config.data.num_scans=100 "
+        "--config.data.source.sensors=hdl32e,vlp16).",
+        epilog=overrides_help(configs),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     b.add_argument("--out", required=True, help="build directory")
-    b.add_argument("--source", choices=("sim", "directory"), default="sim")
-    b.add_argument("--path", help="scan directory for --source directory")
-    b.add_argument("--num-scans", type=int, default=defaults.num_scans)
-    b.add_argument("--n-input", type=int, default=defaults.n_input)
-    b.add_argument("--sampling", choices=("distance", "fps"), default=defaults.sampling)
-    b.add_argument("--channel-method", choices=("clusters", "rings", "mixed"), default="clusters")
-    b.add_argument("--rotation-hz", type=float, default=10.0)
     b.add_argument(
-        "--sensors", default="hdl32e", help="sim: presets, comma-separated (jaxfault.sim.PRESETS)"
+        "--config", help="config file with get_config() (default: the DataConfig defaults)"
     )
-    b.add_argument("--randomize", action="store_true", help="sim: domain-randomised sensors")
-    b.add_argument("--seed", type=int, default=defaults.seed)
-    b.add_argument("--scans-per-shard", type=int, default=defaults.scans_per_shard)
-    b.add_argument("--workers", type=int, default=None)
-    b.add_argument("--no-progress", action="store_true")
-    args = parser.parse_args(argv)
+    b.add_argument("--workers", type=int, default=None, help="build processes (default: all CPUs)")
+    b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args, rest = parser.parse_known_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    config = DataConfig(
-        source=SourceConfig(
-            kind=args.source,
-            path=args.path,
-            rotation_hz=args.rotation_hz,
-            sensors=tuple(args.sensors.split(",")),
-            randomize=args.randomize,
-        ),
-        num_scans=args.num_scans,
-        n_input=args.n_input,
-        sampling=args.sampling,
-        faults=FaultConfig(
-            channel_failure=ChannelFailureConfig(method=args.channel_method),
-            global_occlusion=GlobalOcclusionConfig(),
-            partial_occlusion=PartialOcclusionConfig(),
-        ),
-        seed=args.seed,
-        scans_per_shard=args.scans_per_shard,
-    )
+    try:
+        config = _build_config(args, rest)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     manifest = build_dataset(args.out, config, workers=args.workers, progress=not args.no_progress)
     print(
         json.dumps(
@@ -375,10 +376,11 @@ def main(argv: list[str] | None = None) -> None:
             indent=2,
         )
     )
+    return 0
 
 
 if __name__ == "__main__":
     # Run through the importable module so worker processes unpickle jaxfault.data functions.
     import importlib
 
-    importlib.import_module("jaxfault.data").main()
+    sys.exit(importlib.import_module("jaxfault.data").main())

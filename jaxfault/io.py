@@ -112,21 +112,28 @@ class PointCloud:
         )
 
 
+# The scan files this package reads: suffix -> format, the longer suffix first. The one list.
+SUFFIXES = {".pcd.bin": "nuscenes", ".bin": "kitti", ".pcd": "pcd", ".npy": "npy", ".npz": "npz"}
+SUFFIX_TEXT = ".bin (KITTI), .pcd.bin (nuScenes), .pcd, .npy or .npz"
+
+
 def infer_format(path: os.PathLike | str) -> str:
-    """Returns the format name for a file name, from its suffix.
+    """Returns the format name for a file name, from its suffix (:data:`SUFFIXES`).
 
     Raises:
       PointCloudError: the suffix is not one of the known ones.
     """
     name = Path(path).name.lower()
-    if name.endswith(".pcd.bin"):
-        return "nuscenes"
-    for suffix, fmt in ((".bin", "kitti"), (".pcd", "pcd"), (".npy", "npy"), (".npz", "npz")):
+    for suffix, fmt in SUFFIXES.items():
         if name.endswith(suffix):
             return fmt
-    raise PointCloudError(
-        path, "unknown suffix; expected .bin (KITTI), .pcd.bin (nuScenes), .pcd, .npy or .npz"
-    )
+    raise PointCloudError(path, f"unknown suffix; expected {SUFFIX_TEXT}")
+
+
+def is_scan_file(path: os.PathLike | str) -> bool:
+    """Whether `path` is a file with one of :data:`SUFFIXES`."""
+    path = Path(path)
+    return path.is_file() and path.name.lower().endswith(tuple(SUFFIXES))
 
 
 def _check_format(path, format: str | None) -> str:

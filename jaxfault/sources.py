@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxfault.config import SourceConfig
-from jaxfault.io import PointCloud, PointCloudError, infer_format, read_points
+from jaxfault.io import SUFFIX_TEXT, PointCloud, PointCloudError, infer_format, read_points
 
 __all__ = [
     "SkippedScan",
@@ -71,7 +71,7 @@ def list_scans(config: SourceConfig, num_scans: int | None = None) -> list[str]:
             continue
         ids.append(path.relative_to(root).as_posix())
     if not ids:
-        raise ValueError(f"no point-cloud files (.bin, .pcd.bin, .pcd, .npy, .npz) under {root}")
+        raise ValueError(f"no point-cloud files ({SUFFIX_TEXT}) under {root}")
     return ids if num_scans is None else ids[:num_scans]
 
 

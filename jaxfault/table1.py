@@ -24,6 +24,7 @@ import numpy as np
 
 from jaxfault import C_THRESH, CLASSES
 from jaxfault.evaluation import evaluate_predictor
+from jaxfault.io import is_scan_file
 from jaxfault.predict import load_predictor
 from jaxfault.training import TrainConfig, train_and_evaluate
 
@@ -210,7 +211,7 @@ def run_table1(
         from jaxfault.io import read_points
 
         folder = Path(realdata)
-        names = sorted(p.name for p in folder.iterdir() if p.suffix in (".bin", ".pcd", ".npz"))
+        names = sorted(p.name for p in folder.iterdir() if is_scan_file(p))
         clouds = {name: read_points(folder / name) for name in names}
     results = []
     for row in rows:

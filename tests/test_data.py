@@ -134,24 +134,17 @@ def test_directory_source_with_bad_files(tmp_path):
 
 
 def test_cli_build(tmp_path, capsys):
-    main(
-        [
-            "build",
-            "--out",
-            str(tmp_path / "cli"),
-            "--num-scans",
-            "3",
-            "--n-input",
-            "64",
-            "--workers",
-            "1",
-            "--no-progress",
-            "--channel-method",
-            "rings",
-        ]
-    )
+    # The DataConfig itself, set the way train.py sets it: no flags of its own.
+    argv = ["build", "--out", str(tmp_path / "cli"), "--workers", "1", "--no-progress"]
+    argv += ["--config.data.num_scans=3", "--config.data.n_input=64"]
+    argv += ["--config.data.faults.channel_failure.method=rings"]
+    assert main(argv) == 0
     printed = json.loads(capsys.readouterr().out)
     assert sum(sum(c.values()) for c in printed["counts"].values()) == 12
+    manifest = json.loads((tmp_path / "cli" / "manifest.json").read_text())
+    assert manifest["config"]["faults"]["channel_failure"]["method"] == "rings"
+    assert main(["build", "--out", str(tmp_path / "x"), "--config.data.n_inptu=3"]) == 2
+    assert "n_inptu" in capsys.readouterr().err
     with pytest.raises(FileNotFoundError, match="manifest"):
         load_split(tmp_path / "nothing", "train")
 

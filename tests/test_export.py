@@ -121,11 +121,11 @@ def test_artifact_matches_the_predictor_on_every_real_sweep(exported, realdata, 
     """Every shared real sweep, with its ring field and with it withheld (rings recovered on
     the host), through the artifact in a Python without jaxfault: the predictor's
     probabilities within 1e-4."""
-    from jaxfault.io import read_points
+    from jaxfault.io import is_scan_file, read_points
     from jaxfault.rings import recover_rings
 
     predictor, artifact, _ = exported
-    files = sorted(p for p in realdata.iterdir() if p.suffix in (".bin", ".pcd", ".npz"))
+    files = sorted(p for p in realdata.iterdir() if is_scan_file(p))
     sweeps, expected, names = [], [], []
     for path in files:
         cloud = read_points(path)
