@@ -14,6 +14,7 @@ import numpy as np
 
 from jaxfault.config import DataConfig, VerifierConfig
 from jaxfault.grid import rings_from_table
+from jaxfault.io import PointCloud
 from jaxfault.monitor import stages
 from jaxfault.monitor.core import (
     ConcludedFault,
@@ -90,7 +91,7 @@ class Verifier:
         rings come from `elevations_deg` or the sweep's own elevation peaks. A sweep that
         comes with an `error` (say, a few truncated packets) is still counted and classified;
         the error marks the frame."""
-        if hasattr(xyz, "xyz") and hasattr(xyz, "ring"):  # a PointCloud
+        if isinstance(xyz, PointCloud):
             cloud = xyz
             xyz, ring = cloud.xyz, cloud.ring if ring is None else ring
             duration = time_span(cloud.time) if duration is None else duration
