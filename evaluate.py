@@ -21,6 +21,7 @@ import os
 import sys
 from pathlib import Path
 
+from jaxfault.cli import log_to_stderr
 from jaxfault.config import overrides_help
 from jaxfault.data import build_dataset
 from jaxfault.evaluation import evaluate_predictor
@@ -86,7 +87,7 @@ def _main(argv=None):
         "--real-draws", type=int, default=4, help="--table1: draws per fault on a real sweep"
     )
     args, rest = parser.parse_known_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    log_to_stderr("evaluate")
     if args.table1:
         if not (args.config and args.workdir):
             parser.error("--table1 needs --config and --workdir")

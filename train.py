@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import os
 import sys
 from pathlib import Path
 
+from jaxfault.cli import log_to_stderr
 from jaxfault.config import overrides_help
 from jaxfault.training import load_config, train_and_evaluate
 
@@ -45,7 +45,7 @@ def main(argv=None):
         if not item.startswith("--config."):
             parser.error(f"unrecognised argument {item!r}")
         overrides.append(item[len("--config.") :])
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    log_to_stderr()
     if args.init is not None:
         overrides.append(f"init={args.init}")
     try:

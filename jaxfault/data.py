@@ -45,6 +45,7 @@ from tqdm import tqdm
 
 import jaxfault
 from jaxfault import CLASSES
+from jaxfault.cli import log_to_stderr
 from jaxfault.config import DataConfig
 from jaxfault.faults import apply_fault
 from jaxfault.sources import SkippedScan, iter_scans, list_scans, scan_seed
@@ -363,7 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--workers", type=int, default=None, help="build processes (default: all CPUs)")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     args, rest = parser.parse_known_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    log_to_stderr()
     try:
         config = _build_config(args, rest)
     except (FileNotFoundError, ValueError) as exc:

@@ -321,6 +321,40 @@ def test_cli_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
         assert message in err and "Traceback" not in err
 
 
+@pytest.mark.parametrize(
+    "script, args, message",
+    [
+        (
+            "train.py",
+            ["--config", str(TEST_CONFIG), "--workdir", "{tmp}", "--no-progress"],
+            "INFO jaxfault.training: building the dataset in {tmp}/data",
+        ),
+        (
+            "evaluate.py",
+            ["--checkpoint", str(ROOT / "pretrained/default"), "--data", "{tmp}/data"],
+            "INFO evaluate: building the evaluation data in {tmp}/data",
+        ),
+    ],
+)
+def test_entry_points_log_info(tmp_path, script, args, message):
+    # orbax gives the root logger a handler at import; the INFO lines must appear all the same.
+    # A build record of another config stops each command right after its first INFO line.
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "build.json").write_text("{}")
+    argv = [a.format(tmp=tmp_path) for a in args]
+    done = subprocess.run(
+        [sys.executable, str(ROOT / script), *argv],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert done.returncode == 2, done.stderr
+    assert message.format(tmp=tmp_path) in done.stderr
+    assert "different configuration" in done.stderr
+    assert "INFO absl" not in done.stderr  # other libraries' INFO stays out
+
+
 def test_fine_tune_starts_from_the_checkpoint_weights(trained, tmp_path):
     from jaxfault.checkpoint import restore_weights
     from jaxfault.training import init_weights
