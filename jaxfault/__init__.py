@@ -1,6 +1,11 @@
 """jaxfault: lidar fault detection with a hybrid 3D graph-convolution + Transformer network."""
 
+from pathlib import Path
+
 __version__ = "0.1.0"
+
+# The shipped model (README: how it was trained and measured).
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "pretrained" / "default"
 
 # Label ids 0..3, in this order, everywhere: datasets, logits, confusion matrices, streams.
 CLASSES = ("normal", "channel_failure", "global_occlusion", "partial_occlusion")
@@ -21,4 +26,4 @@ def flags_fault(probabilities, c_thresh: float = C_THRESH) -> bool:
     return c_model(probabilities) >= c_thresh
 
 
-__all__ = ["CLASSES", "C_THRESH", "__version__", "c_model", "flags_fault"]
+__all__ = ["CLASSES", "C_THRESH", "DEFAULT_MODEL", "__version__", "c_model", "flags_fault"]

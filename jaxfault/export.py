@@ -30,12 +30,7 @@ import json
 import sys
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-
-from jaxfault import CLASSES, __version__
-from jaxfault.models import make_predict
-from jaxfault.sweep import traced
+from jaxfault import CLASSES, DEFAULT_MODEL, __version__
 
 __all__ = ["export_predictor", "sampling_window"]
 
@@ -57,6 +52,12 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
     Raises:
       ValueError: the predictor does not use distance sampling.
     """
+    import jax  # here, not at import: the CLI's --help needs no JAX
+    import jax.numpy as jnp
+
+    from jaxfault.models import make_predict
+    from jaxfault.sweep import traced
+
     data = predictor.config.data
     if data.sampling != "distance":
         raise ValueError("only distance-sampling models can be exported")
@@ -121,8 +122,6 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
 
 
 def main(argv=None) -> int:
-    from jaxfault.predict import DEFAULT_MODEL, load_predictor
-
     parser = argparse.ArgumentParser(
         prog="python -m jaxfault.export", description="Export the predictor with jax.export."
     )
@@ -132,6 +131,8 @@ def main(argv=None) -> int:
         "--platforms", default="cpu,cuda", help="comma-separated lowering platforms"
     )
     args = parser.parse_args(argv)
+    from jaxfault.predict import load_predictor
+
     try:
         predictor = load_predictor(args.model)
         path = export_predictor(predictor, args.out, platforms=args.platforms.split(","))

@@ -12,12 +12,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxfault import DEFAULT_MODEL
 from jaxfault.checkpoint import locate_checkpoint, restore_weights
 from jaxfault.config import GRID_MODELS, DataConfig, TrainConfig, from_json
 from jaxfault.io import PointCloud
@@ -25,9 +25,6 @@ from jaxfault.models import make_predict
 from jaxfault.sweep import Sweep, measure
 
 __all__ = ["DEFAULT_MODEL", "Predictor", "config_from_json", "load_predictor"]
-
-# The shipped model (README: how it was trained and measured).
-DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "pretrained" / "default"
 
 
 def config_from_json(data: dict) -> TrainConfig:

@@ -454,3 +454,21 @@ def test_cli_reads_a_verifier_config_file_and_flags_override_it(tmp_path):
     not_a_config = tmp_path / "notes.py"
     not_a_config.write_text("def get_config():\n    return 3\n")
     assert stream.main(["--source", "sim", "--model", "none", "--config", str(not_a_config)]) == 2
+
+
+@pytest.mark.parametrize("module", ["jaxfault.stream", "jaxfault.monitor", "jaxfault.export"])
+def test_cli_help_needs_no_jax(module):
+    import subprocess
+    import sys
+
+    code = (
+        "import runpy, sys\n"
+        f"sys.argv = ['{module}', '--help']\n"
+        "try:\n"
+        f"    runpy.run_module('{module}', run_name='__main__', alter_sys=True)\n"
+        "except SystemExit as exit:\n"
+        "    assert exit.code in (0, None)\n"
+        "print('jax' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "False", out.stdout[-500:] + out.stderr

@@ -29,7 +29,17 @@ from jaxfault.monitor.core import (
     update,
 )
 from jaxfault.monitor.diagnostics import describe_location, dumps, to_diagnostic
-from jaxfault.monitor.verifier import Verifier
+
+
+def __getattr__(name):
+    # Verifier measures sweeps with JAX: imported on first use, so that the CLI's --help and
+    # the pure core need no JAX.
+    if name == "Verifier":
+        from jaxfault.monitor.verifier import Verifier
+
+        return Verifier
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "ConcludedFault",

@@ -17,6 +17,7 @@ import logging
 import sys
 from collections.abc import Iterator
 
+from jaxfault import DEFAULT_MODEL
 from jaxfault.monitor.frames import (
     PCAP_MODELS,
     StreamFrame,
@@ -77,12 +78,6 @@ def _yes_no(text: str) -> bool:
     return words[text.lower()]
 
 
-def _default_model():
-    from jaxfault.predict import DEFAULT_MODEL
-
-    return DEFAULT_MODEL
-
-
 def _verifier_config(args):
     """The verifier config: ``--config`` (a file whose ``get_config()`` returns a
     :class:`jaxfault.config.VerifierConfig`, e.g. ``configs/verifier.py``) or the defaults,
@@ -129,7 +124,7 @@ def main(argv=None) -> int:
         "default; other sources: its elevation table gives rings to sweeps that carry none",
     )
     parser.add_argument(
-        "--model", default=str(_default_model()),
+        "--model", default=str(DEFAULT_MODEL),
         help="model folder (default: the shipped pretrained/default); 'none' skips the model",
     )  # fmt: skip
     parser.add_argument(
