@@ -7,8 +7,9 @@
         [--config.epochs=10]
 
 Writes report.json (accuracy, per-class precision/recall/F1, confusion matrix, parameter count,
-latency per scan) and confusion.png, and prints the report. The test split is rebuilt from the
-checkpoint's own data config when --data does not hold it (same config, same split).
+latency per scan) and confusion.png, and prints the report. Without --data the test split is
+built from the checkpoint's own data config (same config, same split) where the run's data is
+missing; --data names a built dataset or a folder of sweeps, and nothing else.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from jaxfault.cli import log_to_stderr
 from jaxfault.config import overrides_help
 from jaxfault.data import build_dataset
 from jaxfault.evaluation import evaluate_predictor
-from jaxfault.io import is_scan_file
+from jaxfault.io import SUFFIX_TEXT, is_scan_file
 from jaxfault.predict import load_predictor
 from jaxfault.sources import SourceConfig
 from jaxfault.table1 import ROWS, parse_rows, run_table1
@@ -106,6 +107,8 @@ def _main(argv=None):
     if bool(args.workdir) == bool(args.checkpoint):
         parser.error("give exactly one of --workdir and --checkpoint")
     source = Path(args.workdir or args.checkpoint)
+    if args.data:
+        _check_data_folder(Path(args.data))
     predictor = load_predictor(source)
     config = predictor.config
     out = Path(args.out or (source if args.workdir else "eval"))
@@ -139,6 +142,23 @@ def _main(argv=None):
 
 def _has_scans(folder: Path) -> bool:
     return folder.is_dir() and any(is_scan_file(p) for p in folder.rglob("*"))
+
+
+def _check_data_folder(folder: Path) -> None:
+    """Refuses a --data folder that holds neither a dataset (built, or a build to resume) nor
+    point-cloud files, before anything is loaded: building the model's simulated test split
+    there instead (600 scans for the shipped model) is never what was asked for."""
+    if not folder.is_dir():
+        raise FileNotFoundError(
+            f"--data {folder}: no such folder (give a built dataset or a folder of your sweeps; "
+            "without --data the model's own test split is built)"
+        )
+    if not any((folder / name).exists() for name in ("manifest.json", "build.json")):
+        if not _has_scans(folder):
+            raise ValueError(
+                f"--data {folder} holds neither a dataset (manifest.json) nor point-cloud files "
+                f"({SUFFIX_TEXT})"
+            )
 
 
 if __name__ == "__main__":

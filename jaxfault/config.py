@@ -588,17 +588,31 @@ def load_config(path: str | os.PathLike, overrides: list[str] = ()) -> TrainConf
 
     Raises:
       FileNotFoundError: no such config file (the message lists ``configs/``).
-      ValueError: a malformed override, an unknown field or a value of the wrong type.
+      ValueError: not a Python file, not valid Python, no ``get_config()`` or one that returns
+        no config; a malformed override, an unknown field or a value of the wrong type.
     """
     path = Path(path)
     if not path.is_file():
         known = sorted(p.name for p in path.parent.glob("*.py")) if path.parent.is_dir() else []
         hint = f"; {path.parent} holds {', '.join(known)}" if known else ""
         raise FileNotFoundError(f"config file {path} not found{hint}")
+    if path.suffix != ".py":
+        raise ValueError(f"config file {path} is not a Python file (.py) with get_config()")
     spec = importlib.util.spec_from_file_location("jaxfault_config", path)
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return apply_overrides(module.get_config(), overrides)
+    try:
+        spec.loader.exec_module(module)
+    except SyntaxError as exc:
+        raise ValueError(f"config file {path} is not valid Python: {exc}") from exc
+    if not callable(getattr(module, "get_config", None)):
+        raise ValueError(f"config file {path} defines no get_config()")
+    config = module.get_config()
+    if not dataclasses.is_dataclass(config) or isinstance(config, type):
+        raise ValueError(
+            f"get_config() of {path} returned a value of type {type(config).__name__}, not a "
+            "config dataclass"
+        )
+    return apply_overrides(config, overrides)
 
 
 def apply_overrides(config, overrides: list[str] = ()):

@@ -301,6 +301,9 @@ def train_and_evaluate(
     if config.distributed:
         jax.distributed.initialize()
     workdir = Path(workdir)
+    resuming = any((workdir / "checkpoints" / "latest").glob("[0-9]*"))
+    if config.init is not None and not resuming:
+        _init_checkpoint(config.init, config)  # before the dataset build, not after it
     _check_workdir(workdir, config)
     data_dir = Path(config.data_dir) if config.data_dir else workdir / "data"
     if not (data_dir / "manifest.json").exists():
@@ -399,7 +402,17 @@ def init_weights(path: str | os.PathLike, config: TrainConfig):
       FileNotFoundError: nothing restorable at `path`.
       ValueError: the checkpoint's model config differs from ``config.model``.
     """
-    config_path, checkpoint = locate_checkpoint(path)
+    _, params, rest, _ = restore_weights(_init_checkpoint(path, config), config.model)
+    return params, rest
+
+
+def _init_checkpoint(path: str | os.PathLike, config: TrainConfig) -> Path:
+    """The checkpoint folder at `path` after checking, without reading weights, that it
+    exists and holds the model of `config` (what :func:`init_weights` raises)."""
+    try:
+        config_path, checkpoint = locate_checkpoint(path)
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(f"--init: {exc}") from exc
     found = json.loads(config_path.read_text()).get("model")
     wanted = json.loads(json.dumps(dataclasses.asdict(config.model)))
     if found != wanted:
@@ -408,5 +421,4 @@ def init_weights(path: str | os.PathLike, config: TrainConfig):
             f"--init {path}: its model config differs from this run's in {diff}; fine-tuning "
             "needs the same architecture"
         )
-    _, params, rest, _ = restore_weights(checkpoint, config.model)
-    return params, rest
+    return checkpoint

@@ -305,6 +305,9 @@ def _entry_point(name):
 
 def test_cli_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
     evaluate, train = _entry_point("evaluate"), _entry_point("train")
+    (tmp_path / "empty").mkdir()
+    shipped = str(ROOT / "pretrained/default")
+    run = str(tmp_path / "run")
 
     cases = [
         (evaluate.main, ["--checkpoint", str(tmp_path / "nonexistent")], "does not exist"),
@@ -314,11 +317,35 @@ def test_cli_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
             ["--config", str(TEST_CONFIG), "--workdir", str(tmp_path), "--config.batchsize=3"],
             "unknown config field 'batchsize'",
         ),
+        (
+            train.main,
+            ["--config", str(ROOT / "README.md"), "--workdir", run],
+            "is not a Python file",
+        ),
+        # Checked before the dataset build, not after it.
+        (
+            train.main,
+            ["--config", str(TEST_CONFIG), "--workdir", run, "--init", str(tmp_path / "nope")],
+            "--init: no model at",
+        ),
+        # A --data folder must hold a dataset or sweeps: nothing is built in a wrong one.
+        (
+            evaluate.main,
+            ["--checkpoint", shipped, "--data", str(tmp_path / "missing")],
+            "no such folder",
+        ),
+        (
+            evaluate.main,
+            ["--checkpoint", shipped, "--data", str(tmp_path / "empty")],
+            "holds neither a dataset",
+        ),
     ]
     for main, argv, message in cases:
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err
+    assert not (tmp_path / "run").exists() and not (tmp_path / "missing").exists()
+    assert not any((tmp_path / "empty").iterdir())
 
 
 @pytest.mark.parametrize(
