@@ -638,21 +638,26 @@ def _confidence_labels(sweep, ring, centres) -> float:
 # --------------------------------------------------------------------------- point order
 
 
+def _repeat_share(sweep: _Sweep, period: int) -> float:
+    """The share of returns whose elevation repeats (within 0.2 degrees) `period` points
+    later; 0.0 where too few pairs of returns are `period` apart."""
+    el, ok = sweep.elevation, sweep.returns & (sweep.h > 1.0)
+    both = ok[:-period] & ok[period:]
+    if np.count_nonzero(both) < 0.3 * sweep.n:
+        return 0.0
+    return float(np.mean(np.abs(el[:-period] - el[period:])[both] < 0.2))
+
+
 def _blocks(sweep: _Sweep, geometry: Rings) -> Rings | None:
     """A fixed number of points per firing (no-returns kept): the elevation of a slot repeats
     one block later."""
     if sweep.n_returns == sweep.n:
         return None  # nothing kept for no-returns: blocks cannot be told from firings
-    el, ok = sweep.elevation, sweep.returns & (sweep.h > 1.0)
     best = None
     for period in range(8, min(_MAX_LASERS, sweep.n // 8) + 1):
         if sweep.n % period:
             continue
-        both = ok[:-period] & ok[period:]
-        if np.count_nonzero(both) < 0.3 * sweep.n:
-            continue
-        same = np.abs(el[:-period] - el[period:])[both] < 0.2
-        share = float(np.mean(same))
+        share = _repeat_share(sweep, period)
         if share > 0.8 and (best is None or share > best[1] + 0.02):
             best = (period, share)
     if best is None:
@@ -838,8 +843,9 @@ def _with_layout(sweep: _Sweep, layout: RingLayout) -> Rings:
     if layout.source == "blocks" and sweep.n % layout.period == 0:
         ring = np.asarray(layout.slot_ring)[np.arange(sweep.n) % layout.period]
         found = Rings(ring.astype(np.int32), layout.n_rings, "blocks", 1.0, layout.sensor, layout)
+        # As when the layout was found: the repeat itself is the evidence.
         conf = _confidence_labels(sweep, found.ring, np.asarray(layout.centres))
-        return dataclasses.replace(found, confidence=conf)
+        return dataclasses.replace(found, confidence=max(conf, _repeat_share(sweep, layout.period)))
     if layout.rotation is not None:
         fresh = recover_rings(sweep.xyz @ np.asarray(layout.rotation).T, levelled=True)
     else:

@@ -10,11 +10,9 @@ import pytest
 from conftest import REALDATA
 
 from jaxfault import CLASSES, check, stream
-from jaxfault.io import read_points, write_points
+from jaxfault.io import is_scan_file, read_points, write_points
 from jaxfault.monitor import Verifier, VerifierConfig
 from jaxfault.predict import DEFAULT_MODEL, load_predictor
-
-SUFFIXES = (".bin", ".pcd", ".npz")
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +23,7 @@ def shipped():
 def _real_sweeps():
     if not REALDATA.is_dir():
         return [pytest.param(None, marks=pytest.mark.skip(reason=f"no real sweeps at {REALDATA}"))]
-    return sorted(p.name for p in REALDATA.iterdir() if p.suffix in SUFFIXES)
+    return sorted(p.name for p in REALDATA.iterdir() if is_scan_file(p))
 
 
 @pytest.mark.parametrize("name", _real_sweeps())
@@ -42,6 +40,23 @@ def test_stream_directory_verdict_equals_predict_cloud(shipped, name, tmp_path):
         np.testing.assert_allclose(got, expected, atol=1e-5)
     else:  # rings not recovered: the model does not judge
         assert verdict.probabilities is None
+
+
+@pytest.mark.parametrize("name", _real_sweeps())
+def test_ringless_stream_keeps_judging_once_the_layout_is_learnt(shipped, name):
+    """The same ring-less sweep, frame after frame: the verifier's rings learnt on the first
+    frames stay as sure afterwards, and every frame is judged as predict_sweep judges it."""
+    xyz = read_points(REALDATA / name).xyz
+    alone = shipped.measure(xyz).rings
+    verifier = Verifier(shipped, VerifierConfig(n_thresh=0))
+    expected = shipped.predict_sweep(xyz)[0]
+    for frame in range(5):  # the layout is learnt from the first three
+        verdict = verifier.observe(xyz, frame * 0.1)
+        assert verifier.last_rings.trusted == alone.trusted, (frame, verifier.last_rings)
+        if alone.trusted:
+            got = [verdict.probabilities[c] for c in CLASSES]
+            np.testing.assert_allclose(got, expected, atol=1e-5, err_msg=f"frame {frame}")
+    assert frame == 4 and (verifier.rings.layout is not None) == alone.trusted
 
 
 def test_ringless_kitti_pseudo_stream_raises_no_false_alarm(shipped):
