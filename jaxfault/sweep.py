@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import time
 
 import jax
 import jax.numpy as jnp
@@ -131,6 +132,7 @@ def measure(
     cells: bool = True,
     on_device: bool = False,
     key: jax.Array | None = None,
+    timings: dict | None = None,
 ) -> Sweep:
     """Measures one raw sweep.
 
@@ -146,19 +148,38 @@ def measure(
       on_device: the sampled points stay device arrays, still computing while the host
         measures the cells.
       key: FPS start key (FPS sampling only; default ``key(0)``).
+      timings: a dict that receives the milliseconds of each phase (``sampling``, ``rings``,
+        ``cells``; with `on_device`, sampling is what the host spends starting it).
 
     Raises:
       ValueError: `xyz` is not a numeric (N, 3) array, or `ring` does not fit it.
     """
+    clock = _Clock(timings)
     xyz = check_sweep(xyz).astype(np.float32, copy=False)
     points, valid, n_points = _sample(xyz, data, on_device, key)
+    clock("sampling")
     if not cells:
         return Sweep(points, valid, n_points)
     rings = _rings(xyz, ring)
+    clock("rings")
     keep = returns_mask(xyz, data.grid_min_range)
     measured = ring_cells(xyz[keep], rings.ring[keep], data.grid.sectors)
     grid = grid_from_cells(measured, data.grid).features
+    clock("cells")
     return Sweep(points, valid, n_points, rings, measured, grid)
+
+
+class _Clock:
+    """Adds the milliseconds since the last call to ``timings[phase]`` (nothing when None)."""
+
+    def __init__(self, timings: dict | None):
+        self.timings, self.last = timings, time.perf_counter()
+
+    def __call__(self, phase: str) -> None:
+        if self.timings is not None:
+            now = time.perf_counter()
+            self.timings[phase] = self.timings.get(phase, 0.0) + (now - self.last) * 1e3
+            self.last = now
 
 
 def traced(xyz, valid, ring, data: DataConfig):

@@ -8,6 +8,7 @@ delivers concluded faults to callbacks.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -69,6 +70,9 @@ class Verifier:
         self.last_observation: FrameObservation | None = None
         self.rings = RingTracker()  # keeps ring ids from sweep to sweep
         self.last_rings: Rings | None = None
+        # Milliseconds of the last observe's phases: rings, sampling, cells (and grid), model,
+        # stages (the core and its callbacks); "rings" inside measure is 0 (given).
+        self.last_timings: dict[str, float] = {}
 
     @property
     def level(self) -> Level:
@@ -96,13 +100,17 @@ class Verifier:
             xyz, ring = cloud.xyz, cloud.ring if ring is None else ring
             duration = time_span(cloud.time) if duration is None else duration
         n_points, probabilities, cells = 0, None, None
+        self.last_timings = {}
         if xyz is not None:
             try:
                 n_points, probabilities, cells = self._measure(xyz, ring)
             except ValueError as exc:
                 error = error or str(exc)
         obs = FrameObservation(timestamp, n_points, duration, probabilities, error, cells)
-        return self.push(obs)
+        start = time.perf_counter()
+        verdict = self.push(obs)
+        self.last_timings["stages"] = (time.perf_counter() - start) * 1e3
+        return verdict
 
     def push(self, obs: FrameObservation) -> Verdict:
         """Feeds a ready observation through the core and the callbacks."""
@@ -129,16 +137,20 @@ class Verifier:
         """``(points in range, probabilities or None, cells or None)`` of one sweep, measured
         once (:func:`jaxfault.sweep.measure`) for the stages and the model alike; the model is
         not run when the point count fails."""
+        timings = self.last_timings
+        start = time.perf_counter()
         xyz = check_sweep(xyz)
         if ring is None and self.elevations_deg is not None:
             ring = rings_from_table(xyz, self.elevations_deg)
         rings = self.rings(xyz, ring)
         self.last_rings = rings
+        timings["rings"] = (time.perf_counter() - start) * 1e3
         model = self.predictor
         data = DataConfig() if model is None else model.data
         needs_grid = model is not None and model.uses_grid
         # The sampling runs on the device while the host measures the cells.
-        sweep = measure(xyz, rings, data, cells=self.config.occupancy or needs_grid, on_device=True)
+        cells = self.config.occupancy or needs_grid
+        sweep = measure(xyz, rings, data, cells=cells, on_device=True, timings=timings)
         n_points = sweep.n_points
         judged = model is not None and n_points >= stages.count_threshold(
             self.state.reference, self.config
@@ -152,4 +164,7 @@ class Verifier:
         return n_points, self._probabilities(sweep) if judged else None, sweep.cells
 
     def _probabilities(self, sweep: Sweep) -> tuple[float, ...]:
-        return tuple(float(v) for v in np.asarray(self.predictor.predict_measured(sweep)))
+        start = time.perf_counter()
+        probs = tuple(float(v) for v in np.asarray(self.predictor.predict_measured(sweep)))
+        self.last_timings["model"] = (time.perf_counter() - start) * 1e3
+        return probs
