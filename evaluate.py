@@ -23,14 +23,9 @@ import sys
 from pathlib import Path
 
 from jaxfault.cli import log_to_stderr
-from jaxfault.config import overrides_help
-from jaxfault.data import build_dataset
-from jaxfault.evaluation import evaluate_predictor
+from jaxfault.config import SourceConfig, load_config, overrides_help
 from jaxfault.io import SUFFIX_TEXT, is_scan_file
-from jaxfault.predict import load_predictor
-from jaxfault.sources import SourceConfig
 from jaxfault.table1 import ROWS, parse_rows, run_table1
-from jaxfault.training import load_config
 
 logger = logging.getLogger("evaluate")
 
@@ -68,7 +63,12 @@ def _main(argv=None):
         "on them and their test split evaluated); default: the run's data",
     )
     parser.add_argument("--out", help="where to write the report (default: workdir or ./eval)")
-    parser.add_argument("--split", default="test", choices=("train", "val", "test"))
+    parser.add_argument(
+        "--split",
+        default="test",
+        choices=("train", "val", "test"),
+        help="the split to evaluate (default: %(default)s)",
+    )
     parser.add_argument(
         "--table1",
         action="store_true",
@@ -78,14 +78,20 @@ def _main(argv=None):
     parser.add_argument("--config", help="base config for --table1")
     parser.add_argument(
         "--rows",
-        default=",".join(f"{r.model}:{r.sampling}" + ("" if r.options else ":paper") for r in ROWS),
-        help="--table1 rows, model:sampling[:paper] (paper = without the CPU options)",
+        default=", ".join(
+            f"{r.model}:{r.sampling}" + ("" if r.options else ":paper") for r in ROWS
+        ),
+        help="--table1 rows, model:sampling[:paper] (paper = without the CPU options); "
+        "default: %(default)s",
     )
     parser.add_argument(
         "--realdata", help="--table1: also check every row on the real sweeps of this folder"
     )
     parser.add_argument(
-        "--real-draws", type=int, default=4, help="--table1: draws per fault on a real sweep"
+        "--real-draws",
+        type=int,
+        default=4,
+        help="--table1: draws per fault on a real sweep (default: %(default)s)",
     )
     args, rest = parser.parse_known_args(argv)
     log_to_stderr("evaluate")
@@ -109,6 +115,11 @@ def _main(argv=None):
     source = Path(args.workdir or args.checkpoint)
     if args.data:
         _check_data_folder(Path(args.data))
+    # Imported once the arguments are read: --help and a usage error need no JAX.
+    from jaxfault.data import build_dataset
+    from jaxfault.evaluation import evaluate_predictor
+    from jaxfault.predict import load_predictor
+
     predictor = load_predictor(source)
     config = predictor.config
     out = Path(args.out or (source if args.workdir else "eval"))

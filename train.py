@@ -18,8 +18,7 @@ import sys
 from pathlib import Path
 
 from jaxfault.cli import log_to_stderr
-from jaxfault.config import overrides_help
-from jaxfault.training import load_config, train_and_evaluate
+from jaxfault.config import load_config, overrides_help
 
 
 def main(argv=None):
@@ -38,7 +37,7 @@ def main(argv=None):
         help="fine-tune: start from this run's or shipped model's weights (fresh optimiser); "
         "same as --config.init=PATH",
     )
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args, rest = parser.parse_known_args(argv)
     overrides = []
     for item in rest:
@@ -46,6 +45,9 @@ def main(argv=None):
             parser.error(f"unrecognised argument {item!r}")
         overrides.append(item[len("--config.") :])
     log_to_stderr()
+    # Imported once the arguments are read: --help and a usage error need no JAX.
+    from jaxfault.training import train_and_evaluate
+
     if args.init is not None:
         overrides.append(f"init={args.init}")
     try:

@@ -125,12 +125,25 @@ def _model_table(predictor, clouds: dict, args, label: str) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", default="pretrained/default")
-    parser.add_argument("--realdata", default=str(Path(__file__).parents[2] / "shared/realdata"))
-    parser.add_argument("--draws", type=int, default=12)
-    parser.add_argument("--c-thresh", type=float, default=C_THRESH)
-    parser.add_argument("--json", help="also write the per-sweep summary here")
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    parser.add_argument("--model", default="pretrained/default", help="the model folder")
+    parser.add_argument(
+        "--realdata",
+        default=str(Path(__file__).parents[2] / "shared/realdata"),
+        help="the folder of real sweeps and recordings",
+    )
+    parser.add_argument(
+        "--draws", type=int, default=12, help="keyed draws of each fault generator per sweep"
+    )
+    parser.add_argument(
+        "--c-thresh",
+        type=float,
+        default=C_THRESH,
+        help="a sweep is called normal when c_model = 1 - p(normal) is below this",
+    )
+    parser.add_argument("--json", help="also write the per-sweep summary to this JSON file")
     args = parser.parse_args()
     root = Path(args.realdata)
     predictor = load_predictor(args.model)

@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxfault.io import read_points  # noqa: E402
-from jaxfault.sim import HDL32E_20HZ, simulate_scan  # noqa: E402
+from jaxfault.sim import FAMILIES, HDL32E_20HZ, simulate_scan  # noqa: E402
 
 DEFAULT_REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 
@@ -28,9 +28,15 @@ def main():
     parser = argparse.ArgumentParser(
         description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
-    parser.add_argument("--real", default=str(DEFAULT_REAL / "nuscenes_hdl32e.pcd.bin"))
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--scene", default="urban")
+    parser.add_argument(
+        "--real",
+        default=str(DEFAULT_REAL / "nuscenes_hdl32e.pcd.bin"),
+        help="the real sweep (a .pcd.bin is rotated into the simulator's frame)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the simulated scan's seed")
+    parser.add_argument(
+        "--scene", default="urban", choices=FAMILIES, help="the simulated scene family"
+    )
     parser.add_argument("--extent", type=float, default=40.0, help="half width of the view, m")
     parser.add_argument("--out", default="out/bev_compare.png", help="figure to write")
     args = parser.parse_args()

@@ -19,22 +19,29 @@ from jaxfault.monitor.frames import PCAP_MODELS, pcap_frames
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
-    )
+    # Defaults written into the help by hand: the formatter that adds them would also print
+    # "(default: None)" after the required options.
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--pcap", required=True, help="the Velodyne capture")
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument(
-        "--sensor", default="hdl32e", choices=list(PCAP_MODELS), help="the sensor preset decoded"
+        "--sensor",
+        default="hdl32e",
+        choices=list(PCAP_MODELS),
+        help="the sensor preset decoded (default: %(default)s)",
     )
-    parser.add_argument("--first", type=int, default=0, help="first sweep to write")
-    parser.add_argument("--count", type=int, default=10**9, help="most sweeps to write")
+    parser.add_argument(
+        "--first", type=int, default=0, help="first sweep to write (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--count", type=int, default=None, help="most sweeps to write (default: all)"
+    )
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     written, skipped, stamps = 0, 0, []
     for frame in pcap_frames(args.pcap, sensor=args.sensor):
-        if frame.index < args.first or written >= args.count:
+        if frame.index < args.first or (args.count is not None and written >= args.count):
             continue
         if frame.error is not None or frame.xyz is None or len(frame.xyz) == 0:
             skipped += 1

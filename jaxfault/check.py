@@ -18,9 +18,8 @@ import sys
 
 import numpy as np
 
-from jaxfault import C_THRESH, CLASSES, c_model, flags_fault
+from jaxfault import C_THRESH, CLASSES, DEFAULT_MODEL, c_model, flags_fault
 from jaxfault.io import SUFFIX_TEXT, PointCloudError, read_points
-from jaxfault.rings import recover_rings
 
 __all__ = ["check_file", "main"]
 
@@ -28,6 +27,8 @@ __all__ = ["check_file", "main"]
 def check_file(predictor, path, *, drop_ring: bool = False, c_thresh: float | None = None) -> dict:
     """The check of one file as a dict: ``verdict`` (``normal``, a fault class, ``not judged``
     or ``unreadable``), ``probabilities``, ``c_model``, ``rings`` and ``reason``."""
+    from jaxfault.rings import recover_rings  # here: scipy.signal is slow to import (--help)
+
     c_thresh = C_THRESH if c_thresh is None else c_thresh
     out = {"file": str(path)}
     try:
@@ -70,8 +71,6 @@ def _text(row: dict) -> str:
 
 
 def main(argv=None) -> int:
-    from jaxfault.predict import DEFAULT_MODEL, load_predictor
-
     parser = argparse.ArgumentParser(
         prog="python -m jaxfault.check", description=__doc__.split("\n\n")[0]
     )
@@ -84,6 +83,8 @@ def main(argv=None) -> int:
                         help="a sweep is normal when 1 - p(normal) is below this")  # fmt: skip
     parser.add_argument("--json", action="store_true", help="one JSON object per sweep")
     args = parser.parse_args(argv)
+    from jaxfault.predict import load_predictor  # once the arguments are read: JAX is slow
+
     try:
         predictor = load_predictor(args.model)
     except (OSError, ValueError) as exc:

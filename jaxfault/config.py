@@ -20,6 +20,7 @@ import importlib.util
 import json
 import math
 import os
+import textwrap
 import types
 import typing
 from pathlib import Path
@@ -739,8 +740,11 @@ def overrides_help(folder: str | os.PathLike) -> str:
     lines = ["config files:"]
     for path in sorted(Path(folder).glob("*.py")):
         doc = ast.get_docstring(ast.parse(path.read_text())) or ""
-        name = f"{Path(folder).name}/{path.name}"
-        lines.append(f"  {name:20s} {doc.splitlines()[0] if doc else ''}")
+        summary = " ".join(doc.split("\n\n")[0].split())  # the first paragraph, whole
+        name = f"  {Path(folder).name}/{path.name}"
+        lines += textwrap.wrap(
+            summary, 88, initial_indent=f"{name:22s} ", subsequent_indent=" " * 23
+        )
     lines += [
         "",
         "overrides: --config.FIELD=VALUE sets any field of the config, sections with dots",

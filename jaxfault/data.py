@@ -39,7 +39,6 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-import jax
 import numpy as np
 from tqdm import tqdm
 
@@ -47,9 +46,7 @@ import jaxfault
 from jaxfault import CLASSES
 from jaxfault.cli import log_to_stderr
 from jaxfault.config import DataConfig
-from jaxfault.faults import apply_fault
 from jaxfault.sources import SkippedScan, iter_scans, list_scans, scan_seed
-from jaxfault.sweep import measure, returns
 
 __all__ = ["SPLITS", "DataConfig", "build_dataset", "load_split", "main"]
 
@@ -72,20 +69,23 @@ def assign_splits(scan_ids: list[str], config: DataConfig) -> dict[str, list[str
     return {name: sorted(part) for name, part in zip(SPLITS, parts, strict=True)}
 
 
-def _example_key(config: DataConfig, scan_id: str, class_id: int) -> jax.Array:
-    key = jax.random.fold_in(jax.random.key(config.seed), scan_seed(scan_id))
-    return jax.random.fold_in(key, class_id)
-
-
 def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
     """The four examples (normal + each fault) of one source scan, measured as the predictor
     measures a sweep (:func:`jaxfault.sweep.measure`)."""
+    # Imported here, where the work is: `python -m jaxfault.data build --help` and the
+    # loading of a built split need neither JAX nor the fault generators.
+    import jax
+
+    from jaxfault.faults import apply_fault
+    from jaxfault.sweep import measure, returns
+
     # A fault of the sensor acts on every return it gives (a dirty window does not know the
     # range filter), with the rings they came with or were recovered with.
     cloud = returns(cloud, config)
     examples = []
     for class_id in range(len(CLASSES)):
-        key = _example_key(config, scan_id, class_id)
+        key = jax.random.fold_in(jax.random.key(config.seed), scan_seed(scan_id))
+        key = jax.random.fold_in(key, class_id)
         faulted, info = apply_fault(class_id, cloud, key, config.faults)
         sweep = measure(faulted.xyz, faulted.ring, config, key=jax.random.fold_in(key, 99))
         examples.append(

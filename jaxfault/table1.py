@@ -23,10 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from jaxfault import C_THRESH, CLASSES
-from jaxfault.evaluation import evaluate_predictor
+from jaxfault.config import TrainConfig
 from jaxfault.io import is_scan_file
-from jaxfault.predict import load_predictor
-from jaxfault.training import TrainConfig, train_and_evaluate
 
 __all__ = [
     "PAPER_ROWS",
@@ -204,12 +202,17 @@ def run_table1(
       realdata: a folder of real sweeps (``../shared/realdata``) to check each row on, with
         `real_draws` draws of each fault generator per sweep; None skips it.
     """
+    # Imported here: the rows and their parsing are read by evaluate.py's --help, which
+    # should not wait for JAX.
+    from jaxfault.evaluation import evaluate_predictor
+    from jaxfault.io import read_points
+    from jaxfault.predict import load_predictor
+    from jaxfault.training import train_and_evaluate
+
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     clouds = None
     if realdata is not None:
-        from jaxfault.io import read_points
-
         folder = Path(realdata)
         names = sorted(p.name for p in folder.iterdir() if is_scan_file(p))
         clouds = {name: read_points(folder / name) for name in names}

@@ -210,7 +210,9 @@ def test_table1_grid_tiny(data_dir, tmp_path, monkeypatch):
     assert "| hybrid, paper layers | distance |" in text
     assert (grid / "confusion.png").stat().st_size > 0
     # A finished row is not run again: the grid resumes past it.
-    monkeypatch.setattr(table1, "train_and_evaluate", lambda *a, **k: pytest.fail("reran"))
+    monkeypatch.setattr(
+        "jaxfault.training.train_and_evaluate", lambda *a, **k: pytest.fail("reran")
+    )
     again = table1.run_table1(config, grid, rows, realdata=realdata, progress=False)
     assert again == results
     assert "—" in table1.table1_markdown(
@@ -380,6 +382,40 @@ def test_entry_points_log_info(tmp_path, script, args, message):
     assert message.format(tmp=tmp_path) in done.stderr
     assert "different configuration" in done.stderr
     assert "INFO absl" not in done.stderr  # other libraries' INFO stays out
+
+
+_HELP = """
+import runpy, sys
+kind, target, *args = sys.argv[1:]
+sys.argv = [target, *args]
+try:
+    (runpy.run_path if kind == "path" else runpy.run_module)(target, run_name="__main__")
+except SystemExit as exc:
+    assert exc.code in (0, None), exc.code
+print("slow imports:", sorted(m for m in ("jax", "sklearn", "scipy.signal") if m in sys.modules))
+"""
+
+
+@pytest.mark.parametrize(
+    "kind, target, args",
+    [
+        ("path", str(ROOT / "train.py"), ["--help"]),
+        ("path", str(ROOT / "evaluate.py"), ["--help"]),
+        ("module", "jaxfault.data", ["build", "--help"]),
+        ("module", "jaxfault.check", ["--help"]),
+    ],
+)
+def test_help_imports_no_jax(kind, target, args):
+    # --help must answer at once: JAX, scikit-learn and scipy.signal take seconds to import.
+    done = subprocess.run(
+        [sys.executable, "-c", _HELP, kind, target, *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    assert "usage:" in done.stdout
+    assert done.stdout.splitlines()[-1] == "slow imports: []"
 
 
 def test_fine_tune_starts_from_the_checkpoint_weights(trained, tmp_path):
