@@ -139,6 +139,14 @@ def test_dumps_writes_nonfinite_floats_as_null():
     assert line["level"] == "OK" and line["frame"] == 0
 
 
+def test_timestamps_keep_their_microseconds():
+    # A real stamp (seconds since 1970) printed with 6 significant digits read 1.41507e+09.
+    _, (verdict,) = run([v.FrameObservation(1_415_070_000.123456, 1000, 0.1, NORMAL)])
+    values = {kv["key"]: kv["value"] for kv in v.to_diagnostic(verdict, CONFIG)["values"]}
+    assert values["timestamp"] == "1415070000.123456"
+    assert json.loads(v.dumps(verdict))["timestamp"] == 1_415_070_000.123456
+
+
 def test_gap_noted_in_message():
     obs = frames([NORMAL]) + frames([NORMAL], start=2.0)
     _, verdicts = run(obs)
