@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import hashlib
 import json
 import logging
@@ -45,10 +46,19 @@ from tqdm import tqdm
 import jaxfault
 from jaxfault import CLASSES
 from jaxfault.cli import log_to_stderr
-from jaxfault.config import DataConfig
+from jaxfault.config import DataConfig, SourceConfig
+from jaxfault.io import SUFFIX_TEXT, is_scan_file
 from jaxfault.sources import SkippedScan, iter_scans, list_scans, scan_seed
 
-__all__ = ["SPLITS", "DataConfig", "build_dataset", "load_split", "main"]
+__all__ = [
+    "SPLITS",
+    "DataConfig",
+    "build_dataset",
+    "check_data_folder",
+    "evaluation_data",
+    "load_split",
+    "main",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -317,6 +327,66 @@ def load_split(out: str | os.PathLike, split: str) -> dict[str, np.ndarray]:
     if not parts["label"]:
         raise ValueError(f"split {split!r} of {out} is empty")
     return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def check_data_folder(folder: Path) -> None:
+    """Refuses a folder that holds neither a dataset (built, or a build to resume) nor
+    point-cloud files, before anything is loaded.
+
+    Raises:
+      FileNotFoundError: no such folder; ValueError: nothing usable in it.
+    """
+    if not folder.is_dir():
+        raise FileNotFoundError(
+            f"--data {folder}: no such folder (give a built dataset or a folder of your sweeps; "
+            "without --data the model's own test split is built)"
+        )
+    if not any((folder / name).exists() for name in ("manifest.json", "build.json")):
+        if not any(is_scan_file(p) for p in folder.rglob("*")):
+            raise ValueError(
+                f"--data {folder} holds neither a dataset (manifest.json) nor point-cloud files "
+                f"({SUFFIX_TEXT})"
+            )
+
+
+def evaluation_data(config, data, *, own, sweeps, workers: int | None = None) -> Path:
+    """The built dataset that a model of run config `config` is evaluated on.
+
+    Args:
+      config: the model's :class:`jaxfault.config.TrainConfig`.
+      data: a built dataset (evaluated as it is, whatever data config built it), a folder of
+        the user's own normal sweeps, or None for the model's own data.
+      own: where the model's own data is, or is built where it is not yet.
+      sweeps: where the examples of a folder of sweeps are built: with the model's data
+        config, faults synthesised on them and split by scan.
+      workers: build processes (default: the config's).
+
+    Raises:
+      FileNotFoundError, ValueError: `data` is neither a dataset nor a folder of sweeps
+        (:func:`check_data_folder`).
+    """
+    data_config, target = config.data, Path(own)
+    if data is not None:
+        data = Path(data)
+        check_data_folder(data)
+        if (data / "manifest.json").exists() or (data / "build.json").exists():
+            target = data  # built (perhaps by another data config), or a build to resume
+            if (data / "manifest.json").exists():
+                return data
+        else:
+            scans = SourceConfig(kind="directory", path=str(data))
+            data_config = dataclasses.replace(config.data, source=scans, num_scans=None)
+            target = Path(sweeps)
+    if not (target / "manifest.json").exists():
+        what = data_config.source.path or f"{data_config.num_scans} simulated scans"
+        logger.info(
+            "building the evaluation data in %s from %s (range filter, fault synthesis, "
+            "sampling: minutes for hundreds of scans; reused on the next run)",
+            target,
+            what,
+        )
+    build_dataset(target, data_config, workers=workers or config.build_workers)
+    return target
 
 
 def _build_config(args, rest: list[str]) -> DataConfig:

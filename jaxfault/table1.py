@@ -1,5 +1,9 @@
 """The paper's Table I grid: its six (model, sampling) rows, trained and evaluated alike.
 
+    python -m jaxfault.table1 --config configs/table1.py --workdir runs/table1 \
+        [--rows hybrid:distance,gcn3d:distance] [--realdata ../shared/realdata] \
+        [--config.epochs=10]
+
 ``run_table1(base_config, workdir, rows)`` trains each :class:`Row` with
 :func:`jaxfault.training.train_and_evaluate` in ``workdir/<row.key>``, evaluates it on its
 test split and, where real sweeps are given, on them as ``benchmarks/real.py`` does; then it
@@ -14,9 +18,11 @@ the same results as an uninterrupted run.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -31,6 +37,7 @@ __all__ = [
     "PAPER_TABLE1",
     "ROWS",
     "Row",
+    "main",
     "parse_rows",
     "run_table1",
     "table1_markdown",
@@ -202,8 +209,7 @@ def run_table1(
       realdata: a folder of real sweeps (``../shared/realdata``) to check each row on, with
         `real_draws` draws of each fault generator per sweep; None skips it.
     """
-    # Imported here: the rows and their parsing are read by evaluate.py's --help, which
-    # should not wait for JAX.
+    # Imported here: the CLI's --help should not wait for JAX.
     from jaxfault.evaluation import evaluate_predictor
     from jaxfault.io import read_points
     from jaxfault.predict import load_predictor
@@ -253,3 +259,55 @@ def run_table1(
     (workdir / "table1.md").write_text(table1_markdown(results))
     plot_confusions(results, workdir / "confusion.png")
     return results
+
+
+def main(argv=None) -> int:
+    from jaxfault.cli import log_to_stderr
+    from jaxfault.config import load_config, overrides_help
+
+    parser = argparse.ArgumentParser(
+        prog="python -m jaxfault.table1",
+        description="Train and evaluate the paper's Table I rows at the size of --config, "
+        "writing table1.md, table1.json and confusion.png in --workdir (resumable: run it "
+        "again).",
+        epilog=overrides_help(Path(__file__).resolve().parents[1] / "configs"),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--config", required=True, help="the config every row shares")
+    parser.add_argument("--workdir", required=True, help="the grid's folder")
+    parser.add_argument(
+        "--rows",
+        default=",".join(f"{r.model}:{r.sampling}" + ("" if r.options else ":paper") for r in ROWS),
+        help="rows, model:sampling[:paper] (paper = without the CPU options); default: %(default)s",
+    )
+    parser.add_argument("--realdata", help="also check every row on the real sweeps of this folder")
+    parser.add_argument(
+        "--real-draws", type=int, default=4, help="draws per fault on a real sweep (default 4)"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args, rest = parser.parse_known_args(argv)
+    log_to_stderr()
+    unknown = [r for r in rest if not r.startswith("--config.")]
+    if unknown:
+        parser.error(f"unrecognised arguments {unknown}")
+    try:
+        config = load_config(args.config, [r[len("--config.") :] for r in rest])
+        run_table1(
+            config,
+            args.workdir,
+            parse_rows(args.rows),
+            realdata=args.realdata,
+            real_draws=args.real_draws,
+            progress=not args.no_progress,
+        )
+    except (FileNotFoundError, ValueError) as exc:
+        if os.environ.get("JAXFAULT_DEBUG"):
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print((Path(args.workdir) / "table1.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

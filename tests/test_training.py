@@ -361,7 +361,7 @@ def test_cli_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
         (
             "evaluate.py",
             ["--checkpoint", str(ROOT / "pretrained/default"), "--data", "{tmp}/data"],
-            "INFO evaluate: building the evaluation data in {tmp}/data",
+            "INFO jaxfault.data: building the evaluation data in {tmp}/data",
         ),
     ],
 )
@@ -472,3 +472,15 @@ assert "matplotlib.pyplot" not in sys.modules
     subprocess.run([sys.executable, "-c", code, str(tmp_path)], check=True, timeout=120)
     for name in ("one.png", "rows.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_table1_has_its_own_command(tmp_path, capsys):
+    from jaxfault import table1
+
+    evaluate = _entry_point("evaluate")
+    argv = ["--config", str(ROOT / "configs" / "test.py"), "--workdir", str(tmp_path)]
+    assert table1.main([*argv, "--rows", "cnn"]) == 2
+    assert "model:sampling" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        evaluate.main(["--table1", "--config", "configs/test.py", "--workdir", str(tmp_path)])
+    assert "python -m jaxfault.table1" in capsys.readouterr().err
