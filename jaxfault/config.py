@@ -99,7 +99,8 @@ class ChannelFailureConfig:
         directly; :func:`channel_failure` uses the cloud's own ring count (its ``ring`` field,
         or rings estimated from elevation by :func:`jaxfault.grid.estimate_rings`).
       band_around_ground: centre the dense band on the cloud's ground, the mode of the z
-        histogram (0.1 m bins) of the points within 20 m horizontally, +- `band_half_width`;
+        histogram (0.1 m bins) of the points 1-20 m away horizontally (nearer ones are the
+        ego vehicle: a roof is no ground), +- `band_half_width`;
         `z_band` is then unused. Mounting heights differ between vehicles, and a fixed band
         would miss the ground of a sensor 0.5 m or 2.5 m above it. False uses `z_band`.
       band_half_width: half height of that band, metres.

@@ -170,7 +170,8 @@ def dense_band(xyz: np.ndarray, config: ChannelFailureConfig) -> tuple[float, fl
     """The z limits (metres) of the dense band of `xyz` (see :class:`ChannelFailureConfig`)."""
     if not config.band_around_ground or len(xyz) == 0:
         return config.z_band
-    near = np.hypot(xyz[:, 0], xyz[:, 1]) < 20.0
+    horizontal = np.hypot(xyz[:, 0], xyz[:, 1])
+    near = (horizontal >= 1.0) & (horizontal < 20.0)  # nearer than 1 m: the ego vehicle
     z = xyz[near, 2] if np.count_nonzero(near) >= 100 else xyz[:, 2]
     low = np.floor(z.min() * 10) / 10
     counts, edges = np.histogram(z, bins=np.arange(low, z.max() + 0.2, 0.1))

@@ -144,6 +144,19 @@ def test_dense_band_follows_the_ground():
     assert dense_band(cloud.xyz, fixed) == fixed.z_band
 
 
+def test_dense_band_is_not_the_ego_roof():
+    # nuScenes' own sweeps hold thousands of returns from the roof within 1 m of the sensor,
+    # 1.4 m above the road: 80 % as many as the ground's densest 0.1 m of height in the shared
+    # one. Here more than the ground's (a third of the sweep against a quarter).
+    cloud = simulate_scan(3, "urban", sensor=dataclasses.replace(HDL32E_10HZ, ego_body=False))
+    rng = np.random.default_rng(0)
+    n = len(cloud) // 3
+    angle, radius = rng.uniform(0, 2 * np.pi, n), rng.uniform(0.3, 0.95, n)
+    roof = np.column_stack([radius * np.cos(angle), radius * np.sin(angle), np.full(n, -0.4)])
+    z_low, z_high = dense_band(np.concatenate([cloud.xyz, roof]), ChannelFailureConfig())
+    assert z_low < -HDL32E_10HZ.height < z_high
+
+
 def test_rings_from_elevation_recovers_simulated_rings(scan):
     assert np.mean(estimate_rings(scan.xyz)[0] == scan.ring) > 0.999
     no_ring = PointCloud(scan.xyz, scan.intensity)
