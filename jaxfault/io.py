@@ -14,9 +14,12 @@ format name    suffix              layout
 =============  ==================  =================================================
 
 No-returns follow one convention whatever the format: a point at the origin (0, 0, 0), as
-organised PCD clouds and the simulator store them. nuScenes stores its no-returns as points
-scattered within about 0.5 m of the origin, in no laser's direction (its HDL-32E returns
-nothing that near); the reader moves them to the origin, keeping every slot.
+organised PCD clouds and the simulator store them. nuScenes stores a no-return as the sensor's
+own position at its firing time, carried into the sweep's frame by the ego-motion compensation:
+such points lie on the short path the sensor travelled during the sweep (within 0.5 m of the
+origin). The ``.pcd.bin`` reader moves the points on that path to the origin, keeping every slot,
+and leaves every other point as it is: real returns within 0.5 m exist (the ego vehicle's roof in
+nuScenes' own sweeps, near objects seen by other sensors written in this format).
 
 Every malformed input raises :class:`PointCloudError` (a ``ValueError``) whose message names the
 file and the problem. Points with a NaN or infinite coordinate are dropped on read (their count is
@@ -180,14 +183,48 @@ def read_points(
     return _drop_nonfinite(path, cloud, strict)
 
 
-_NUSCENES_NO_RETURN_M = 0.5  # nuScenes no-returns lie within this of the origin
+_NUSCENES_PATH_M = 0.5  # the sensor travels less than this in one sweep (0.05 s)
+# How far a placeholder may lie from the line fitted to the path: float rounding (0.3 mm in the
+# shared nuScenes sweep) and the bend of a turning vehicle's path over 0.05 s (under 2 mm).
+_NUSCENES_PATH_TOL_M = 0.003
 
 
 def _nuscenes_no_returns(cloud: PointCloud) -> PointCloud:
-    """nuScenes' no-return placeholders (within 0.5 m of the origin) moved to the origin."""
-    xyz = cloud.xyz.copy()
-    xyz[np.linalg.norm(xyz, axis=1) < _NUSCENES_NO_RETURN_M] = 0.0
-    return dataclasses.replace(cloud, xyz=xyz)
+    """nuScenes' no-return placeholders moved to the origin; every other point kept.
+
+    A placeholder is the sensor's position at its firing time in the sweep's frame, so the
+    placeholders of one firing repeat one point exactly, and all of them lie on the sensor's
+    path, a segment under 0.5 m long that ends at the origin. The path is the line through the
+    origin fitted to the points within 0.5 m that another point repeats exactly; it is taken
+    only when those repeats lie on it, at three or more places on one side of the origin (real
+    returns do not stack along one ray from the sensor). The points within 0.5 m and within
+    3 mm of the path move to the origin, and so do the points within 3 mm of the origin, which
+    no lidar returns from (a vehicle standing still).
+    """
+    xyz = cloud.xyz.astype(np.float64)
+    distance = np.linalg.norm(xyz, axis=1)
+    near = np.flatnonzero(distance < _NUSCENES_PATH_M)
+    placeholder = distance < _NUSCENES_PATH_TOL_M
+    places, counts = np.unique(xyz[near], axis=0, return_counts=True)
+    repeated = places[(counts > 1) & (np.linalg.norm(places, axis=1) >= _NUSCENES_PATH_TOL_M)]
+    if len(repeated) >= 3:
+        direction = np.linalg.svd(repeated, full_matrices=False)[2][0]
+        direction *= np.sign(np.sum(repeated @ direction))
+        if np.all(_on_ray(repeated, direction)):
+            placeholder[near] |= _on_ray(xyz[near], direction)
+    if not placeholder.any():
+        return cloud
+    moved = cloud.xyz.copy()
+    moved[placeholder] = 0.0
+    return dataclasses.replace(cloud, xyz=moved)
+
+
+def _on_ray(points: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """bool (N,): the points within the path tolerance of the ray from the origin along the
+    unit vector `direction`."""
+    along = points @ direction
+    off = np.linalg.norm(points - along[:, None] * direction, axis=1)
+    return (off <= _NUSCENES_PATH_TOL_M) & (along > -_NUSCENES_PATH_TOL_M)
 
 
 def _read_records(path: Path, width: int) -> np.ndarray:

@@ -23,11 +23,65 @@ def test_nuscenes_real_sweep(realdata):
     assert np.bincount(cloud.ring).tolist() == [1084] * 32
     assert cloud.xyz.dtype == np.float32 and cloud.intensity.shape == (34_688,)
     assert cloud.num_dropped == 0
-    # No-returns at the origin (the package's convention); the ego roof returns from 1 m.
+    # No-returns at the origin (the package's convention): the points on the sensor's path.
+    # Every other point is as stored, the ego roof's returns within 0.5 m (rings 0-6) included.
+    raw = np.fromfile(realdata / "nuscenes_hdl32e.pcd.bin", "<f4").reshape(-1, 5)
     at_origin = np.all(cloud.xyz == 0, axis=1)
-    assert 4_000 < at_origin.sum() < 6_000
-    radius = np.linalg.norm(cloud.xyz[~at_origin], axis=1)
-    assert radius.min() >= 0.5
+    assert at_origin.sum() == 4_393
+    np.testing.assert_array_equal(cloud.xyz[~at_origin], raw[~at_origin, :3])
+    roof = ~at_origin & (np.linalg.norm(cloud.xyz, axis=1) < 0.5)
+    assert roof.sum() == 803 and set(np.unique(cloud.ring[roof])) == set(range(7))
+
+
+def _nuscenes_file(path, xyz, intensity, ring):
+    records = np.column_stack(np.broadcast_arrays(*xyz.T, intensity, ring)).astype("<f4")
+    records.tofile(path)
+    return records
+
+
+def test_nuscenes_near_real_return_is_kept(realdata, tmp_path):
+    raw = np.fromfile(realdata / "nuscenes_hdl32e.pcd.bin", "<f4").reshape(-1, 5)
+    near = np.array([0.21, 0.12, -0.18], np.float32)  # 0.30 m, a low beam's direction
+    records = np.concatenate([raw, [[*near, 40.0, 5.0]]]).astype("<f4")
+    records.tofile(tmp_path / "x.pcd.bin")
+    cloud = read_points(tmp_path / "x.pcd.bin")
+    np.testing.assert_array_equal(cloud.xyz[-1], near)
+    assert cloud.intensity[-1] == 40.0 and cloud.ring[-1] == 5
+    assert np.all(cloud.xyz == 0, axis=1).sum() == 4_393  # the placeholders still recognised
+
+
+def test_nuscenes_format_from_another_sensor_keeps_its_near_returns(tmp_path):
+    # A sweep with many returns within 0.5 m, some repeated exactly (dual returns), in every
+    # direction: no sensor path, nothing moved.
+    rng = np.random.default_rng(0)
+    direction = rng.normal(size=(3_000, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    distance = np.concatenate([rng.uniform(0.2, 0.5, 40), rng.uniform(0.5, 20.0, 2_960)])
+    xyz = direction * distance[:, None]
+    xyz[100:110] = xyz[:10]
+    records = _nuscenes_file(
+        tmp_path / "x.pcd.bin", xyz, rng.integers(0, 256, 3_000), rng.integers(0, 32, 3_000)
+    )
+    cloud = read_points(tmp_path / "x.pcd.bin")
+    np.testing.assert_array_equal(cloud.xyz, records[:, :3])
+
+
+def test_nuscenes_placeholders_on_a_turning_path(tmp_path):
+    # Firings of 4 lasers over a 0.45 m arc of 17 m radius (1.5 mm from its chord) ending at the
+    # origin; 2 lasers of each firing miss, the other 2 hit at 5-10 m.
+    rng = np.random.default_rng(1)
+    firings = 1_000
+    arc = np.linspace(0.45, 0.0, firings) / 17.0
+    path = np.column_stack([17.0 * np.sin(arc), 17.0 * (1 - np.cos(arc)), 0.01 * arc])
+    hits = rng.normal(size=(firings, 2, 3))
+    hits *= rng.uniform(5, 10, (firings, 2, 1)) / np.linalg.norm(hits, axis=-1, keepdims=True)
+    xyz = np.concatenate([np.repeat(path[:, None], 2, axis=1), hits], axis=1).reshape(-1, 3)
+    missing = np.tile([True, True, False, False], firings)
+    xyz[-4:-2] = 1e-6  # the last firing: the vehicle's position, within rounding of the origin
+    records = _nuscenes_file(tmp_path / "x.pcd.bin", xyz, 10.0, np.tile(np.arange(4), firings))
+    cloud = read_points(tmp_path / "x.pcd.bin")
+    assert np.all(cloud.xyz[missing] == 0)
+    np.testing.assert_array_equal(cloud.xyz[~missing], records[~missing, :3])
 
 
 def test_kitti_real_sweep(realdata):
