@@ -7,7 +7,7 @@ when N exceeds the sweep). Each figure is the median of --repeats jitted forward
 compilation (kNN included). FLOPs are XLA's cost analysis of the compiled forward pass (the
 KD-tree kNN runs on the host and is not counted). For the hybrid the script also measures the
 machine's float32 matmul rate and prints the time the attention FLOPs alone would take at that
-rate (2 x 2 x N x M x D per layer: scores and weighted values), the floor the issue compares to.
+rate (2 x 2 x N x M x D per layer: scores and weighted values), the floor to compare with.
 """
 
 from __future__ import annotations

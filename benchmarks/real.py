@@ -10,7 +10,7 @@ file order and with the points shuffled, on every sweep that has a ring field to
 
 Each real sweep is classified as it is (it must be called normal: ``c_model < c_thresh``) and
 with --draws keyed draws of each fault generator on it (channel failure by clusters and by
-rings, global occlusion, partial occlusion; applied after the range filter, as the dataset
+rings, global occlusion, partial occlusion; applied to every return of the sweep, as the dataset
 builder does). Then the real VLP-16 pcap runs through the stream CLI
 (``python -m jaxfault.stream --source pcap --sensor vlp16``) and its false alarms are
 counted. Prints one table (and the pcap's line); figures are deterministic for a model.

@@ -1,6 +1,6 @@
 """The CPU configuration: build the data, train and evaluate on a 2-core machine in 30 min.
 
-Choices (see README for the measured result): 600 simulated source scans (2,400 examples) from
+Choices (measured: benchmarks/README.md, "Main job"): 600 simulated source scans (2,400 examples) from
 domain-randomised sensors (the seven presets of :data:`TRAINED_SENSORS`; a quarter of the
 ring-less scans shuffled, so that rings recovered from geometry are trained too), spin rate 5-20
 Hz, mounting height 0.5-2.5 m, tilt, ego body, noise, dual returns and the imperfections of real
@@ -24,7 +24,7 @@ from jaxfault.config import (
 )
 
 # The presets of the shipped model. Every preset with the new mounts (SourceConfig.mounts) was
-# measured as well and is worse on the real sweeps at this scale (README, "Real sensors").
+# measured as well and is worse on the real sweeps at this scale (benchmarks/README.md, "Real sensors").
 TRAINED_SENSORS = ("hdl32e", "hdl32e_20hz", "vlp16", "vlp32c", "hdl64e", "os1_64", "os1_128")
 
 

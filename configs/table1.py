@@ -7,7 +7,7 @@ with the same batch, warm-up and cosine schedule, for 7 epochs: the length that 
 measured on this project's 2-core CPU before the grid ran allowed. The CNN runs at half its
 paper widths (stages 32-192, 0.84 M parameters against 3.32 M): at full width one CNN row alone
 would have run past 2 hours. The other baselines keep the paper's widths; the hybrid keeps the
-main job's. The step times, and those of the grid itself: README, "Table I, measured".
+main job's. The step times, and those of the grid itself: benchmarks/README.md, "Table I".
 """
 
 import dataclasses

@@ -1,4 +1,4 @@
-"""The stepwise verifier's thresholds, as shipped (README: how they were chosen).
+"""The stepwise verifier's thresholds, as shipped (benchmarks/README.md, "Streaming detector": how they were chosen).
 
     python -m jaxfault.stream --source pcap --path drive.pcap --config configs/verifier.py
 

@@ -265,7 +265,7 @@ def test_shipped_model_loads_and_predicts():
 
     predictor = load_predictor(ROOT / "pretrained" / "default")
     config = load_config(str(ROOT / "configs" / "default.py"))
-    assert predictor.config == config  # the first command of README reproduces it
+    assert predictor.config == config  # configs/default.py builds the shipped model
     fresh = nnx.eval_shape(lambda: create_model(config.model, rngs=nnx.Rngs(0)))
     assert predictor.config.model.name == "hybrid" and predictor.uses_grid
     assert predictor.meta["params"] == param_count(fresh) == 34_852

@@ -13,11 +13,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import logging
 import sys
 from collections.abc import Iterator
 
 from jaxfault import DEFAULT_MODEL
+from jaxfault.cli import log_to_stderr
 from jaxfault.monitor.frames import (
     PCAP_MODELS,
     StreamFrame,
@@ -148,7 +148,7 @@ def main(argv=None) -> int:
         sensor = _LIDAR_MODELS[args.lidar_model]
         print(f"note: --lidar-model is now --sensor {sensor}", file=sys.stderr)
         args.sensor = args.sensor or sensor
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    log_to_stderr()
     try:
         config = _verifier_config(args)
         predictor = None

@@ -1,4 +1,4 @@
-"""Procedural, seeded scenes: highway, urban and rural road sections.
+"""Procedural, seeded scenes: highway, urban, rural, campus and indoor sections.
 
 World frame: x along the road (the ego drives towards +x), y to the left, z up, the ground under
 the ego start position at z = 0. Every draw comes from one ``numpy.random.Generator`` seeded by
