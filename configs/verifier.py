@@ -1,4 +1,6 @@
-"""The stepwise verifier's thresholds, as shipped (benchmarks/README.md, "Streaming detector": how they were chosen).
+"""The stepwise verifier's thresholds, as shipped.
+
+How they were chosen: benchmarks/README.md, "Streaming detector".
 
     python -m jaxfault.stream --source pcap --path drive.pcap --config configs/verifier.py
 

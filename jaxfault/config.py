@@ -424,8 +424,8 @@ class VerifierConfig:
     Attributes:
       n_thresh: minimum points in range per sweep until the sensor's own reference is
         learnt (and never less after): an absolute floor. Sensors differ by an order of
-        magnitude in returns per sweep (benchmarks/README.md: the counts of the shared real sweeps), so the
-        floor is low: a sensor that has all but stopped returning.
+        magnitude in returns per sweep (benchmarks/README.md: the counts of the shared real
+        sweeps), so the floor is low: a sensor that has all but stopped returning.
       n_thresh_fraction: once `reference_frames` clean frames have been seen, the count
         threshold is this fraction of their median point count (but at least `n_thresh`):
         the expectation is learnt from the sensor itself, at its own rate, beam count and
@@ -439,7 +439,8 @@ class VerifierConfig:
       l_counter_thresh: more consecutive lidar-fault flags than this conclude a lidar fault.
         These two come from ``benchmarks/stream.py``'s replay of normal frames and fault
         episodes through the shipped model: the pair with the fewest false alarms among those
-        that miss no more episodes than any setting does (benchmarks/README.md, "Streaming detector": the replay).
+        that miss no more episodes than any setting does (benchmarks/README.md, "Streaming
+        detector": the replay).
       clear_frames: consecutive clean frames that clear a latched fault.
       stale_timeout: seconds without a frame before the level turns STALE.
       occupancy: run the occupancy stage (False: the paper's three stages only).

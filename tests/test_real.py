@@ -25,8 +25,8 @@ def shipped():
     return load_predictor(SHIPPED)
 
 
-# Known misses of the shipped model, measured by benchmarks/real.py and stated in benchmarks/README.md:
-# strict xfails, so a model that fixes one of them makes the suite say so.
+# Known misses of the shipped model, measured by benchmarks/real.py and stated in
+# benchmarks/README.md: strict xfails, so a model that fixes one of them makes the suite say so.
 KNOWN_FAULTY_NORMAL = {
     "rsrubyplus.npz": "RS-Ruby Plus (128 beams, 11 % of its slots return): c_model 0.993",
 }

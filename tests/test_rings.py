@@ -13,8 +13,8 @@ from jaxfault.io import read_points
 from jaxfault.rings import NO_RETURN, RingTracker, recover_rings, ring_accuracy
 from jaxfault.sim import PRESETS, simulate_scan
 
-# Measured by benchmarks/real.py and stated in benchmarks/README.md: strict xfails, so that a change that
-# recovers them makes the suite say so.
+# Measured by benchmarks/real.py and stated in benchmarks/README.md: strict xfails, so that a
+# change that recovers them makes the suite say so.
 KNOWN_UNRECOVERED = {
     "rsbpearl.npz": "dome unit, its upper lasers see only near returns: 0.901 of returns right",
     "rsrubyplus.npz": "lasers 0.1 degree apart, returns 3 m out (parallax): 0.680 right",
