@@ -7,6 +7,7 @@ import pytest
 
 from jaxfault import verifier as v
 from jaxfault.config import DataConfig
+from jaxfault.monitor import stages
 
 CONFIG = v.VerifierConfig(
     n_thresh=100, t_thresh=0.15, t_counter_thresh=2, c_thresh=0.5, l_counter_thresh=2,
@@ -244,14 +245,15 @@ def test_sweep_with_an_error_is_still_counted_and_classified():
 def test_point_count_threshold_is_learnt_from_the_sensors_clean_frames():
     config = v.VerifierConfig(n_thresh=100, n_thresh_fraction=0.25, reference_frames=3)
     state = v.init(config)
-    assert v.count_threshold(state, config) == 100  # the floor until the reference is known
+    # The floor until the reference is known.
+    assert stages.count_threshold(state.reference, config) == 100
     for n in (40_000, 42_000, 41_000):
         state, verdict = v.update(
             state, v.FrameObservation(0.1 * state.frame, n, 0.1, NORMAL), config
         )
         assert verdict.stages["point_count"]["threshold"] == 100
     assert state.reference == (40_000, 42_000, 41_000)
-    assert v.count_threshold(state, config) == 10_250  # a quarter of the median
+    assert stages.count_threshold(state.reference, config) == 10_250  # a quarter of the median
     # A sweep that lost four fifths of its returns is now flagged; the floor would not see it.
     state, verdict = v.update(state, v.FrameObservation(0.4, 8_000, 0.1, NORMAL), config)
     assert verdict.stages["point_count"]["flag"] and verdict.level.name == "WARN"
@@ -260,8 +262,9 @@ def test_point_count_threshold_is_learnt_from_the_sensors_clean_frames():
     small, _ = v.update(small, v.FrameObservation(0.0, 50, 0.1, NORMAL), config)  # below the floor
     for i, n in enumerate((3_000, 3_200, 2_900), start=1):
         small, _ = v.update(small, v.FrameObservation(0.1 * i, n, 0.1, NORMAL), config)
-    assert small.reference == (3_000, 3_200, 2_900) and v.count_threshold(small, config) == 750
+    assert small.reference == (3_000, 3_200, 2_900)
+    assert stages.count_threshold(small.reference, config) == 750
     fixed = v.VerifierConfig(n_thresh=100, reference_frames=0)
-    assert v.count_threshold(state, fixed) == 100
+    assert stages.count_threshold(state.reference, fixed) == 100
     with pytest.raises(ValueError, match="n_thresh_fraction"):
         v.VerifierConfig(n_thresh_fraction=1.5)

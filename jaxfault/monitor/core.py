@@ -9,8 +9,8 @@ clearing. :func:`tick` reports STALE when frames stop arriving.
 
 Stages and counters (``c`` is a :class:`VerifierConfig`):
 
-1. Point count. ``n_points < count_threshold(state, c)`` (an empty sweep included) fails the
-   frame: a fault is suspected, the model is not run on so sparse a cloud, and the frame counts
+1. Point count. ``n_points < stages.count_threshold(state.reference, c)`` (an empty sweep
+   included) fails the frame: a fault is suspected, the model is not run on so sparse a cloud, and the frame counts
    as a lidar-fault flag. The threshold is relative to the sensor: ``c.n_thresh_fraction`` of
    the median point count of its first ``c.reference_frames`` clean frames (an absolute floor
    ``c.n_thresh`` before and after).
@@ -56,7 +56,6 @@ __all__ = [
     "VerifierConfig",
     "VerifierState",
     "conclude",
-    "count_threshold",
     "describe_location",
     "init",
     "run_stages",
@@ -140,12 +139,6 @@ class VerifierState:
     def reference(self) -> tuple[int, ...]:
         """Point counts of the first clean frames (the point-count stage's state)."""
         return self.stage("point_count") or ()
-
-
-def count_threshold(state: VerifierState, config: VerifierConfig = VerifierConfig()) -> int:
-    """The point-count threshold for the next frame: `n_thresh` until `reference_frames`
-    clean frames are known, then ``max(n_thresh, n_thresh_fraction * their median)``."""
-    return stages.count_threshold(state.reference, config)
 
 
 @dataclasses.dataclass(frozen=True)
