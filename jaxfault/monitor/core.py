@@ -10,10 +10,11 @@ clearing. :func:`tick` reports STALE when frames stop arriving.
 Stages and counters (``c`` is a :class:`VerifierConfig`):
 
 1. Point count. ``n_points < stages.count_threshold(state.reference, c)`` (an empty sweep
-   included) fails the frame: a fault is suspected, the model is not run on so sparse a cloud, and the frame counts
-   as a lidar-fault flag. The threshold is relative to the sensor: ``c.n_thresh_fraction`` of
-   the median point count of its first ``c.reference_frames`` clean frames (an absolute floor
-   ``c.n_thresh`` before and after).
+   included) fails the frame: a fault is suspected, the model is not run on so sparse a cloud,
+   and the frame counts as a lidar-fault flag. The threshold is relative to the sensor:
+   ``c.n_thresh_fraction`` of the median point count of its first ``c.reference_frames`` clean
+   frames (an absolute floor ``c.n_thresh`` before and after).
+
 2. Acquisition time. ``duration >= c.t_thresh`` sets a timer flag; a malformed frame (bad
    fields, truncated packets) also sets it, since its data did not arrive whole. More than
    ``c.t_counter_thresh`` consecutive timer flags conclude a data acquisition error. A frame
