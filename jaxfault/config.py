@@ -61,8 +61,8 @@ def sensor_presets() -> tuple[str, ...]:
     return tuple(PRESETS)
 
 
-MODELS = ("hybrid", "gcn3d", "pointnet2", "pointnext", "cnn")
-GRID_MODELS = ("hybrid", "gcn3d")  # the models that can take the occupancy branch
+MODELS = ("hybrid", "gcn3d", "pointnet2", "pointnext", "cnn", "grid")
+GRID_MODELS = MODELS  # every model can take the occupancy branch ("grid" is nothing else)
 
 
 def _check_range(name, value, low=-math.inf, high=math.inf):
@@ -314,7 +314,8 @@ class ModelConfig:
     """Architecture choices; the defaults are the paper configuration.
 
     Attributes:
-      name: one of :data:`MODELS`.
+      name: one of :data:`MODELS` (``grid``: no points, the firing-grid occupancy alone into
+        the occupancy branch and an MLP head; what the grid gives by itself).
       k: neighbours of the kNN graph (paper: 16).
       support_num: support directions per deformable kernel.
       dim, num_heads, mlp_dim, num_layers: hybrid surface-conv width = Transformer width,
@@ -346,7 +347,8 @@ class ModelConfig:
       sectors: azimuth sectors of ``pool="sectors"``.
       gcn_norm: hybrid only; a LayerNorm on every point's features after the surface conv and
         after each graph convolution, before the ReLU (not in the paper; it speeds training).
-      occupancy: hybrid and gcn3d; an occupancy branch beside the point layers: two circular
+      occupancy: an occupancy branch beside the point layers (any model; ``grid``, the
+        occupancy branch alone under an MLP head, always has it): two circular
         convolutions over the azimuth sectors of the firing-grid occupancy ``grid[B, G, S, 4]``
         (ring groups x channels as features), then max and mean over the sectors, concatenated
         to the pooled point features before the classifier. Circular convolution and pooling
@@ -396,6 +398,8 @@ class ModelConfig:
     def __post_init__(self):
         if self.name not in MODELS:
             raise ValueError(f"model name must be one of {MODELS}, got {self.name!r}")
+        if self.name == "grid" and not self.occupancy:
+            raise ValueError("the grid model is its occupancy branch: set occupancy=True")
         if self.token_set not in ("all", "pooled"):
             raise ValueError(f"token_set must be all or pooled, got {self.token_set!r}")
         if self.pool not in ("max", "maxmean", "sectors"):

@@ -4,8 +4,9 @@ Every model is an ``nnx.Module`` called as ``model(points[B, N, 3], valid[B, N],
 key=None, knn_method="auto")`` and returns logits ``[B, 4]`` over :data:`jaxfault.CLASSES`;
 ``knn_method`` is the neighbour search of every kNN inside (:mod:`jaxfault.graph`, the same
 neighbours whichever it is), and ``grid[B, G, S, 4]`` is
-the sweep's firing-grid occupancy (:mod:`jaxfault.grid`), read only by a hybrid or 3D-GCN
-built with ``occupancy=True`` and ignored by every other model. A key means training behaviour
+the sweep's firing-grid occupancy (:mod:`jaxfault.grid`), read by a model built with
+``occupancy=True`` (``grid``, the grid-only model, reads nothing else) and ignored by the
+others. A key means training behaviour
 (dropout, batch statistics, keyed random subsets); ``key=None`` is evaluation: deterministic,
 running statistics, and invariant to the order of the points. Padded points (``valid`` false)
 never contribute. :func:`create_model` builds any of them from a :class:`ModelConfig`;
@@ -95,6 +96,21 @@ def _occupancy(branch: OccupancyBranch, grid):
     if grid is None:
         raise ValueError("this model has an occupancy branch: pass grid[B, G, S, 4]")
     return branch(grid)
+
+
+def _optional_occupancy(c: ModelConfig, pooled: int, rngs: nnx.Rngs):
+    """``(branch or None, pooled width with it)``: a baseline's occupancy branch where the
+    config asks for one, so that every Table I row can read the same grid."""
+    if not c.occupancy:
+        return None, pooled
+    branch = OccupancyBranch(c.occupancy_groups, c.occupancy_width, rngs=rngs)
+    return branch, pooled + 2 * c.occupancy_width
+
+
+def _with_occupancy(branch: OccupancyBranch | None, pooled, grid):
+    if branch is None:
+        return pooled
+    return jnp.concatenate([pooled, _occupancy(branch, grid)], axis=-1)
 
 
 def _keys(key, n):
@@ -243,13 +259,15 @@ class PointNet2(nnx.Module):
             c.sa_npoints[1], c.sa_radii[1], c.sa_nsamples[1], 128, (128, 128, 256), rngs=rngs
         )
         self.sa3 = SetAbstraction(None, 0.0, 0, 256, (256, 512, 1024), rngs=rngs)
-        self.head = _Head(1024, (512, 256), c.num_classes, c.dropout, rngs=rngs)
+        self.occupancy, pooled = _optional_occupancy(c, 1024, rngs)
+        self.head = _Head(pooled, (512, 256), c.num_classes, c.dropout, rngs=rngs)
 
     def __call__(self, points, valid, grid=None, *, key=None, knn_method="auto"):
         k1, k2, k3, k_head = _keys(key, 4)
         p1, v1, f1 = self.sa1(points, valid, None, key=k1, knn_method=knn_method)
         p2, v2, f2 = self.sa2(p1, v1, f1, key=k2, knn_method=knn_method)
-        return self.head(self.sa3(p2, v2, f2, key=k3), key=k_head)
+        pooled = _with_occupancy(self.occupancy, self.sa3(p2, v2, f2, key=k3), grid)
+        return self.head(pooled, key=k_head)
 
 
 class PointNeXt(nnx.Module):
@@ -267,7 +285,8 @@ class PointNeXt(nnx.Module):
                 nnx.List([InvResMLP(b, r, 32, c.next_expansion, rngs=rngs) for _ in range(n)])
             )
         self.downs, self.blocks = nnx.List(downs), nnx.List(blocks)
-        self.head = _Head(widths[-1], c.next_head, c.num_classes, c.dropout, rngs=rngs)
+        self.occupancy, pooled = _optional_occupancy(c, widths[-1], rngs)
+        self.head = _Head(pooled, c.next_head, c.num_classes, c.dropout, rngs=rngs)
 
     def __call__(self, points, valid, grid=None, *, key=None, knn_method="auto"):
         keys = iter(_keys(key, len(self.downs) + sum(map(len, self.blocks)) + 1))
@@ -276,7 +295,8 @@ class PointNeXt(nnx.Module):
             points, valid, f = down(points, valid, f, key=next(keys), knn_method=knn_method)
             for block in blocks:
                 f = block(points, valid, f, key=next(keys), knn_method=knn_method)
-        return self.head(_masked_max(f, valid), key=next(keys))
+        pooled = _with_occupancy(self.occupancy, _masked_max(f, valid), grid)
+        return self.head(pooled, key=next(keys))
 
 
 def range_image(points, valid, shape: tuple[int, int], elevation_deg=(-31.33, 11.33)):
@@ -313,7 +333,8 @@ class CNN(nnx.Module):
             norms += [nnx.BatchNorm(b, rngs=rngs), nnx.BatchNorm(b, rngs=rngs)]
         self.convs, self.norms = nnx.List(convs), nnx.List(norms)
         self.dropout = nnx.Dropout(c.dropout)
-        self.out = nnx.Linear(widths[-1], c.num_classes, rngs=rngs)
+        self.occupancy, pooled = _optional_occupancy(c, widths[-1], rngs)
+        self.out = nnx.Linear(pooled, c.num_classes, rngs=rngs)
 
     def __call__(self, points, valid, grid=None, *, key=None, knn_method="auto"):
         del knn_method  # no neighbour search: the one interface of every model
@@ -322,8 +343,21 @@ class CNN(nnx.Module):
             x = jax.nn.relu(norm(conv(x), use_running_average=key is None))
             if i % 2 == 1 and i < len(self.convs) - 1:
                 x = nnx.max_pool(x, (2, 2), strides=(2, 2))
-        x = jnp.max(x, axis=(1, 2))
+        x = _with_occupancy(self.occupancy, jnp.max(x, axis=(1, 2)), grid)
         return self.out(self.dropout(x, deterministic=key is None, rngs=key))
+
+
+class GridOnly(nnx.Module):
+    """The firing-grid occupancy alone: the occupancy branch, then Linear 64 -> BatchNorm ->
+    ReLU -> Linear. It reads no point: what the grid gives by itself."""
+
+    def __init__(self, c: ModelConfig, *, rngs: nnx.Rngs):
+        self.occupancy = OccupancyBranch(c.occupancy_groups, c.occupancy_width, rngs=rngs)
+        self.head = _Head(2 * c.occupancy_width, (64,), c.num_classes, 0.0, rngs=rngs)
+
+    def __call__(self, points, valid, grid=None, *, key=None, knn_method="auto"):
+        del points, valid, knn_method  # the one interface of every model
+        return self.head(_occupancy(self.occupancy, grid), key=key)
 
 
 def create_model(config: ModelConfig, *, rngs: nnx.Rngs) -> nnx.Module:
@@ -338,6 +372,8 @@ def create_model(config: ModelConfig, *, rngs: nnx.Rngs) -> nnx.Module:
         return PointNeXt(config, rngs=rngs)
     elif config.name == "cnn":
         return CNN(config, rngs=rngs)
+    elif config.name == "grid":
+        return GridOnly(config, rngs=rngs)
     raise ValueError(f"model name must be one of {MODELS}, got {config.name!r}")
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import os
 import sys
@@ -33,10 +34,14 @@ from jaxfault.config import TrainConfig
 from jaxfault.io import is_scan_file
 
 __all__ = [
+    "EQUAL_ROWS",
     "PAPER_ROWS",
     "PAPER_TABLE1",
     "ROWS",
     "Row",
+    "SETTING_ROWS",
+    "TABLES",
+    "dataset_dir",
     "main",
     "parse_rows",
     "run_table1",
@@ -53,7 +58,9 @@ PAPER_TABLE1 = {
     ("hybrid", "distance"): (96.25, "1.08 M"),
 }
 
-# The hybrid's CPU options (not in the paper), and their values in the paper's layers.
+# The models the CPU options (not in the paper) apply to, and their values in the paper's
+# layers.
+_OPTION_MODELS = ("hybrid", "gcn3d")
 PAPER_LAYERS = {"point_features": False, "pool": "max", "gcn_norm": False, "occupancy": False}
 
 
@@ -62,52 +69,115 @@ class Row:
     """One row of the grid.
 
     Attributes:
-      model: a name of :data:`jaxfault.models.MODELS`.
+      model: a name of :data:`jaxfault.models.MODELS` (``grid``: the grid alone).
       sampling: ``distance`` or ``fps``.
       options: keep the base config's CPU options (the hybrid's ``point_features``, sector
         pooling and ``gcn_norm``; the occupancy branch of the hybrid and the 3D-GCN); False
         gives the paper's layers. The other models have none, so the flag changes only those
         two.
+      grid: whether the model reads the firing-grid occupancy through an occupancy branch;
+        None: as `options` says for the hybrid and the 3D-GCN (the base config's branch, or
+        none in the paper's layers), none for the other baselines, always for ``grid``.
     """
 
     model: str
     sampling: str
     options: bool = True
+    grid: bool | None = None
 
     def __post_init__(self):
         if self.sampling not in ("distance", "fps"):
             raise ValueError(f"sampling must be distance or fps, got {self.sampling!r}")
+        if self.model == "grid" and self.grid is False:
+            raise ValueError("the grid row reads the grid")
+
+    def reads_grid(self, base) -> bool:
+        """Whether this row's model reads the grid, on the base model config `base`."""
+        if self.model == "grid":
+            return True
+        if self.grid is not None:
+            return self.grid
+        return self.options and self.model in _OPTION_MODELS and base.occupancy
+
+    def _default_grid(self) -> bool | None:
+        return None if self.model == "grid" else self.grid
 
     @property
     def key(self) -> str:
-        return f"{self.model}-{self.sampling}" + ("" if self.options else "-paper-layers")
+        key = f"{self.model}-{self.sampling}" + ("" if self.options else "-paper-layers")
+        if self._default_grid() is not None:
+            key += "-grid" if self.grid else "-nogrid"
+        return key
 
     @property
     def label(self) -> str:
-        return self.model if self.options else f"{self.model}, paper layers"
+        if self.model == "grid":
+            return "grid only"
+        label = self.model if self.options else f"{self.model}, paper layers"
+        if self._default_grid() is not None:
+            label += ", grid" if self.grid else ", no grid"
+        return label
 
     def model_config(self, base):
         config = dataclasses.replace(base, name=self.model)
-        return config if self.options else dataclasses.replace(config, **PAPER_LAYERS)
+        if not self.options:
+            config = dataclasses.replace(config, **PAPER_LAYERS)
+        return dataclasses.replace(config, occupancy=self.reads_grid(base))
 
 
 PAPER_ROWS = tuple(Row(m, s) for m, s in PAPER_TABLE1)
 # The six rows, and the hybrid and the 3D-GCN without the CPU options beside them.
 ROWS = PAPER_ROWS + (Row("hybrid", "distance", options=False), Row("gcn3d", "distance", False))
+# Equal inputs: every row reads the same grid (the baselines through the same occupancy
+# branch, at both samplings), and the grid alone.
+EQUAL_ROWS = (
+    Row("hybrid", "distance"),
+    Row("gcn3d", "distance"),
+    *(Row(m, s, grid=True) for m in ("cnn", "pointnet2", "pointnext") for s in ("distance", "fps")),
+    Row("grid", "distance"),
+)
+# The paper's own experiment (one sensor, one mounting: configs/table1_paper.py): its six rows
+# in its layers, without the grid, and the hybrid and the 3D-GCN with it beside them.
+SETTING_ROWS = (
+    Row("cnn", "distance"),
+    Row("cnn", "fps"),
+    Row("pointnet2", "fps"),
+    Row("pointnext", "fps"),
+    Row("gcn3d", "distance", options=False),
+    Row("hybrid", "distance", options=False),
+    Row("gcn3d", "distance", options=False, grid=True),
+    Row("hybrid", "distance", options=False, grid=True),
+    Row("grid", "distance"),
+)
+TABLES = {"paper": ROWS, "equal": EQUAL_ROWS, "setting": SETTING_ROWS}
 
 
 def parse_rows(text: str) -> tuple[Row, ...]:
-    """Rows from ``model:sampling[:paper]`` items separated by commas (``paper`` = the paper's
-    layers, without the CPU options), e.g. ``hybrid:distance,hybrid:distance:paper``."""
+    """Rows from ``model:sampling[:paper][:grid|:nogrid]`` items separated by commas
+    (``paper`` = the paper's layers, without the CPU options; ``grid`` / ``nogrid`` = with or
+    without the occupancy branch), e.g. ``hybrid:distance,cnn:fps:grid,grid:distance``, or the
+    name of one of :data:`TABLES`."""
+    if text.strip() in TABLES:
+        return TABLES[text.strip()]
     rows = []
     for item in filter(None, (part.strip() for part in text.split(","))):
         parts = item.split(":")
-        if len(parts) not in (2, 3) or (len(parts) == 3 and parts[2] != "paper"):
-            raise ValueError(f"a row is model:sampling[:paper], got {item!r}")
-        rows.append(Row(parts[0], parts[1], options=len(parts) == 2))
+        flags = parts[2:]
+        known = len(parts) >= 2 and set(flags) <= {"paper", "grid", "nogrid"}
+        if not known or len(set(flags)) != len(flags) or {"grid", "nogrid"} <= set(flags):
+            raise ValueError(f"a row is model:sampling[:paper][:grid|:nogrid], got {item!r}")
+        grid = True if "grid" in flags else False if "nogrid" in flags else None
+        rows.append(Row(parts[0], parts[1], options="paper" not in flags, grid=grid))
     if not rows:
         raise ValueError("no rows given")
     return tuple(rows)
+
+
+def dataset_dir(root: Path, base: TrainConfig, sampling: str) -> Path:
+    """The dataset of `base`'s data at `sampling`: named by a digest of that data config."""
+    data = dataclasses.replace(base.data, sampling=sampling)
+    digest = hashlib.sha256(json.dumps(data.to_json(), sort_keys=True).encode()).hexdigest()
+    return root / f"data-{sampling}-{digest[:10]}"
 
 
 def _cell(value, fmt) -> str:
@@ -199,6 +269,7 @@ def run_table1(
     real_draws: int = 4,
     c_thresh: float = C_THRESH,
     progress: bool = True,
+    data_root: str | os.PathLike | None = None,
 ) -> list[dict]:
     """Trains and evaluates every row (see the module doc); returns their results.
 
@@ -208,6 +279,9 @@ def run_table1(
       rows: which rows, in order.
       realdata: a folder of real sweeps (``../shared/realdata``) to check each row on, with
         `real_draws` draws of each fault generator per sweep; None skips it.
+      data_root: the folder of the datasets, one per sampling and data config
+        (``data-<sampling>-<digest>``), so that grids of the same data share them (default:
+        `workdir`).
     """
     # Imported here: the CLI's --help should not wait for JAX.
     from jaxfault.evaluation import evaluate_predictor
@@ -229,7 +303,7 @@ def run_table1(
         if done.exists():
             results.append(json.loads(done.read_text()))
             continue
-        data_dir = workdir / f"data-{row.sampling}"
+        data_dir = dataset_dir(Path(data_root or workdir), base, row.sampling)
         config = dataclasses.replace(
             base,
             data=dataclasses.replace(base.data, sampling=row.sampling),
@@ -277,8 +351,17 @@ def main(argv=None) -> int:
     parser.add_argument("--workdir", required=True, help="the grid's folder")
     parser.add_argument(
         "--rows",
-        default=",".join(f"{r.model}:{r.sampling}" + ("" if r.options else ":paper") for r in ROWS),
-        help="rows, model:sampling[:paper] (paper = without the CPU options); default: %(default)s",
+        default="paper",
+        help="a table (paper: the paper's six rows and the hybrid and 3D-GCN in the paper's "
+        "layers; equal: every row with the grid branch, and the grid alone; setting: the "
+        "paper's own experiment, with configs/table1_paper.py) or rows "
+        "model:sampling[:paper][:grid|:nogrid] (paper = without the CPU options; default: "
+        "%(default)s)",
+    )
+    parser.add_argument(
+        "--data-root",
+        help="where each sampling's dataset is built and found (default: --workdir); grids of "
+        "the same data config share it",
     )
     parser.add_argument("--realdata", help="also check every row on the real sweeps of this folder")
     parser.add_argument(
@@ -299,6 +382,7 @@ def main(argv=None) -> int:
             realdata=args.realdata,
             real_draws=args.real_draws,
             progress=not args.no_progress,
+            data_root=args.data_root,
         )
     except (FileNotFoundError, ValueError) as exc:
         if os.environ.get("JAXFAULT_DEBUG"):

@@ -103,7 +103,7 @@ def test_config_files_import_no_training_stack():
     code = (
         "import sys\n"
         "from jaxfault.config import load_config\n"
-        "for name in ('default', 'paper', 'test', 'table1', 'verifier'):\n"
+        "for name in ('default', 'paper', 'test', 'table1', 'table1_paper', 'verifier'):\n"
         "    load_config(f'configs/{name}.py')\n"
         "print([m for m in ('jaxfault.training', 'jaxfault.models', 'jaxfault.data', 'flax',\n"
         "       'optax', 'jax') if m in sys.modules])\n"

@@ -85,7 +85,11 @@ def cloud(seed, b=2, n=N):
 VARIANTS = {"hybrid_cpu": dict(name="hybrid", point_features=True, pool="sectors", gcn_norm=True)}
 
 
-@pytest.fixture(scope="module", params=MODELS + tuple(VARIANTS))
+# The models that read points (the grid model reads the grid alone: see the occupancy test).
+POINT_MODELS = tuple(m for m in MODELS if m != "grid")
+
+
+@pytest.fixture(scope="module", params=POINT_MODELS + tuple(VARIANTS))
 def model(request):
     kw = VARIANTS.get(request.param, {"name": request.param})
     return request.param, create_model(small(**kw), rngs=nnx.Rngs(0))
@@ -275,7 +279,7 @@ def test_pooled_token_set_runs_and_differs():
     assert a.shape == b.shape and not np.allclose(a, b)
 
 
-@pytest.mark.parametrize("name", ["hybrid", "gcn3d"])
+@pytest.mark.parametrize("name", MODELS)
 def test_occupancy_branch_reads_the_grid_rotation_invariantly(name):
     points, valid = cloud(6)
     m = create_model(small(name, occupancy=True, occupancy_groups=4), rngs=nnx.Rngs(0))
@@ -308,6 +312,8 @@ def test_config_validation():
         ModelConfig(token_set="some")
     with pytest.raises(ValueError, match="pool"):
         ModelConfig(pool="mean")
+    with pytest.raises(ValueError, match="occupancy=True"):
+        ModelConfig(name="grid")
 
 
 @pytest.mark.parametrize("name", ["hybrid", "gcn3d"])

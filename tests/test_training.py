@@ -187,16 +187,22 @@ def test_table1_grid_tiny(data_dir, tmp_path, monkeypatch):
     write_points(realdata / "a.npz", simulate_scan(1, "urban", sensor=HDL32E_20HZ))
     write_points(realdata / "b.pcd", simulate_scan(2, "rural"))
     config = load_config(TEST_CONFIG, ["epochs=1"])
-    rows = (table1.Row("gcn3d", "distance"), table1.Row("hybrid", "distance", options=False))
+    rows = (
+        table1.Row("gcn3d", "distance"),
+        table1.Row("hybrid", "distance", options=False),
+        table1.Row("grid", "distance"),
+    )
     grid = tmp_path / "grid"
-    # The grid builds its dataset unless it finds it built: both rows sample by distance, as
+    # The grid builds its dataset unless it finds it built: the rows sample by distance, as
     # the test config does, so they share data_dir.
-    shutil.copytree(data_dir, grid / "data-distance")
+    shutil.copytree(data_dir, table1.dataset_dir(grid, config, "distance"))
     results = table1.run_table1(config, grid, rows, realdata=realdata, real_draws=1, progress=False)
     assert [(r["model"], r["sampling"], r["options"]) for r in results] == [
         ("gcn3d", "distance", True),
         ("hybrid", "distance", False),
+        ("grid", "distance", True),
     ]
+    assert load_predictor(grid / "grid-distance").uses_grid
     hybrid = load_predictor(grid / "hybrid-distance-paper-layers").config.model
     assert not (hybrid.occupancy or hybrid.point_features or hybrid.gcn_norm)
     assert hybrid.pool == "max"
@@ -218,12 +224,25 @@ def test_table1_grid_tiny(data_dir, tmp_path, monkeypatch):
     assert "—" in table1.table1_markdown(
         [{"model": "hybrid", "sampling": "fps", "accuracy": 0.5, "params": 10}]
     )
-    assert table1.parse_rows("cnn:fps, hybrid:distance:paper") == (
+    assert table1.parse_rows("cnn:fps, hybrid:distance:paper, cnn:fps:grid, grid:distance") == (
         table1.Row("cnn", "fps"),
         table1.Row("hybrid", "distance", options=False),
+        table1.Row("cnn", "fps", grid=True),
+        table1.Row("grid", "distance"),
     )
-    with pytest.raises(ValueError, match="model:sampling"):
-        table1.parse_rows("cnn")
+    assert table1.parse_rows("equal") == table1.EQUAL_ROWS
+    for bad in ("cnn", "cnn:fps:grid:nogrid", "cnn:fps:wide", "grid:distance:nogrid"):
+        with pytest.raises(ValueError, match="model:sampling|reads the grid"):
+            table1.parse_rows(bad)
+    # Equal inputs: every row of the table reads the grid; the paper's rows read none.
+    base = config.model
+    assert all(row.model_config(base).occupancy for row in table1.EQUAL_ROWS)
+    setting = {row.key: row.model_config(base) for row in table1.SETTING_ROWS}
+    assert (
+        not setting["cnn-fps"].occupancy and not setting["hybrid-distance-paper-layers"].occupancy
+    )
+    assert setting["hybrid-distance-paper-layers-grid"].occupancy
+    assert not table1.Row("cnn", "fps").model_config(base).occupancy  # as measured before
 
 
 def _sampling_benchmark():
