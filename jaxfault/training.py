@@ -244,21 +244,27 @@ def _restore_or_init(config: TrainConfig, tx, latest, replicated):
 
 def _train_epoch(state, train, step_fn, key, epoch, config, total, sharding, bar):
     """One pass over the shuffled train split (stopping at `total` steps); returns
-    ``(state, mean measurements, finished)``, `finished` False when `total` cut it short."""
+    ``(state, mean measurements, seconds per phase, finished)``, `finished` False when `total`
+    cut it short. The phases: ``data`` (a batch gathered and put on the devices) and ``step``
+    (the jitted step, until its measurements are on the host)."""
     rng = np.random.default_rng([config.seed, epoch])
-    sums, count = {}, 0
+    sums, count, seconds = {}, 0, {"data": 0.0, "step": 0.0}
     for idx in _batches(len(train["label"]), config.batch_size, rng):
         if int(state.step) >= total:
-            return state, {}, False
+            return state, {}, seconds, False
+        start = time.perf_counter()
         batch = {k: jax.device_put(train[k][idx], sharding) for k in ("points", "valid", "grid")}
         batch["label"] = jax.device_put(train["label"][idx].astype(np.int32), sharding)
+        between = time.perf_counter()
         state, measured = step_fn(state, batch, key)
         for k, v in measured.items():
             sums[k] = sums.get(k, 0.0) + float(v)
+        seconds["data"] += between - start
+        seconds["step"] += time.perf_counter() - between
         count += 1
         bar.update(1)
         bar.set_postfix(loss=f"{float(measured['loss']):.3f}", epoch=epoch)
-    return state, {k: v / max(count, 1) for k, v in sums.items()}, True
+    return state, {k: v / max(count, 1) for k, v in sums.items()}, seconds, True
 
 
 def _record(result: dict, metrics_path: Path, writer) -> None:
@@ -341,11 +347,12 @@ def train_and_evaluate(
     result = history[-1] if history else {}
     while epoch < config.epochs and int(state.step) < total:
         started = time.perf_counter()
-        state, means, finished = _train_epoch(
+        state, means, seconds, finished = _train_epoch(
             state, train, step_fn, key, epoch, config, total, batch_sharding, bar
         )
         if not finished:  # max_steps ended the run inside an epoch: nothing to record
             break
+        evaluating = time.perf_counter()
         val_logits = predict_split(
             logits_fn, state.params, state.rest, val, config.eval_batch_size, batch_sharding
         )
@@ -356,6 +363,11 @@ def train_and_evaluate(
             **{f"train_{k}": v for k, v in means.items()},
             "val_accuracy": val_acc,
             "epoch_seconds": time.perf_counter() - started,
+            # Where the epoch went (wall seconds): batches to the devices, train steps,
+            # validation; the first epoch's step time includes the compilation.
+            "data_seconds": seconds["data"],
+            "step_seconds": seconds["step"],
+            "val_seconds": time.perf_counter() - evaluating,
         }
         _record(result, metrics_path, writer)
         _save(latest, best, state, epoch, val_acc, n_params)

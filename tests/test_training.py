@@ -30,8 +30,11 @@ ROOT = Path(__file__).resolve().parents[1]
 TEST_CONFIG = ROOT / "configs" / "test.py"
 
 
+TIMINGS = ("epoch_seconds", "data_seconds", "step_seconds", "val_seconds")
+
+
 def _without_timing(rows):
-    return [{k: v for k, v in r.items() if k != "epoch_seconds"} for r in rows]
+    return [{k: v for k, v in r.items() if k not in TIMINGS} for r in rows]
 
 
 def _metrics(workdir):
@@ -91,6 +94,11 @@ def test_train_writes_metrics_and_checkpoints(trained, data_dir):
     steps_per_epoch = len(load_split(data_dir, "train")["label"]) // config.batch_size
     assert rows[-1]["step"] == 2 * steps_per_epoch == result["step"]
     assert 0.0 <= result["val_accuracy"] <= 1.0 and np.isfinite(result["train_loss"])
+    for row in rows:  # where each epoch went
+        assert (
+            row["data_seconds"] + row["step_seconds"] + row["val_seconds"] <= row["epoch_seconds"]
+            and min(row[k] for k in TIMINGS) > 0
+        )
     for kind in ("latest", "best"):
         assert any((workdir / "checkpoints" / kind).iterdir())
     assert list((workdir / "tensorboard").iterdir())
