@@ -77,6 +77,8 @@ class RingLayout:
       slot_ring: (period,) ring of each slot of a block or of the firing order.
       sensor: the matched sensor preset's name, or None.
       rotation: (3, 3) the turn that brings a tilted unit's spin axis onto z, or None.
+      origin_z: the height of the lasers' cone apex in the (turned) frame, metres, where the
+        sweep measured it (a later sweep of the same mount need not search it again).
     """
 
     source: str
@@ -85,6 +87,7 @@ class RingLayout:
     slot_ring: np.ndarray | None = None
     sensor: str | None = None
     rotation: np.ndarray | None = None
+    origin_z: float | None = None
 
     @property
     def n_rings(self) -> int:
@@ -157,11 +160,11 @@ def recover_rings(
             raise ValueError(f"ring must be ({n},) like the sweep, got {ring.shape}")
         ring = ring.astype(np.int32)
         return Rings(ring, int(ring.max()) + 1 if n else 0, "field", 1.0)
+    if layout is not None:
+        return _with_layout(xyz, layout)
     sweep = _Sweep(xyz)
     if sweep.n_returns < 32:
         return Rings(np.zeros(n, np.int32), 0, "none", 0.0)
-    if layout is not None:
-        return _with_layout(sweep, layout)
     geometry = _geometry(sweep)
     # The apex height judged before the sectors' offsets suits units whose lasers sit at
     # several heights (an HDL-64E's two blocks); after them, a tilted frame. The surer wins.
@@ -191,6 +194,10 @@ def recover_rings(
             and tilted[0].confidence > best.confidence + 0.02
         ):
             return tilted[0]
+    if best.layout is not None:
+        best = dataclasses.replace(
+            best, layout=dataclasses.replace(best.layout, origin_z=sweep.origin_z)
+        )
     return best
 
 
@@ -274,7 +281,7 @@ def ring_accuracy(recovered, true) -> float:
 class _Sweep:
     """A raw sweep's per-point angles, computed once."""
 
-    def __init__(self, xyz: np.ndarray, apex_first: bool = False):
+    def __init__(self, xyz: np.ndarray, apex_first: bool = False, origin_z: float | None = None):
         self.xyz = xyz
         self.n = len(xyz)
         self.returns = np.linalg.norm(xyz, axis=1) >= NO_RETURN
@@ -291,6 +298,13 @@ class _Sweep:
         self.origin_z = 0.0
         self.elevation = np.degrees(np.arctan2(xyz[:, 2], np.maximum(self.h, 1e-9)))
         self.offsets: np.ndarray | None = None
+        if origin_z is not None:  # known from an earlier sweep of the same mount
+            self.origin_z = float(origin_z)
+            if self.origin_z:
+                self.elevation = np.degrees(
+                    np.arctan2(xyz[:, 2] - self.origin_z, np.maximum(self.h, 1e-9))
+                )
+            return
         offsets = np.zeros(_SECTORS) if apex_first else _sector_offsets(self)
         self.origin_z = _origin_height(
             xyz[self.returns], self.h[self.returns], _offset_at(self, offsets)[self.returns]
@@ -838,18 +852,61 @@ def _match_table(sweep: _Sweep, found: Rings) -> Rings | None:
     return Rings(new.astype(np.int32), n_table, source, conf, PRESETS[name].name, layout)
 
 
-def _with_layout(sweep: _Sweep, layout: RingLayout) -> Rings:
+def _follow(sweep: _Sweep, layout: RingLayout) -> Rings | None:
+    """Rings of a later sweep from the learnt cones alone: each return takes the nearest live
+    cone of `layout` after this sweep's sector offsets (a pitching car moves them); the
+    confidence is the share of far returns within a third of the local gap of theirs."""
+    centres = np.asarray(layout.centres, np.float64)
+    alive = ~np.isnan(centres)
+    if np.count_nonzero(alive) < 4:
+        return None
+    live = centres[alive]
+    corrected = sweep.elevation - _offset_at(sweep, _sector_offsets(sweep))
+    nearest = _nearest(corrected, live)
+    gaps = np.diff(live)
+    local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
+    far = sweep.far
+    on_cone = np.abs(corrected[far] - live[nearest[far]]) <= local[nearest[far]] / 3.0
+    conf = float(np.mean(on_cone)) if on_cone.size else 0.0
+    ring = np.flatnonzero(alive)[nearest].astype(np.int32)
+    return Rings(ring, layout.n_rings, layout.source, conf, layout.sensor, layout)
+
+
+# A later sweep follows the learnt cones when at least this share of its far returns lies on
+# them; else its rings are recovered afresh and matched to the learnt ones.
+_FOLLOW_CONFIDENCE = 0.95
+
+
+def _with_layout(xyz: np.ndarray, layout: RingLayout) -> Rings:
     """Rings of a later sweep with the ids of `layout` (learnt from earlier sweeps)."""
+    if layout.rotation is not None:
+        xyz = xyz @ np.asarray(layout.rotation).T
+    sweep = _Sweep(xyz, origin_z=layout.origin_z)
+    if sweep.n_returns < 32:
+        return Rings(np.zeros(sweep.n, np.int32), 0, "none", 0.0)
     if layout.source == "blocks" and sweep.n % layout.period == 0:
         ring = np.asarray(layout.slot_ring)[np.arange(sweep.n) % layout.period]
         found = Rings(ring.astype(np.int32), layout.n_rings, "blocks", 1.0, layout.sensor, layout)
         # As when the layout was found: the repeat itself is the evidence.
         conf = _confidence_labels(sweep, found.ring, np.asarray(layout.centres))
         return dataclasses.replace(found, confidence=max(conf, _repeat_share(sweep, layout.period)))
-    if layout.rotation is not None:
-        fresh = recover_rings(sweep.xyz @ np.asarray(layout.rotation).T, levelled=True)
-    else:
-        fresh = recover_rings(sweep.xyz, levelled=True)
+    if layout.source == "scanlines":  # the lines again (cones bent by parallax: no follow)
+        lines = _scanlines(sweep, None)
+        if lines is not None and lines.trusted:
+            renumbered = _renumbered(lines, layout)
+            if renumbered.layout is not None:
+                return renumbered
+    elif layout.source != "blocks":
+        followed = _follow(sweep, layout)
+        if followed is not None and followed.confidence >= _FOLLOW_CONFIDENCE:
+            return followed
+    return _renumbered(recover_rings(xyz, levelled=True), layout)
+
+
+def _renumbered(fresh: Rings, layout: RingLayout) -> Rings:
+    """`fresh` (rings found in a later sweep on their own) with the ids of `layout`: each
+    fresh cone takes the nearest learnt one; without a layout to say so (more than a fifth of
+    the cones off the learnt ones: another sensor), ``layout`` None."""
     if fresh.layout is None:
         return fresh
     # Map the fresh rings' cones onto the learnt ones, nearest first.

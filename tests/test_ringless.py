@@ -13,6 +13,7 @@ from jaxfault import CLASSES, check, stream
 from jaxfault.io import is_scan_file, read_points, write_points
 from jaxfault.monitor import Verifier, VerifierConfig
 from jaxfault.predict import DEFAULT_MODEL, load_predictor
+from jaxfault.rings import ring_accuracy
 
 
 @pytest.fixture(scope="module")
@@ -44,18 +45,26 @@ def test_stream_directory_verdict_equals_predict_cloud(shipped, name, tmp_path):
 
 @pytest.mark.parametrize("name", _real_sweeps())
 def test_ringless_stream_keeps_judging_once_the_layout_is_learnt(shipped, name):
-    """The same ring-less sweep, frame after frame: the verifier's rings learnt on the first
-    frames stay as sure afterwards, and every frame is judged as predict_sweep judges it."""
-    xyz = read_points(REALDATA / name).xyz
+    """The same ring-less sweep, frame after frame: the first frames (while the layout is
+    learnt) are judged exactly as predict_sweep judges the sweep; later ones follow the
+    learnt layout, stay as sure, give rings as right as a fresh recovery (against the file's
+    ring field, where it has one) and the model's probabilities within 0.01."""
+    cloud = read_points(REALDATA / name)
+    xyz = cloud.xyz
     alone = shipped.measure(xyz).rings
     verifier = Verifier(shipped, VerifierConfig(n_thresh=0))
     expected = shipped.predict_sweep(xyz)[0]
     for frame in range(5):  # the layout is learnt from the first three
         verdict = verifier.observe(xyz, frame * 0.1)
-        assert verifier.last_rings.trusted == alone.trusted, (frame, verifier.last_rings)
+        rings = verifier.last_rings
+        assert rings.trusted == alone.trusted, (frame, rings)
         if alone.trusted:
             got = [verdict.probabilities[c] for c in CLASSES]
-            np.testing.assert_allclose(got, expected, atol=1e-5, err_msg=f"frame {frame}")
+            atol = 1e-5 if frame < verifier.rings.learn else 0.01
+            np.testing.assert_allclose(got, expected, atol=atol, err_msg=f"frame {frame}")
+        if cloud.ring is not None and frame >= verifier.rings.learn:
+            fresh = ring_accuracy(alone.ring, cloud.ring)
+            assert ring_accuracy(rings.ring, cloud.ring) >= fresh - 0.03, (frame, fresh)
     assert frame == 4 and (verifier.rings.layout is not None) == alone.trusted
 
 
