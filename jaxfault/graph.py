@@ -3,9 +3,10 @@
 :func:`knn` returns, for every point, the indices of its `k` nearest *other* valid points by
 Euclidean distance, nearest first. Two algorithms compute the same answer:
 
-* ``"tree"``: a KD-tree (``scipy.spatial.cKDTree``) built on the host over the valid points only
-  and called from JAX through :func:`jax.pure_callback`. O(N log N) time, O(N k) memory. This is
-  the fast path on CPU, where XLA's ``top_k`` over full rows is slow.
+* ``"tree"``: a KD-tree (``pykdtree``, in float64, its queries on every core) built on the host
+  over the valid points only and called from JAX through :func:`jax.pure_callback`. O(N log N)
+  time, O(N k) memory. This is the fast path on CPU, where XLA's ``top_k`` over full rows is
+  slow.
 * ``"blocked"``: pure XLA. Rows are processed ``block_size`` at a time with ``lax.map``; each
   block computes its (block, N) squared distances and keeps the `k` smallest with ``top_k``.
   O(N^2) time, O(N * block_size) peak extra memory, never an N x N matrix. This is the path on
@@ -35,7 +36,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial import cKDTree
+from pykdtree.kdtree import KDTree
 
 __all__ = ["METHODS", "gather_neighbours", "knn", "knn_query"]
 
@@ -190,15 +191,14 @@ def _tree_host(queries, points, valid, k: int, exclude_self: bool):
     # Query one extra neighbour so that self can be removed by index; with duplicates self
     # need not come first, and when it is missing from the k + 1 the last one is dropped.
     q = min(k + 1, m) if exclude_self else min(k, m)
-    sub = points[members].astype(np.float64)
-    # Sliding-midpoint build (balanced_tree=False): faster here, and the median build
-    # recurses deeply on duplicate-heavy clouds, which overflowed the small stack of the
-    # XLA thread that runs this callback (a segfault, seen with 46 identical points).
-    tree = cKDTree(sub, balanced_tree=False)
+    # Float64 distances: neighbours as exact as the coordinates allow (float32 distances
+    # would order near-ties by rounding).
+    sub = np.ascontiguousarray(points[members], np.float64)
+    tree = KDTree(sub)
     rows = members if exclude_self else np.arange(n_q)
-    ask = sub if exclude_self else queries.astype(np.float64)
-    _, local = tree.query(ask, k=q, workers=-1)
-    local = local.reshape(len(rows), q)
+    ask = sub if exclude_self else np.ascontiguousarray(queries, np.float64)
+    _, local = tree.query(ask, k=q, sqr_dists=True)
+    local = local.reshape(len(rows), q).astype(np.int64)
     if exclude_self:
         rest = local[:, 1:]
         misplaced = np.flatnonzero(local[:, 0] != np.arange(m))
