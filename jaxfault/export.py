@@ -123,7 +123,10 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m jaxfault.export", description="Export the predictor with jax.export."
+        prog="python -m jaxfault.export",
+        description="Export the predictor with jax.export: detect(xyz, valid, ring) -> "
+        "probabilities, runnable with JAX alone.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("--model", default=str(DEFAULT_MODEL), help="model or run folder")
     parser.add_argument("--out", default="exported/default", help="output folder")
