@@ -11,17 +11,12 @@ main job's. The step times, and those of the grid itself: benchmarks/README.md, 
 """
 
 import dataclasses
-import importlib.util
 from pathlib import Path
 
-from jaxfault.config import TrainConfig
+from jaxfault.config import TrainConfig, load_config
 
 
 def get_config() -> TrainConfig:
-    path = Path(__file__).with_name("default.py")
-    spec = importlib.util.spec_from_file_location("configs_default", path)
-    default = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(default)
-    config = default.get_config()
+    config = load_config(Path(__file__).with_name("default.py"))
     model = dataclasses.replace(config.model, cnn_channels=(32, 64, 128, 192))
     return dataclasses.replace(config, epochs=7, model=model)

@@ -11,18 +11,13 @@ schedule of ``configs/table1.py``:
 """
 
 import dataclasses
-import importlib.util
 from pathlib import Path
 
-from jaxfault.config import FaultConfig, SourceConfig, TrainConfig
+from jaxfault.config import FaultConfig, SourceConfig, TrainConfig, load_config
 
 
 def get_config() -> TrainConfig:
-    path = Path(__file__).with_name("table1.py")
-    spec = importlib.util.spec_from_file_location("configs_table1", path)
-    table1 = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(table1)
-    config = table1.get_config()
+    config = load_config(Path(__file__).with_name("table1.py"))
     data = dataclasses.replace(
         config.data, source=SourceConfig(sensors=("hdl32e",)), faults=FaultConfig()
     )
