@@ -26,6 +26,7 @@ import dataclasses
 import numpy as np
 
 from jaxfault.config import GridConfig
+from jaxfault.rings import ranges, recover_rings
 
 __all__ = [
     "CHANNELS",
@@ -61,8 +62,6 @@ def estimate_rings(xyz: np.ndarray, ring: np.ndarray | None = None) -> tuple[np.
     Returns:
       ``(ring int32 (N,), n_rings)``.
     """
-    from jaxfault.rings import recover_rings
-
     found = recover_rings(xyz, ring)
     return found.ring, found.n_rings
 
@@ -97,9 +96,17 @@ def firing_step(azimuth: np.ndarray, ring: np.ndarray) -> float:
 
 
 def _by_ring(azimuth: np.ndarray, ring: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Azimuth and ring sorted by ring, then azimuth (one sort on a combined key: azimuths lie
-    in [0, 2 pi) < 8)."""
-    order = np.argsort(ring.astype(np.float64) * 8.0 + azimuth, kind="stable")
+    """Azimuth and ring sorted by ring, then azimuth: the stable order of a combined key
+    (azimuths lie in [0, 2 pi) < 8, so equal keys share a ring). Found in two stable passes
+    with the same result: a radix sort of the rings, then a sort of the key, which then meets
+    each ring's returns as the few ascending runs of a turn (timsort merges runs: at 170,000
+    returns, 2.5 ms against 11 for one sort)."""
+    key = ring.astype(np.float64) * 8.0 + azimuth
+    if len(ring) and -(2**15) <= ring.min() and ring.max() < 2**15:
+        by_ring = np.argsort(ring.astype(np.int16), kind="stable")
+        order = by_ring[np.argsort(key[by_ring], kind="stable")]
+    else:
+        order = np.argsort(key, kind="stable")
     return azimuth[order], ring[order]
 
 
@@ -276,17 +283,19 @@ def _gap_counts(a, r, diff, same, n_rings, step, sectors):
     ring_of = np.concatenate([ring_of, r[first]])
     missing = np.rint(gap / step) - 1
     sector = np.minimum((start / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
-    out = []
-    for low, high in ((1, 2), (3, 8), (9, np.inf)):
-        run = ((missing >= low) & (missing <= high)).astype(np.float64)
-        out.append(_per_cell(ring_of, sector, n_rings, sectors, run))
-    return tuple(out)
+    # The run's length class (0: none; 1: 1-2, 2: 3-8, 3: more slots; `missing` is whole),
+    # then one count per class, ring and sector.
+    kind = (missing >= 1).astype(np.int64) + (missing >= 3) + (missing >= 9)
+    cells = n_rings * sectors
+    flat = kind * cells + ring_of.astype(np.int64) * sectors + sector
+    counts = np.bincount(flat, minlength=4 * cells).astype(np.float64)
+    return tuple(counts[k * cells : (k + 1) * cells].reshape(n_rings, sectors) for k in (1, 2, 3))
 
 
 def returns_mask(xyz, min_range: float) -> np.ndarray:
     """bool (N,): the points at least `min_range` from the sensor, the sweep's returns (nearer
     ones are no-return placeholders); what faults act on and the grid counts."""
-    distance = np.linalg.norm(np.asarray(xyz, np.float64).reshape(-1, 3), axis=1)
+    distance = ranges(np.asarray(xyz, np.float64).reshape(-1, 3))
     return np.isfinite(distance) & (distance >= min_range)
 
 

@@ -46,6 +46,7 @@ __all__ = [
     "RingTracker",
     "Rings",
     "elevation_deg",
+    "ranges",
     "recover_rings",
     "ring_accuracy",
 ]
@@ -56,6 +57,16 @@ _FAR = 3.0  # horizontal distance (m) beyond which a cone is sharp (parallax, de
 _BIN = 0.01  # elevation histogram bin, degrees
 _SECTORS = 36
 _MAX_LASERS = 256
+
+
+def ranges(xyz) -> np.ndarray:
+    """(N,) distance of each point of an (N, 3) float array from the origin, in its own float
+    type: ``np.linalg.norm(xyz, axis=1)`` bit for bit (the same sums, in the same order), in a
+    tenth of its time (numpy's reduction over a length-3 axis is slow)."""
+    x = xyz[:, 0] * xyz[:, 0]
+    x += xyz[:, 1] * xyz[:, 1]
+    x += xyz[:, 2] * xyz[:, 2]
+    return np.sqrt(x, out=x)
 
 
 def elevation_deg(xyz) -> np.ndarray:
@@ -207,7 +218,7 @@ def _untilted(xyz: np.ndarray, found: Rings) -> tuple[Rings, float] | None:
     (:func:`_band_axis`); then, up to three times, the rings found in the turned cloud refine
     it (:func:`_cone_axis`). Returns the surest rings found and the tilt (degrees) of the
     turn that gave them, or None."""
-    returns = np.linalg.norm(xyz, axis=1) >= NO_RETURN
+    returns = ranges(xyz) >= NO_RETURN
     if found.n_rings < 4 or np.count_nonzero(returns) < 1000:
         return None
     best, best_rotation, rotation = None, np.eye(3), np.eye(3)
@@ -284,7 +295,7 @@ class _Sweep:
     def __init__(self, xyz: np.ndarray, apex_first: bool = False, origin_z: float | None = None):
         self.xyz = xyz
         self.n = len(xyz)
-        self.returns = np.linalg.norm(xyz, axis=1) >= NO_RETURN
+        self.returns = ranges(xyz) >= NO_RETURN
         self.n_returns = int(np.count_nonzero(self.returns))
         self.h = np.hypot(xyz[:, 0], xyz[:, 1])
         self.azimuth = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
