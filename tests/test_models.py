@@ -377,3 +377,34 @@ def test_weighted_neighbour_max_gradient_matches_autodiff():
         strict=True,
     ):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_gcn_layers_over_point_chunks_equal_the_whole(monkeypatch):
+    """Large layers run over chunks of points (cache-sized intermediates): jitted, as the
+    models run, the same outputs bit for bit and the same gradients, a ragged last chunk and
+    padded points included."""
+    import jaxfault.nn.gcn as gcn
+
+    points, valid = cloud(8, b=2, n=70)
+    valid = valid.at[1, -9:].set(False)
+    nb = knn(points, 6, valid)
+    surface = SurfaceConv(4, 2, rngs=nnx.Rngs(0))
+    conv = GraphConv(4, 5, 2, rngs=nnx.Rngs(1))
+
+    def run(points):
+        f = surface(points, nb, valid)
+        return f, conv(points, nb, valid, f)
+
+    def loss(points):
+        return jnp.sum(run(points)[1] ** 2)
+
+    whole, whole_grad = jax.jit(run)(points), jax.jit(jax.grad(loss))(points)
+    # 70 x 6 x 10 elements per cloud in the conv, 70 x 6 x 8 in the surface conv: a limit of
+    # 360 makes chunks of 3 points of both clouds (360 // (2 x 60), 360 // (2 x 48)), the
+    # last one ragged.
+    monkeypatch.setattr(gcn, "_CHUNK_ELEMENTS", 360)
+    chunked, chunked_grad = jax.jit(run)(points), jax.jit(jax.grad(loss))(points)
+    for a, b in zip(whole, chunked, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_allclose(chunked_grad, whole_grad, rtol=1e-5, atol=1e-5)
+    assert np.any(np.asarray(chunked_grad) != 0)

@@ -45,9 +45,10 @@ def weighted_neighbour_max(values: jax.Array, neighbours: jax.Array, weights: ja
     Same value as ``jnp.max(weights * gather_neighbours(values, neighbours), axis=2)``, with a
     custom gradient: only the winning neighbour of each (point, channel) receives one, so the
     backward pass scatters B x N x C values instead of XLA's B x N x K x C (a scatter-add that
-    dominated training time on the CPU).
+    dominated training time on the CPU). Without a gradient, the plain max: XLA fuses the
+    gather, product and max into one pass instead of materialising the product for argmax.
     """
-    return _weighted_max_fwd(values, neighbours, weights)[0]
+    return jnp.max(weights * gather_neighbours(values, neighbours), axis=2)
 
 
 def _weighted_max_fwd(values, neighbours, weights):
@@ -80,6 +81,34 @@ def _weighted_max_bwd(residuals, g):
 weighted_neighbour_max.defvjp(_weighted_max_fwd, _weighted_max_bwd)
 
 
+# Above this many (point, neighbour, channel) elements per cloud, a layer runs over chunks of
+# points: its (B, N, K, S*C) intermediates then stay in the cache (at 12.3 M elements, 49 MB,
+# one layer took 6 x the time of one with half as many). Training clouds of 1,024 points stay
+# below it, so training runs as before.
+_CHUNK_ELEMENTS = 2**22
+
+
+def _over_point_chunks(fn, per_point: tuple, width: int):
+    """``fn(*per_point)`` for arrays (B, N, ...) whose result is (B, N, C): whole when
+    N x `width` is small, else over chunks of the points axis (``lax.map``) of at most
+    _CHUNK_ELEMENTS elements in all. No point's result depends on another's, so the outputs
+    are the whole's bit for bit; gradients of values every chunk reads are summed per chunk
+    (equal up to float rounding)."""
+    b, n = per_point[0].shape[:2]
+    if n * width <= _CHUNK_ELEMENTS:
+        return fn(*per_point)
+    rows = max(1, _CHUNK_ELEMENTS // (b * width))
+    chunks = -(-n // rows)
+    pad = chunks * rows - n
+
+    def split(a):
+        a = jnp.pad(a, [(0, 0), (0, pad)] + [(0, 0)] * (a.ndim - 2))
+        return jnp.moveaxis(a.reshape(b, chunks, rows, *a.shape[2:]), 1, 0)
+
+    out = jax.lax.map(lambda xs: fn(*xs), tuple(split(a) for a in per_point))
+    return jnp.moveaxis(out, 0, 1).reshape(b, chunks * rows, *out.shape[3:])[:, :n]
+
+
 class SurfaceConv(nnx.Module):
     """Surface convolution: per point, sum over supports of max over neighbours of theta.
 
@@ -96,10 +125,17 @@ class SurfaceConv(nnx.Module):
         )
 
     def __call__(self, points, neighbours, valid):
-        theta = _theta(neighbour_directions(points, neighbours), self.directions[...])
-        b, n, _, _ = theta.shape
-        out = jnp.max(theta, axis=2).reshape(b, n, self.support_num, self.kernel_num)
-        return jnp.where(valid[..., None], jnp.sum(out, axis=2), 0.0)
+        directions = self.directions[...]
+
+        def conv(offsets):
+            theta = _theta(offsets, directions)
+            b, n, _, _ = theta.shape
+            out = jnp.max(theta, axis=2).reshape(b, n, self.support_num, self.kernel_num)
+            return jnp.sum(out, axis=2)
+
+        width = neighbours.shape[2] * directions.shape[1]
+        out = _over_point_chunks(conv, (neighbour_directions(points, neighbours),), width)
+        return jnp.where(valid[..., None], out, 0.0)
 
 
 class GraphConv(nnx.Module):
@@ -123,10 +159,16 @@ class GraphConv(nnx.Module):
         c = self.out_features
         fused = features @ self.weights[...] + self.bias[...][None, None, :]
         centre, support = fused[..., :c], fused[..., c:]
-        theta = _theta(neighbour_directions(points, neighbours), self.directions[...])
-        activation = weighted_neighbour_max(support, neighbours, theta)
-        b, n, _ = activation.shape
-        activation = jnp.sum(activation.reshape(b, n, self.support_num, c), axis=2)
+        directions = self.directions[...]
+
+        def conv(offsets, nb):
+            theta = _theta(offsets, directions)
+            activation = weighted_neighbour_max(support, nb, theta)
+            b, n, _ = activation.shape
+            return jnp.sum(activation.reshape(b, n, self.support_num, c), axis=2)
+
+        per_point = (neighbour_directions(points, neighbours), neighbours)
+        activation = _over_point_chunks(conv, per_point, neighbours.shape[2] * directions.shape[1])
         return jnp.where(valid[..., None], centre + activation, 0.0)
 
 
