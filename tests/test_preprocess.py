@@ -1,5 +1,7 @@
 """Range filter, distance sampling and FPS against numpy references."""
 
+import functools
+
 import hypothesis.extra.numpy as hnp
 import jax
 import jax.numpy as jnp
@@ -189,3 +191,28 @@ def test_host_sampling_equals_distance_sample(stride):
     np.testing.assert_array_equal(range_filter(xyz), np.asarray(range_filter(jnp.asarray(xyz))))
     small, small_valid, n = prepare(xyz[:200], data)  # fewer than n_input: zero tail
     assert small_valid.sum() == -(-n // stride) and n <= 200 and not small[~small_valid].any()
+
+
+def test_fps_per_coordinate_equals_the_sum_over_an_n_by_3_array(realdata):
+    """The per-coordinate steps pick what one sum over (N, 3) rows picked (the datasets built
+    before stay valid): on a real sweep, every pick the same."""
+    xyz = read_points(realdata / "nuscenes_hdl32e.pcd.bin").xyz.astype(np.float32)
+    points = jnp.asarray(xyz[:20_000])
+    valid = jnp.asarray(np.linalg.norm(xyz[:20_000], axis=1) > 1.0)
+
+    @functools.partial(jax.jit, static_argnums=2)
+    def rows(points, valid, n, start):
+        def body(i, carry):
+            distance, chosen, current = carry
+            chosen = chosen.at[i].set(current)
+            d = jnp.sum(jnp.square(points - points[current][None, :]), axis=-1)
+            distance = jnp.where(distance >= 0, jnp.minimum(distance, d), distance)
+            distance = distance.at[current].set(-1.0)
+            return distance, chosen, jnp.argmax(distance).astype(jnp.int32)
+
+        init = (jnp.where(valid, jnp.inf, -jnp.inf), jnp.zeros(n, jnp.int32), start)
+        return jax.lax.fori_loop(0, n, body, init)[1]
+
+    start = jnp.int32(int(np.flatnonzero(np.asarray(valid))[0]))
+    idx, _ = _fps_indices(points, valid, 512, start)
+    np.testing.assert_array_equal(np.asarray(idx), np.asarray(rows(points, valid, 512, start)))
