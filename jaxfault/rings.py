@@ -595,16 +595,21 @@ def _cone_means(values: np.ndarray, centres: np.ndarray) -> np.ndarray:
 
 
 def _medians(values: np.ndarray, label: np.ndarray, n: int) -> np.ndarray:
+    """(n,) the lower median of `values` per label 0 .. n - 1 (NaN for a label without any):
+    the returns grouped by label with a stable radix sort, then each group's middle value
+    selected (``np.partition``), the value a full sort would put there."""
     out = np.full(n, np.nan)
     if len(values) == 0:
         return out
-    order = np.lexsort((values, label))
+    small = -(2**15) <= label.min() and label.max() < 2**15
+    order = np.argsort(label.astype(np.int16) if small else label, kind="stable")
     v, lab = values[order], label[order]
     starts = np.searchsorted(lab, np.arange(n))
     ends = np.searchsorted(lab, np.arange(n), side="right")
-    has = ends > starts
-    mid = (starts + ends - 1) // 2
-    out[has] = v[np.minimum(mid[has], len(v) - 1)]
+    for i in np.flatnonzero(ends > starts):
+        group = v[starts[i] : ends[i]]
+        k = (len(group) - 1) // 2
+        out[i] = np.partition(group, k)[k]
     return out
 
 

@@ -112,3 +112,18 @@ def test_sweeps_with_few_or_no_returns(n):
     xyz[:n] = np.random.default_rng(0).normal(size=(n, 3)) * 5.0
     found = recover_rings(xyz)
     assert found.ring.shape == (400,) and not found.trusted, found.describe()
+
+
+def test_medians_per_label_are_the_lower_medians():
+    from jaxfault.rings import _medians
+
+    rng = np.random.default_rng(3)
+    for labels in (rng.integers(-2, 40, 3000), rng.integers(0, 5, 3000) * 50_000):
+        values = np.round(rng.normal(0.0, 3.0, len(labels)), 1)  # ties within a label
+        n = 45
+        expected = np.full(n, np.nan)
+        for i in range(n):
+            group = np.sort(values[labels == i])
+            if len(group):
+                expected[i] = group[(len(group) - 1) // 2]
+        np.testing.assert_array_equal(_medians(values, labels, n), expected)
