@@ -381,7 +381,7 @@ def test_weighted_neighbour_max_gradient_matches_autodiff():
 
 def test_gcn_layers_over_point_chunks_equal_the_whole(monkeypatch):
     """Large layers run over chunks of points (cache-sized intermediates): jitted, as the
-    models run, the same outputs bit for bit and the same gradients, a ragged last chunk and
+    models run, the same outputs and gradients up to float rounding, a ragged last chunk and
     padded points included."""
     import jaxfault.nn.gcn as gcn
 
@@ -391,20 +391,29 @@ def test_gcn_layers_over_point_chunks_equal_the_whole(monkeypatch):
     surface = SurfaceConv(4, 2, rngs=nnx.Rngs(0))
     conv = GraphConv(4, 5, 2, rngs=nnx.Rngs(1))
 
-    def run(points):
-        f = surface(points, nb, valid)
-        return f, conv(points, nb, valid, f)
+    def jitted():
+        # Fresh functions each time: jax.jit caches by function, and the chunk limit is read
+        # at trace time, so reusing one function would reuse the whole path's trace.
+        def run(points):
+            f = surface(points, nb, valid)
+            return f, conv(points, nb, valid, f)
 
-    def loss(points):
-        return jnp.sum(run(points)[1] ** 2)
+        def loss(points):
+            return jnp.sum(run(points)[1] ** 2)
 
-    whole, whole_grad = jax.jit(run)(points), jax.jit(jax.grad(loss))(points)
+        return run, jax.jit(run), jax.jit(jax.grad(loss))
+
+    run, forward, grad = jitted()
+    whole, whole_grad = forward(points), grad(points)
+    assert "scan" not in str(jax.make_jaxpr(run)(points))
     # 70 x 6 x 10 elements per cloud in the conv, 70 x 6 x 8 in the surface conv: a limit of
     # 360 makes chunks of 3 points of both clouds (360 // (2 x 60), 360 // (2 x 48)), the
     # last one ragged.
     monkeypatch.setattr(gcn, "_CHUNK_ELEMENTS", 360)
-    chunked, chunked_grad = jax.jit(run)(points), jax.jit(jax.grad(loss))(points)
-    for a, b in zip(whole, chunked, strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    run, forward, grad = jitted()
+    assert "scan" in str(jax.make_jaxpr(run)(points))  # the chunked path is the one traced
+    chunked, chunked_grad = forward(points), grad(points)
+    for a, b in zip(whole, chunked, strict=True):  # XLA may round a chunk's dot differently
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(chunked_grad, whole_grad, rtol=1e-5, atol=1e-5)
     assert np.any(np.asarray(chunked_grad) != 0)

@@ -92,8 +92,9 @@ def _over_point_chunks(fn, per_point: tuple, width: int):
     """``fn(*per_point)`` for arrays (B, N, ...) whose result is (B, N, C): whole when
     N x `width` is small, else over chunks of the points axis (``lax.map``) of at most
     _CHUNK_ELEMENTS elements in all. No point's result depends on another's, so the outputs
-    are the whole's bit for bit; gradients of values every chunk reads are summed per chunk
-    (equal up to float rounding)."""
+    are the whole's up to float rounding (XLA may compile a chunk's products differently; the
+    gcn3d and hybrid logits at 2,048 and 12,000 points came out equal bit for bit), and so are
+    the gradients of values every chunk reads (summed per chunk)."""
     b, n = per_point[0].shape[:2]
     if n * width <= _CHUNK_ELEMENTS:
         return fn(*per_point)
