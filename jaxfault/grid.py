@@ -26,7 +26,7 @@ import dataclasses
 import numpy as np
 
 from jaxfault.config import GridConfig
-from jaxfault.rings import ranges, recover_rings
+from jaxfault.rings import label_order, ranges, recover_rings
 
 __all__ = [
     "CHANNELS",
@@ -102,11 +102,8 @@ def _by_ring(azimuth: np.ndarray, ring: np.ndarray) -> tuple[np.ndarray, np.ndar
     each ring's returns as the few ascending runs of a turn (timsort merges runs: at 170,000
     returns, 2.5 ms against 11 for one sort)."""
     key = ring.astype(np.float64) * 8.0 + azimuth
-    if len(ring) and -(2**15) <= ring.min() and ring.max() < 2**15:
-        by_ring = np.argsort(ring.astype(np.int16), kind="stable")
-        order = by_ring[np.argsort(key[by_ring], kind="stable")]
-    else:
-        order = np.argsort(key, kind="stable")
+    by_ring = label_order(ring)
+    order = by_ring[np.argsort(key[by_ring], kind="stable")]
     return azimuth[order], ring[order]
 
 

@@ -69,6 +69,13 @@ def ranges(xyz) -> np.ndarray:
     return np.sqrt(x, out=x)
 
 
+def label_order(labels: np.ndarray) -> np.ndarray:
+    """The stable order of integer labels (ring or line ids): numpy's radix sort where they
+    fit 16 bits (a few passes over the array), else its stable sort."""
+    small = len(labels) and -(2**15) <= labels.min() and labels.max() < 2**15
+    return np.argsort(labels.astype(np.int16) if small else labels, kind="stable")
+
+
 def elevation_deg(xyz) -> np.ndarray:
     """(N,) elevation of each point above the sensor's horizontal plane, degrees."""
     xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
@@ -601,8 +608,7 @@ def _medians(values: np.ndarray, label: np.ndarray, n: int) -> np.ndarray:
     out = np.full(n, np.nan)
     if len(values) == 0:
         return out
-    small = -(2**15) <= label.min() and label.max() < 2**15
-    order = np.argsort(label.astype(np.int16) if small else label, kind="stable")
+    order = label_order(label)
     v, lab = values[order], label[order]
     starts = np.searchsorted(lab, np.arange(n))
     ends = np.searchsorted(lab, np.arange(n), side="right")
