@@ -14,6 +14,8 @@ import functools
 
 import numpy as np
 
+from jaxfault.rings import ranges
+
 __all__ = ["MATERIALS", "Boxes", "Cylinders", "Ellipsoids", "Ground", "Scene", "cast"]
 
 # name -> reflectivity (0-1), roughly what an HDL-32E reports for these surfaces.
@@ -89,13 +91,21 @@ class Ground:
         return self.slope[0] * x + self.slope[1] * y + self.roughness(x, y)
 
     def roughness(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        phase = np.multiply.outer(x, self.wave[:, 0]) + np.multiply.outer(y, self.wave[:, 1])
-        return np.sin(phase + self.phase) @ self.amplitude
+        phase = self._phase(x, y)
+        return np.sin(phase, out=phase) @ self.amplitude
 
     def gradient(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        phase = np.multiply.outer(x, self.wave[:, 0]) + np.multiply.outer(y, self.wave[:, 1])
-        cos = np.cos(phase + self.phase) * self.amplitude
+        cos = self._phase(x, y)
+        np.cos(cos, out=cos)
+        cos *= self.amplitude
         return self.slope[0] + cos @ self.wave[:, 0], self.slope[1] + cos @ self.wave[:, 1]
+
+    def _phase(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(..., W) ``x wave_x + y wave_y + phase``, computed in place (the same bits)."""
+        phase = np.multiply.outer(x, self.wave[:, 0])
+        phase += np.multiply.outer(y, self.wave[:, 1])
+        phase += self.phase
+        return phase
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,28 +159,32 @@ def _pairs(az: np.ndarray, low: np.ndarray, high: np.ndarray, n_firings: int):
     return prim, firing
 
 
-def _hit_boxes(b: Boxes, d: np.ndarray) -> np.ndarray:
-    """Ray parameter t (P, L) of rays d (P, L, 3) from the origin against boxes (P rows)."""
+def _hit_boxes(b: Boxes, dx0: np.ndarray, dy0: np.ndarray, dz: np.ndarray) -> np.ndarray:
+    """Ray parameter t (P, L) of rays (dx0, dy0, dz) (P, L each) from the origin against boxes
+    (P rows). The slabs work in place: the same operations, in the same order, as the plain
+    expressions, so the same bits, with a third of the memory traffic."""
     c, s = np.cos(b.yaw)[:, None], np.sin(b.yaw)[:, None]
     # Into the box frame: rotate by -yaw about z, origin moves to -centre.
-    dx = c * d[..., 0] + s * d[..., 1]
-    dy = -s * d[..., 0] + c * d[..., 1]
+    dx = c * dx0
+    dx += s * dy0
+    dy = -s * dx0
+    dy += c * dy0
     ox = -(c[:, 0] * b.centre[:, 0] + s[:, 0] * b.centre[:, 1])
     oy = -(-s[:, 0] * b.centre[:, 0] + c[:, 0] * b.centre[:, 1])
     oz = -b.centre[:, 2]
-    t_near = np.zeros(d.shape[:2])
-    t_far = np.full(d.shape[:2], np.inf)
+    t_near = t_far = None
+    t1, t2 = np.empty_like(dx), np.empty_like(dx)
     with np.errstate(divide="ignore", invalid="ignore"):
-        for o, dd, h in (
-            (ox, dx, b.half[:, 0]),
-            (oy, dy, b.half[:, 1]),
-            (oz, d[..., 2], b.half[:, 2]),
-        ):
-            inv = 1.0 / dd
-            t1 = (-h - o)[:, None] * inv
-            t2 = (h - o)[:, None] * inv
-            t_near = np.maximum(t_near, np.fmin(t1, t2))
-            t_far = np.minimum(t_far, np.fmax(t1, t2))
+        for o, dd, h in ((ox, dx, b.half[:, 0]), (oy, dy, b.half[:, 1]), (oz, dz, b.half[:, 2])):
+            inv = np.divide(1.0, dd, out=dd if dd is not dz else None)
+            np.multiply((-h - o)[:, None], inv, out=t1)
+            np.multiply((h - o)[:, None], inv, out=t2)
+            if t_near is None:  # max(0, .) and min(inf, .) of the first slab
+                t_near = np.maximum(0.0, np.fmin(t1, t2))
+                t_far = np.fmax(t1, t2)
+                continue
+            np.maximum(t_near, np.fmin(t1, t2, out=inv), out=t_near)
+            np.minimum(t_far, np.fmax(t1, t2, out=inv), out=t_far)
     return np.where((t_near <= t_far) & (t_far > 0), t_near, np.inf)
 
 
@@ -211,29 +225,32 @@ def _hit_ellipsoids(e: Ellipsoids, d: np.ndarray, porous_draw: np.ndarray) -> np
 
 
 def _normals(scene: Scene, kind: np.ndarray, prim: np.ndarray, hit: np.ndarray, world_hit):
-    """Unit surface normals (R, 3) at hit points (R, 3, sensor frame) for each ray's winner."""
+    """Unit surface normals (R, 3) at hit points (R, 3, sensor frame) for each ray's winner.
+
+    Rows are picked with ``take`` by index (numpy's boolean row masks of (R, 3) arrays are some
+    five times slower); the values are those of the masks."""
     normal = np.zeros_like(hit)
     normal[:, 2] = 1.0
-    sel = kind == 0  # ground
-    if sel.any():
-        gx, gy = scene.ground.gradient(world_hit[sel, 0], world_hit[sel, 1])
-        normal[sel] = np.stack([-gx, -gy, np.ones_like(gx)], axis=1)
-    sel = kind == 1  # boxes: the face whose normalised local coordinate is largest
-    if sel.any():
-        b, p = scene.boxes, prim[sel]
-        rel = world_hit[sel] - b.centre[p]
+    rows = np.flatnonzero(kind == 0)  # ground
+    if rows.size:
+        gx, gy = scene.ground.gradient(world_hit[rows, 0], world_hit[rows, 1])
+        normal[rows] = np.stack([-gx, -gy, np.ones_like(gx)], axis=1)
+    rows = np.flatnonzero(kind == 1)  # boxes: the face whose normalised local coordinate is largest
+    if rows.size:
+        b, p = scene.boxes, prim[rows]
+        rel = world_hit.take(rows, axis=0) - b.centre.take(p, axis=0)
         c, s = np.cos(b.yaw[p]), np.sin(b.yaw[p])
         local = (
             np.stack(
                 [c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], axis=1
             )
-            / b.half[p]
+            / b.half.take(p, axis=0)
         )
         axis = np.argmax(np.abs(local), axis=1)
         sign = np.sign(local[np.arange(len(p)), axis])
         n_local = np.zeros_like(local)
         n_local[np.arange(len(p)), axis] = sign
-        normal[sel] = np.stack(
+        normal[rows] = np.stack(
             [
                 c * n_local[:, 0] - s * n_local[:, 1],
                 s * n_local[:, 0] + c * n_local[:, 1],
@@ -241,19 +258,22 @@ def _normals(scene: Scene, kind: np.ndarray, prim: np.ndarray, hit: np.ndarray, 
             ],
             axis=1,
         )
-    sel = kind == 2  # cylinders: radial (the cap keeps +z when the hit is on top)
-    if sel.any():
-        cy, p = scene.cylinders, prim[sel]
-        rel = world_hit[sel, :2] - cy.centre[p]
-        on_cap = np.abs(world_hit[sel, 2] - cy.z_high[p]) < 1e-3
+    rows = np.flatnonzero(kind == 2)  # cylinders: radial (the cap keeps +z when the hit is on top)
+    if rows.size:
+        cy, p = scene.cylinders, prim[rows]
+        w = world_hit.take(rows, axis=0)
+        rel = w[:, :2] - cy.centre.take(p, axis=0)
+        on_cap = np.abs(w[:, 2] - cy.z_high[p]) < 1e-3
         n = np.concatenate([rel, np.zeros((len(p), 1))], axis=1)
         n[on_cap] = (0.0, 0.0, 1.0)
-        normal[sel] = n
-    sel = kind == 3  # ellipsoids: gradient of the implicit function
-    if sel.any():
-        e, p = scene.ellipsoids, prim[sel]
-        normal[sel] = (world_hit[sel] - e.centre[p]) / e.radii[p] ** 2
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+        normal[rows] = n
+    rows = np.flatnonzero(kind == 3)  # ellipsoids: gradient of the implicit function
+    if rows.size:
+        e, p = scene.ellipsoids, prim[rows]
+        normal[rows] = (world_hit.take(rows, axis=0) - e.centre.take(p, axis=0)) / e.radii.take(
+            p, axis=0
+        ) ** 2
+    normal /= np.maximum(ranges(normal), 1e-12)[:, None]
     return normal
 
 
@@ -331,7 +351,14 @@ def cast(
     t_min, owner_kind = t_ground, np.where(np.isfinite(t_ground), 0, -1).astype(np.int8)
 
     def merge(kind, prim, firing, t):
-        np.minimum.at(t_min, firing, t)
+        # The nearest hit per firing over its primitives: a stable sort and one reduceat, the
+        # minima of np.minimum.at (a minimum does not depend on the order) in a fraction of
+        # its time.
+        order = np.argsort(firing, kind="stable")
+        ordered = firing[order]
+        starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
+        first = ordered[starts]
+        t_min[first] = np.minimum(t_min[first], np.minimum.reduceat(t[order], starts, axis=0))
         win = np.nonzero(np.isfinite(t) & (t <= t_min[firing]))
         owner_kind[firing[win[0]], win[1]] = kind
         owner_prim[firing[win[0]], win[1]] = prim[win[0]]
@@ -343,7 +370,7 @@ def cast(
         az, low, high = _box_windows(rel.centre[:, :2], b.half, b.yaw)
         prim, firing = _pairs(az - yaw, low, high, f)
         sub = Boxes(rel.centre[prim], b.half[prim], b.yaw[prim], b.material[prim])
-        merge(1, prim, firing, _hit_boxes(sub, directions[firing]))
+        merge(1, prim, firing, _hit_boxes(sub, dx[firing], dy[firing], dz[firing]))
     c = scene.cylinders
     if len(c.radius):
         centre = c.centre - offset[:2]
@@ -368,22 +395,25 @@ def cast(
         t_min = np.where(closer, t_ego, np.where(t_ego < 0, np.inf, t_min))
         owner_kind = np.where(closer, 4, owner_kind).astype(np.int8)
 
-    hit_rays = np.isfinite(t_min)
-    kind, prim = owner_kind[hit_rays], owner_prim[hit_rays]
-    d_hit = directions[hit_rays]
-    hit = d_hit * t_min[hit_rays][:, None]
+    hit_rays = np.flatnonzero(np.isfinite(t_min))
+    kind, prim = owner_kind.ravel()[hit_rays], owner_prim.ravel()[hit_rays]
+    d_hit = directions.reshape(-1, 3).take(hit_rays, axis=0)
+    hit = d_hit * t_min.ravel()[hit_rays][:, None]
     world_hit = hit + offset
     material = np.full(kind.shape, material_id("ego"))
-    on_ground = kind == 0
+    on_ground = np.flatnonzero(kind == 0)
     material[on_ground] = np.where(
         np.abs(world_hit[on_ground, 1]) <= g.road_half_width, g.material_near, g.material_far
     )
     for k, family in ((1, scene.boxes), (2, scene.cylinders), (3, scene.ellipsoids)):
-        sel = kind == k
+        sel = np.flatnonzero(kind == k)
         material[sel] = family.material[prim[sel]]
     normal = _normals(scene, kind, prim, hit, world_hit)
     reflectivity = np.zeros((f, n_lasers))
     cos_inc = np.zeros((f, n_lasers))
-    reflectivity[hit_rays] = _REFLECTIVITY[material]
-    cos_inc[hit_rays] = np.abs(np.sum(normal * d_hit, axis=1))
+    reflectivity.ravel()[hit_rays] = _REFLECTIVITY[material]
+    incidence = normal[:, 0] * d_hit[:, 0]  # np.sum(normal * d_hit, axis=1), term by term
+    incidence += normal[:, 1] * d_hit[:, 1]
+    incidence += normal[:, 2] * d_hit[:, 2]
+    cos_inc.ravel()[hit_rays] = np.abs(incidence)
     return t_min, reflectivity, cos_inc
