@@ -240,12 +240,9 @@ def _normals(scene: Scene, kind: np.ndarray, prim: np.ndarray, hit: np.ndarray, 
         b, p = scene.boxes, prim[rows]
         rel = world_hit.take(rows, axis=0) - b.centre.take(p, axis=0)
         c, s = np.cos(b.yaw[p]), np.sin(b.yaw[p])
-        local = (
-            np.stack(
-                [c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], axis=1
-            )
-            / b.half.take(p, axis=0)
-        )
+        local = np.stack(
+            [c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], axis=1
+        ) / b.half.take(p, axis=0)
         axis = np.argmax(np.abs(local), axis=1)
         sign = np.sign(local[np.arange(len(p)), axis])
         n_local = np.zeros_like(local)
