@@ -23,6 +23,7 @@ from pathlib import Path
 from jaxfault.cli import log_to_stderr
 from jaxfault.config import overrides_help
 from jaxfault.data import check_data_folder
+from jaxfault.memory import keep_freed_memory
 
 logger = logging.getLogger("evaluate")
 
@@ -68,6 +69,7 @@ def _main(argv=None):
     )
     args, rest = parser.parse_known_args(argv)
     log_to_stderr("evaluate")
+    keep_freed_memory()
     if "--table1" in rest:
         parser.error(
             "Table I has its own command: python -m jaxfault.table1 --config ... --workdir ..."

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from jaxfault.cli import log_to_stderr
 from jaxfault.config import load_config, overrides_help
+from jaxfault.memory import keep_freed_memory
 
 
 def main(argv=None):
@@ -45,6 +46,7 @@ def main(argv=None):
             parser.error(f"unrecognised argument {item!r}")
         overrides.append(item[len("--config.") :])
     log_to_stderr()
+    keep_freed_memory()
     # Imported once the arguments are read: --help and a usage error need no JAX.
     from jaxfault.training import train_and_evaluate
 

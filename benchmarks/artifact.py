@@ -29,6 +29,7 @@ import numpy as np
 
 from jaxfault.export import export_predictor
 from jaxfault.io import is_scan_file, read_points
+from jaxfault.memory import keep_freed_memory
 from jaxfault.predict import DEFAULT_MODEL, load_predictor
 from jaxfault.rings import recover_rings
 
@@ -55,6 +56,7 @@ def main(argv=None) -> None:
         "--realdata", default=os.environ.get("JAXFAULT_REALDATA", str(REALDATA)), help="sweeps"
     )
     args = parser.parse_args(argv)
+    keep_freed_memory()  # as every jaxfault command does
     predictor = load_predictor(args.model)
     with tempfile.TemporaryDirectory() as tmp:
         artifact = export_predictor(predictor, tmp, platforms=("cpu",))

@@ -26,6 +26,7 @@ from jaxfault.faults import (
     global_occlusion,
     partial_occlusion,
 )
+from jaxfault.memory import keep_freed_memory
 from jaxfault.preprocess import range_filter
 from jaxfault.sim import FAMILIES, simulate_scan
 from jaxfault.sources import SourceConfig, load_scan
@@ -48,6 +49,7 @@ def main():
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--n-input", type=int, default=12_000)
     args = parser.parse_args()
+    keep_freed_memory()  # as every jaxfault command does
     clouds = []
     for i in range(args.scans):
         cloud = simulate_scan(i, FAMILIES[i % 3])

@@ -25,6 +25,7 @@ from pykdtree.kdtree import KDTree
 
 from jaxfault.graph import knn
 from jaxfault.io import read_points
+from jaxfault.memory import keep_freed_memory
 from jaxfault.preprocess import range_filter
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
@@ -61,6 +62,7 @@ def main():
     parser.add_argument("--methods", default="tree,blocked")
     parser.add_argument("--blocked-max", type=int, default=12_000)
     args = parser.parse_args()
+    keep_freed_memory()  # as every jaxfault command does
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} CPUs, jax {jax.__version__} "
         f"backend {jax.default_backend()}, k={args.k}, median of {args.repeats}"

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxfault.memory import keep_freed_memory
+
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 PHASES = ("rings", "sampling", "cells", "model", "stages")
 
@@ -73,7 +75,14 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--realdata", default=os.environ.get("JAXFAULT_REALDATA", str(REALDATA)), help="sweeps"
     )
+    parser.add_argument(
+        "--plain-malloc",
+        action="store_true",
+        help="measure without jaxfault.keep_freed_memory (freed memory back to the kernel)",
+    )
     args = parser.parse_args(argv)
+    if not args.plain_malloc:
+        keep_freed_memory()  # as every jaxfault command does
 
     import jax
 

@@ -25,6 +25,7 @@ import numpy as np
 from flax import nnx
 
 from jaxfault.io import read_points
+from jaxfault.memory import keep_freed_memory
 from jaxfault.models import (
     MODELS,
     ModelConfig,
@@ -73,6 +74,7 @@ def main():
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--token-set", default="all", choices=("all", "pooled"))
     args = parser.parse_args()
+    keep_freed_memory()  # as every jaxfault command does
     rate = matmul_rate(args.repeats)
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} CPUs, jax {jax.__version__} "

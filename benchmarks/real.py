@@ -34,6 +34,7 @@ import numpy as np
 from jaxfault import C_THRESH, CLASSES
 from jaxfault.grid import returns_mask
 from jaxfault.io import read_points
+from jaxfault.memory import keep_freed_memory
 from jaxfault.predict import load_predictor
 from jaxfault.realcheck import check_sweeps, summarise
 from jaxfault.rings import NO_RETURN, recover_rings, ring_accuracy
@@ -145,6 +146,7 @@ def main() -> None:
     )
     parser.add_argument("--json", help="also write the per-sweep summary to this JSON file")
     args = parser.parse_args()
+    keep_freed_memory()  # as every jaxfault command does
     root = Path(args.realdata)
     predictor = load_predictor(args.model)
     names = sorted(p.name for p in root.iterdir() if p.suffix in (".bin", ".pcd", ".npz", ".npy"))

@@ -20,6 +20,7 @@ import numpy as np
 from jaxfault.config import DataConfig
 from jaxfault.grid import returns_mask
 from jaxfault.io import is_scan_file, read_points
+from jaxfault.memory import keep_freed_memory
 from jaxfault.sim import FAMILIES, PRESETS, simulate_scan
 from jaxfault.sim.realism import occupancy_statistics
 from jaxfault.sources import SourceConfig, load_scan
@@ -47,6 +48,7 @@ def main() -> None:
     parser.add_argument("--realdata", default=str(Path(__file__).parents[2] / "shared/realdata"))
     parser.add_argument("--seeds", type=int, default=8)
     args = parser.parse_args()
+    keep_freed_memory()  # as every jaxfault command does
     print("| sweep | occupancy p5 | occupancy median | 1-2 slot runs | 3-8 slot runs | "
           "> 8 slot runs | dead rings between live |")  # fmt: skip
     print("|---|---:|---:|---:|---:|---:|---:|")

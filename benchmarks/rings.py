@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 
+from jaxfault.memory import keep_freed_memory
 from jaxfault.rings import recover_rings, ring_accuracy
 from jaxfault.sim import PRESETS, simulate_scan
 
@@ -59,6 +60,7 @@ def main() -> None:
     parser.add_argument("--scans", type=int, default=2)
     parser.add_argument("--presets", default=",".join(p for p in PRESETS if p != "hdl32e_20hz"))
     args = parser.parse_args()
+    keep_freed_memory()  # as every jaxfault command does
     names = args.presets.split(",")
     print(f"# ring recovery on simulated units ({args.scans} urban sweeps each; share of "
           "returns with the right ring: file order / shuffled; source in file order)")  # fmt: skip

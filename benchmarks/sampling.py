@@ -23,6 +23,7 @@ import numpy as np
 
 from jaxfault import CLASSES
 from jaxfault.data import load_split
+from jaxfault.memory import keep_freed_memory
 
 FEATURES = (
     "range p10",
@@ -89,6 +90,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="also write the results here")
     args = parser.parse_args()
+    keep_freed_memory()  # as every jaxfault command does
     results = []
     for data in args.data:
         if not (data / "build.json").exists():

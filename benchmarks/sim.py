@@ -16,6 +16,7 @@ import statistics
 import time
 from concurrent.futures import ProcessPoolExecutor
 
+from jaxfault.memory import keep_freed_memory
 from jaxfault.sim import FAMILIES, sensor_preset, simulate_scan
 
 
@@ -31,7 +32,14 @@ def main():
     parser.add_argument("--rate", type=float, default=10)
     parser.add_argument("--workers", default="1,2")
     parser.add_argument("--families", default=",".join(FAMILIES))
+    parser.add_argument(
+        "--plain-malloc",
+        action="store_true",
+        help="measure without jaxfault.keep_freed_memory (freed memory back to the kernel)",
+    )
     args = parser.parse_args()
+    if not args.plain_malloc:
+        keep_freed_memory()  # as every jaxfault command does
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} CPUs; {args.rate:g} Hz sweeps; "
         f"median of {args.repeats} batches of {args.sweeps}"

@@ -33,6 +33,8 @@ import subprocess
 import time
 from pathlib import Path
 
+from jaxfault.memory import keep_freed_memory
+
 RECORD = Path(__file__).with_name("speed.jsonl")
 SLOWER = 1.2  # a scaled ratio beyond this is flagged
 # name -> True where more is better
@@ -160,6 +162,7 @@ def main(argv=None) -> None:
     parser.add_argument("--no-record", action="store_true", help="print, do not append")
     parser.add_argument("--record", default=str(RECORD), help="the record file")
     args = parser.parse_args(argv)
+    keep_freed_memory()  # as every jaxfault command does
 
     import jax
 

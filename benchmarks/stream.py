@@ -47,6 +47,7 @@ import numpy as np
 from jaxfault import stream
 from jaxfault.faults import FAULT_VARIANTS
 from jaxfault.grid import RingCells
+from jaxfault.memory import keep_freed_memory
 from jaxfault.monitor import Verifier, VerifierConfig, init, scoring, update
 from jaxfault.predict import DEFAULT_MODEL, load_predictor
 
@@ -344,6 +345,7 @@ def main():
     parser.add_argument("--pcap", default=str(PCAP), help="a real VLP-16 pcap ('' skips it)")
     parser.add_argument("--occupancy", default="true", help="run the occupancy stage live")
     args = parser.parse_args()
+    keep_freed_memory()  # as every jaxfault command does
 
     predictor = load_predictor(args.model)
     config = VerifierConfig(occupancy=args.occupancy.lower() in ("true", "1", "yes", "on"))

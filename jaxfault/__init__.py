@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+from jaxfault.memory import keep_freed_memory
+
 __version__ = "0.1.0"
 
 # The shipped model (README: how it was trained and measured).
@@ -26,4 +28,12 @@ def flags_fault(probabilities, c_thresh: float = C_THRESH) -> bool:
     return c_model(probabilities) >= c_thresh
 
 
-__all__ = ["CLASSES", "C_THRESH", "DEFAULT_MODEL", "__version__", "c_model", "flags_fault"]
+__all__ = [
+    "CLASSES",
+    "C_THRESH",
+    "DEFAULT_MODEL",
+    "__version__",
+    "c_model",
+    "flags_fault",
+    "keep_freed_memory",
+]

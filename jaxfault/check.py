@@ -20,6 +20,7 @@ import numpy as np
 
 from jaxfault import C_THRESH, CLASSES, DEFAULT_MODEL, c_model, flags_fault
 from jaxfault.io import SUFFIX_TEXT, PointCloudError, read_points
+from jaxfault.memory import keep_freed_memory
 
 __all__ = ["check_file", "main"]
 
@@ -83,6 +84,7 @@ def main(argv=None) -> int:
                         help="a sweep is normal when 1 - p(normal) is below this")  # fmt: skip
     parser.add_argument("--json", action="store_true", help="one JSON object per sweep")
     args = parser.parse_args(argv)
+    keep_freed_memory()
     from jaxfault.predict import load_predictor  # once the arguments are read: JAX is slow
 
     try:

@@ -48,6 +48,7 @@ from jaxfault import CLASSES
 from jaxfault.cli import log_to_stderr
 from jaxfault.config import DataConfig, SourceConfig
 from jaxfault.io import SUFFIX_TEXT, is_scan_file
+from jaxfault.memory import keep_freed_memory
 from jaxfault.sources import SkippedScan, iter_scans, list_scans, scan_seed
 
 __all__ = [
@@ -268,7 +269,9 @@ def _terminate_workers(pool: ProcessPoolExecutor) -> None:
 
 def _exit_with_parent(parent: int) -> None:
     """Worker initializer: the worker exits when `parent` is no longer its parent (killed
-    outright, say), instead of finishing its shard as an orphan."""
+    outright, say), instead of finishing its shard as an orphan; and its malloc keeps freed
+    memory (:func:`jaxfault.memory.keep_freed_memory`: the simulator's temporaries)."""
+    keep_freed_memory()
 
     def watch():
         while os.getppid() == parent:
@@ -435,6 +438,7 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     args, rest = parser.parse_known_args(argv)
     log_to_stderr()
+    keep_freed_memory()
     try:
         config = _build_config(args, rest)
     except (FileNotFoundError, ValueError) as exc:

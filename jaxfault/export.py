@@ -31,6 +31,7 @@ import sys
 from pathlib import Path
 
 from jaxfault import CLASSES, DEFAULT_MODEL, __version__
+from jaxfault.memory import keep_freed_memory
 
 __all__ = ["export_predictor", "sampling_window"]
 
@@ -134,6 +135,7 @@ def main(argv=None) -> int:
         "--platforms", default="cpu,cuda", help="comma-separated lowering platforms"
     )
     args = parser.parse_args(argv)
+    keep_freed_memory()
     from jaxfault.predict import load_predictor
 
     try:

@@ -338,6 +338,7 @@ def run_table1(
 def main(argv=None) -> int:
     from jaxfault.cli import log_to_stderr
     from jaxfault.config import load_config, overrides_help
+    from jaxfault.memory import keep_freed_memory
 
     parser = argparse.ArgumentParser(
         prog="python -m jaxfault.table1",
@@ -370,6 +371,7 @@ def main(argv=None) -> int:
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args, rest = parser.parse_known_args(argv)
     log_to_stderr()
+    keep_freed_memory()
     unknown = [r for r in rest if not r.startswith("--config.")]
     if unknown:
         parser.error(f"unrecognised arguments {unknown}")

@@ -8,6 +8,11 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
 
+import jaxfault
+
+# As every jaxfault command does: the simulator's temporaries stop page-faulting.
+jaxfault.keep_freed_memory()
+
 # Two host devices so that sharding code paths run in every test session. Must happen before
 # the first backend use.
 jax.config.update("jax_num_cpu_devices", 2)

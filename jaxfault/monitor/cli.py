@@ -18,6 +18,7 @@ from collections.abc import Iterator
 
 from jaxfault import DEFAULT_MODEL
 from jaxfault.cli import log_to_stderr
+from jaxfault.memory import keep_freed_memory
 from jaxfault.monitor.frames import (
     PCAP_MODELS,
     StreamFrame,
@@ -149,6 +150,7 @@ def main(argv=None) -> int:
         print(f"note: --lidar-model is now --sensor {sensor}", file=sys.stderr)
         args.sensor = args.sensor or sensor
     log_to_stderr()
+    keep_freed_memory()
     try:
         config = _verifier_config(args)
         predictor = None
