@@ -26,6 +26,7 @@ import dataclasses
 import numpy as np
 
 from jaxfault.config import GridConfig
+from jaxfault.rings import azimuth as azimuth_of
 from jaxfault.rings import label_order, ranges, recover_rings
 
 __all__ = [
@@ -213,7 +214,7 @@ def ring_cells(xyz, ring=None, sectors: int = 36) -> RingCells:
     empty = np.zeros((n_rings, sectors))
     if n_rings == 0:
         return RingCells(empty, empty, empty, empty, 0, 0)
-    azimuth = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
+    azimuth = azimuth_of(xyz)
     a, r = _by_ring(azimuth, rings)
     step = _sorted_step(a, r)
     if step <= 0:

@@ -108,7 +108,7 @@ class PointCloud:
         if keep.shape != (len(self),):
             raise ValueError(f"mask must have shape ({len(self)},), got {keep.shape}")
         return PointCloud(
-            xyz=self.xyz[keep],
+            xyz=np.compress(keep, self.xyz, axis=0),  # a boolean row mask is slower
             intensity=None if self.intensity is None else self.intensity[keep],
             ring=None if self.ring is None else self.ring[keep],
             time=None if self.time is None else self.time[keep],

@@ -69,6 +69,16 @@ def ranges(xyz) -> np.ndarray:
     return np.sqrt(x, out=x)
 
 
+def azimuth(xyz) -> np.ndarray:
+    """(N,) azimuth of each point of an (N, 3) array in [0, 2 pi), in its own float type:
+    ``np.mod(np.arctan2(y, x), 2 pi)`` bit for bit (2 pi added where negative, and -0 made +0,
+    as the modulo does) without numpy's slow modulo."""
+    a = np.arctan2(xyz[:, 1], xyz[:, 0])
+    np.add(a, 2 * np.pi, out=a, where=a < 0)
+    a += 0.0
+    return a
+
+
 def label_order(labels: np.ndarray) -> np.ndarray:
     """The stable order of integer labels (ring or line ids): numpy's radix sort where they
     fit 16 bits (a few passes over the array), else its stable sort."""
@@ -305,7 +315,7 @@ class _Sweep:
         self.returns = ranges(xyz) >= NO_RETURN
         self.n_returns = int(np.count_nonzero(self.returns))
         self.h = np.hypot(xyz[:, 0], xyz[:, 1])
-        self.azimuth = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
+        self.azimuth = azimuth(xyz)
         self.sector = np.minimum((self.azimuth / (2 * np.pi) * _SECTORS).astype(np.int64), 35)
         far = self.returns & (self.h > _FAR)
         if np.count_nonzero(far) < min(2000, 0.2 * self.n_returns):  # indoors: every return

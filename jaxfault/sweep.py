@@ -116,7 +116,7 @@ def _sample(xyz: np.ndarray, data: DataConfig, on_device: bool, key):
             xyz, keep, data.n_input, data.stride, on_device=on_device
         )
     else:
-        padded, pvalid = pad_to_bucket(xyz[keep])
+        padded, pvalid = pad_to_bucket(np.compress(keep, xyz, axis=0))
         key = jax.random.key(0) if key is None else key
         points, valid = _fps(padded, pvalid, data.n_input, key)
         if not on_device:
@@ -163,7 +163,8 @@ def measure(
     rings = _rings(xyz, ring)
     clock("rings")
     keep = returns_mask(xyz, data.grid_min_range)
-    measured = ring_cells(xyz[keep], rings.ring[keep], data.grid.sectors)
+    # np.compress: numpy's boolean row mask of an (N, 3) array is some five times slower.
+    measured = ring_cells(np.compress(keep, xyz, axis=0), rings.ring[keep], data.grid.sectors)
     grid = grid_from_cells(measured, data.grid).features
     clock("cells")
     return Sweep(points, valid, n_points, rings, measured, grid)

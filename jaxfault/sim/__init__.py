@@ -104,7 +104,7 @@ def _sweep(
     intensity = np.where(ok, intensity, 0.0)
     keep = ok.reshape(-1) if returns_only else np.ones(n_f * n_l, bool)
     fields = [xyz.reshape(-1, 3), intensity.reshape(-1), ring.reshape(-1), time.reshape(-1)]
-    fields = [f[keep] for f in fields]
+    fields = [np.compress(keep, f, axis=0) for f in fields]  # quicker than a boolean mask
     if sensor.returns == 2:
         # Dual return (strongest and last): one surface took the whole beam, so the unit
         # reports the same point twice, next to each other as drivers order them.
