@@ -36,6 +36,7 @@ elevations) so that ring ids do not change from sweep to sweep: see :class:`Ring
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 from scipy.signal import find_peaks
@@ -307,7 +308,8 @@ def ring_accuracy(recovered, true) -> float:
 
 
 class _Sweep:
-    """A raw sweep's per-point angles, computed once."""
+    """A raw sweep's per-point angles, computed once (azimuths when first asked for: a sweep
+    followed by its firing blocks never needs them)."""
 
     def __init__(self, xyz: np.ndarray, apex_first: bool = False, origin_z: float | None = None):
         self.xyz = xyz
@@ -315,33 +317,39 @@ class _Sweep:
         self.returns = ranges(xyz) >= NO_RETURN
         self.n_returns = int(np.count_nonzero(self.returns))
         self.h = np.hypot(xyz[:, 0], xyz[:, 1])
-        self.azimuth = azimuth(xyz)
-        self.sector = np.minimum((self.azimuth / (2 * np.pi) * _SECTORS).astype(np.int64), 35)
         far = self.returns & (self.h > _FAR)
         if np.count_nonzero(far) < min(2000, 0.2 * self.n_returns):  # indoors: every return
             far = self.returns
         self.far = far
-        # The cone apex's height, judged on elevations already freed of the sectors' offsets
-        # (a tilt smears the cones too, and a shifted apex must not be asked to undo it).
-        self.origin_z = 0.0
-        self.elevation = np.degrees(np.arctan2(xyz[:, 2], np.maximum(self.h, 1e-9)))
         self.offsets: np.ndarray | None = None
         if origin_z is not None:  # known from an earlier sweep of the same mount
             self.origin_z = float(origin_z)
-            if self.origin_z:
-                self.elevation = np.degrees(
-                    np.arctan2(xyz[:, 2] - self.origin_z, np.maximum(self.h, 1e-9))
-                )
+            self.elevation = self._elevation()
             return
+        # The cone apex's height, judged on elevations already freed of the sectors' offsets
+        # (a tilt smears the cones too, and a shifted apex must not be asked to undo it).
+        self.origin_z = 0.0
+        self.elevation = self._elevation()
         offsets = np.zeros(_SECTORS) if apex_first else _sector_offsets(self)
         self.origin_z = _origin_height(
             xyz[self.returns], self.h[self.returns], _offset_at(self, offsets)[self.returns]
         )
         if self.origin_z:
-            self.elevation = np.degrees(
-                np.arctan2(xyz[:, 2] - self.origin_z, np.maximum(self.h, 1e-9))
-            )
+            self.elevation = self._elevation()
             self.offsets = None
+
+    def _elevation(self) -> np.ndarray:
+        """Degrees above the plane through the cone apex (``origin_z`` above the origin)."""
+        z = self.xyz[:, 2] - self.origin_z if self.origin_z else self.xyz[:, 2]
+        return np.degrees(np.arctan2(z, np.maximum(self.h, 1e-9)))
+
+    @functools.cached_property
+    def azimuth(self) -> np.ndarray:
+        return azimuth(self.xyz)
+
+    @functools.cached_property
+    def sector(self) -> np.ndarray:
+        return np.minimum((self.azimuth / (2 * np.pi) * _SECTORS).astype(np.int64), 35)
 
 
 # --------------------------------------------------------------------------- geometry
