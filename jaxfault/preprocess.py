@@ -24,6 +24,7 @@ __all__ = [
     "DEFAULT_BOX",
     "distance_sample",
     "distance_sample_host",
+    "filtered_sample_host",
     "range_filter_host",
     "farthest_point_indices",
     "farthest_point_sample",
@@ -140,6 +141,24 @@ def range_filter_host(xyz, box=DEFAULT_BOX, min_range: float = 1.0) -> np.ndarra
     points, valid = pad_to_bucket(xyz)
     keep = _range_filter_jit(points, valid, _static_box(box), float(min_range))
     return np.asarray(keep)[: len(xyz)]
+
+
+@functools.partial(jax.jit, static_argnames=("box", "min_range", "n", "stride"))
+def _filtered_sample_jit(points, valid, box, min_range, n, stride):
+    keep = range_filter(points, valid, box, min_range)
+    out, out_valid = distance_sample(points, keep, n, stride)
+    return out, out_valid, jnp.count_nonzero(keep)
+
+
+def filtered_sample_host(xyz, box, min_range: float, n: int, stride: int = 1):
+    """:func:`range_filter_host` then :func:`distance_sample_host` of a host sweep (N, 3) in
+    one dispatch, on one padded copy: ``(points[n, 3], valid[n], count)``, device arrays
+    still computing (``count``: points the filter keeps), so that the host can do other work
+    meanwhile. The same functions on the same padded arrays: the same points and count."""
+    points, valid = pad_to_bucket(np.asarray(xyz, np.float32).reshape(-1, 3))
+    return _filtered_sample_jit(
+        points, valid, _static_box(box), float(min_range), int(n), int(stride)
+    )
 
 
 def distance_sample_host(

@@ -34,8 +34,8 @@ from jaxfault.grid import RingCells, grid_features_jnp, grid_from_cells, returns
 from jaxfault.io import PointCloud
 from jaxfault.preprocess import (
     distance_sample,
-    distance_sample_host,
     farthest_point_sample,
+    filtered_sample_host,
     pad_to_bucket,
     range_filter,
     range_filter_host,
@@ -109,19 +109,22 @@ def _fps(points, valid, n, key):
 
 
 def _sample(xyz: np.ndarray, data: DataConfig, on_device: bool, key):
-    keep = range_filter_host(xyz, data.box, data.min_range)
-    n_points = int(np.count_nonzero(keep))
+    """``(points, valid, n_points)``; with distance sampling all three may be device arrays
+    still computing (read ``n_points`` with int() once the host's other work is done)."""
     if data.sampling == "distance":
-        points, valid = distance_sample_host(
-            xyz, keep, data.n_input, data.stride, on_device=on_device
+        points, valid, n_points = filtered_sample_host(
+            xyz, data.box, data.min_range, data.n_input, data.stride
         )
-    else:
-        padded, pvalid = pad_to_bucket(np.compress(keep, xyz, axis=0))
-        key = jax.random.key(0) if key is None else key
-        points, valid = _fps(padded, pvalid, data.n_input, key)
         if not on_device:
             points, valid = np.asarray(points), np.asarray(valid)
-    return points, valid, n_points
+        return points, valid, n_points
+    keep = range_filter_host(xyz, data.box, data.min_range)
+    padded, pvalid = pad_to_bucket(np.compress(keep, xyz, axis=0))
+    key = jax.random.key(0) if key is None else key
+    points, valid = _fps(padded, pvalid, data.n_input, key)
+    if not on_device:
+        points, valid = np.asarray(points), np.asarray(valid)
+    return points, valid, int(np.count_nonzero(keep))
 
 
 def measure(
@@ -159,7 +162,7 @@ def measure(
     points, valid, n_points = _sample(xyz, data, on_device, key)
     clock("sampling")
     if not cells:
-        return Sweep(points, valid, n_points)
+        return Sweep(points, valid, int(n_points))
     rings = _rings(xyz, ring)
     clock("rings")
     keep = returns_mask(xyz, data.grid_min_range)
@@ -167,7 +170,7 @@ def measure(
     measured = ring_cells(np.compress(keep, xyz, axis=0), rings.ring[keep], data.grid.sectors)
     grid = grid_from_cells(measured, data.grid).features
     clock("cells")
-    return Sweep(points, valid, n_points, rings, measured, grid)
+    return Sweep(points, valid, int(n_points), rings, measured, grid)
 
 
 class _Clock:
