@@ -216,3 +216,17 @@ def test_fps_per_coordinate_equals_the_sum_over_an_n_by_3_array(realdata):
     start = jnp.int32(int(np.flatnonzero(np.asarray(valid))[0]))
     idx, _ = _fps_indices(points, valid, 512, start)
     np.testing.assert_array_equal(np.asarray(idx), np.asarray(rows(points, valid, 512, start)))
+
+
+@pytest.mark.parametrize("stride", [1, 12])
+def test_filtered_sample_host_equals_the_filter_then_the_sampling(realdata, stride):
+    from jaxfault.preprocess import distance_sample_host, filtered_sample_host, range_filter_host
+
+    xyz = read_points(realdata / "ouster_os1_128.npz").xyz
+    xyz = np.concatenate([xyz, xyz[:700], np.full((2, 3), np.nan, np.float32)])  # ties, NaN
+    keep = range_filter_host(xyz, DEFAULT_BOX, 1.0)
+    ref_points, ref_valid = distance_sample_host(xyz, keep, 1024, stride)
+    points, valid, count = filtered_sample_host(xyz, DEFAULT_BOX, 1.0, 1024, stride)
+    np.testing.assert_array_equal(np.asarray(points), ref_points)
+    np.testing.assert_array_equal(np.asarray(valid), ref_valid)
+    assert int(count) == int(keep.sum()) < len(xyz)

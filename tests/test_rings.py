@@ -127,3 +127,18 @@ def test_medians_per_label_are_the_lower_medians():
             if len(group):
                 expected[i] = group[(len(group) - 1) // 2]
         np.testing.assert_array_equal(_medians(values, labels, n), expected)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_azimuth_is_the_modulo_of_arctan2_bit_for_bit(dtype):
+    from jaxfault.rings import azimuth
+
+    rng = np.random.default_rng(5)
+    xyz = rng.normal(size=(20_000, 3)) * rng.choice([1e-30, 1e-6, 1.0, 1e4], size=(20_000, 1))
+    xyz[:8, :2] = [[0.0, 0.0], [-0.0, 0.0], [0.0, -0.0], [-0.0, -0.0],
+                   [-1.0, 0.0], [-1.0, -0.0], [1.0, -0.0], [-1.0, -1e-300]]  # fmt: skip
+    xyz = xyz.astype(dtype)
+    expected = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2 * np.pi)
+    got = azimuth(xyz)
+    assert got.dtype == expected.dtype == dtype
+    np.testing.assert_array_equal(got.view(f"u{got.itemsize}"), expected.view(f"u{got.itemsize}"))
