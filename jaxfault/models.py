@@ -27,7 +27,16 @@ from jaxfault.nn.sampling import select_subset
 from jaxfault.nn.setabstraction import InvResMLP, SetAbstraction, SharedMLP
 from jaxfault.nn.transformer import EncoderLayer
 
-__all__ = ["MODELS", "ModelConfig", "create_model", "make_predict", "param_count", "split_model"]
+__all__ = [
+    "MODELS",
+    "SPLIT_MODELS",
+    "ModelConfig",
+    "create_model",
+    "make_predict",
+    "make_predict_halves",
+    "param_count",
+    "split_model",
+]
 
 
 def _masked_max(features, valid):
@@ -157,6 +166,11 @@ class Hybrid(nnx.Module):
         return x if self.norms is None else self.norms[i](x)
 
     def __call__(self, points, valid, grid=None, *, key=None, knn_method="auto"):
+        return self.classify(self.pool_points(points, valid, key=key, knn_method=knn_method), grid)
+
+    def pool_points(self, points, valid, *, key=None, knn_method="auto"):
+        """(B, D) the pooled point features: every layer that reads the points, none that
+        reads the grid (a caller may run it while the grid is still being measured)."""
         neighbours = knn(points, self.k, valid, method=knn_method)
         local = self.surface(points, neighbours, valid)
         if self.embed is not None:
@@ -181,6 +195,10 @@ class Hybrid(nnx.Module):
         elif self.pool == "sectors":
             sector = sorted_sector_max(points, features, valid, self.sectors)
             pooled = jnp.concatenate([pooled, sector], axis=-1)
+        return pooled
+
+    def classify(self, pooled, grid=None):
+        """Logits (B, classes) of :meth:`pool_points`' features and the grid (if read)."""
         if self.occupancy is not None:
             pooled = jnp.concatenate([pooled, _occupancy(self.occupancy, grid)], axis=-1)
         return self.head(pooled)
@@ -406,3 +424,30 @@ def make_predict(graphdef, knn_method: str = "auto"):
         return nnx.merge(graphdef, params, rest)(points, valid, grid, knn_method=knn_method)
 
     return predict
+
+
+# Models with a point half that reads no grid (``pool_points``, then ``classify``).
+SPLIT_MODELS = ("hybrid",)
+
+
+def make_predict_halves(graphdef, name: str, knn_method: str = "auto"):
+    """:func:`make_predict` in two jitted halves for a model of :data:`SPLIT_MODELS`:
+    ``(points_half(params, rest, points, valid) -> pooled, head(params, rest, pooled, grid)
+    -> logits)``, or None for another model (`name` is its ``ModelConfig.name``). A caller
+    can run the first half while it measures the grid; together they give
+    :func:`make_predict`'s logits up to float rounding."""
+    if knn_method not in KNN_METHODS:
+        raise ValueError(f"knn_method must be one of {KNN_METHODS}, got {knn_method!r}")
+    if name not in SPLIT_MODELS:
+        return None
+
+    @jax.jit
+    def points_half(params, rest, points, valid):
+        model = nnx.merge(graphdef, params, rest)
+        return model.pool_points(points, valid, knn_method=knn_method)
+
+    @jax.jit
+    def head(params, rest, pooled, grid=None):
+        return nnx.merge(graphdef, params, rest).classify(pooled, grid)
+
+    return points_half, head

@@ -21,7 +21,7 @@ from jaxfault import DEFAULT_MODEL
 from jaxfault.checkpoint import locate_checkpoint, restore_weights
 from jaxfault.config import GRID_MODELS, DataConfig, TrainConfig, from_json
 from jaxfault.io import PointCloud
-from jaxfault.models import make_predict
+from jaxfault.models import make_predict, make_predict_halves
 from jaxfault.sweep import Sweep, measure
 
 __all__ = ["DEFAULT_MODEL", "Predictor", "config_from_json", "load_predictor"]
@@ -49,6 +49,7 @@ class Predictor:
     meta: dict
     graphdef: object = dataclasses.field(repr=False, default=None)
     _logits: object = dataclasses.field(repr=False, default=None)
+    _halves: object = dataclasses.field(repr=False, default=None)
 
     @property
     def data(self) -> DataConfig:
@@ -73,12 +74,34 @@ class Predictor:
         (cells and grid only for a model that reads them)."""
         return measure(xyz, ring, self.data, cells=self.uses_grid, on_device=on_device)
 
-    def predict_measured(self, sweep: Sweep) -> np.ndarray:
-        """Class probabilities (4,) of a measured sweep."""
+    @property
+    def has_point_half(self) -> bool:
+        """Whether the network has a point half that reads no grid (:meth:`start`)."""
+        return self._halves is not None
+
+    def start(self, points, valid):
+        """The network's point half (``make_predict_halves``) on one sweep's sampled points
+        (n_input, 3) and mask, for :meth:`predict_measured`; None for a model without one.
+        The verifier runs it while it measures the sweep's cells."""
+        if self._halves is None:
+            return None
+        points_half = self._halves[0]
+        return points_half(
+            self.params, self.rest, jnp.asarray(points)[None], jnp.asarray(valid)[None]
+        )
+
+    def predict_measured(self, sweep: Sweep, pooled=None) -> np.ndarray:
+        """Class probabilities (4,) of a measured sweep (`pooled`: what :meth:`start` gave
+        for its points, where already computed)."""
+        if self.uses_grid and sweep.grid is None:
+            raise ValueError("this model reads the grid: measure the sweep with cells")
+        if self._halves is not None:
+            pooled = self.start(sweep.points, sweep.valid) if pooled is None else pooled
+            grid = jnp.asarray(sweep.grid, jnp.float32)[None] if self.uses_grid else None
+            logits = self._halves[1](self.params, self.rest, pooled, grid)
+            return np.asarray(jax.nn.softmax(logits, axis=-1)[0])
         inputs = (sweep.points[None], sweep.valid[None])
         if self.uses_grid:
-            if sweep.grid is None:
-                raise ValueError("this model reads the grid: measure the sweep with cells")
             inputs += (sweep.grid[None],)
         return np.asarray(self.predict(*inputs)[0])
 
@@ -100,6 +123,11 @@ class Predictor:
         if self.uses_grid:
             inputs += (np.zeros((1, grid.ring_groups, grid.sectors, 4), np.float32),)
         self.predict(*inputs)
+        if self._halves is not None:
+            empty = Sweep(
+                inputs[0][0], inputs[1][0], 0, grid=inputs[2][0] if self.uses_grid else None
+            )
+            self.predict_measured(empty)
 
 
 def load_predictor(path: str | os.PathLike) -> Predictor:
@@ -107,4 +135,5 @@ def load_predictor(path: str | os.PathLike) -> Predictor:
     config_path, checkpoint = locate_checkpoint(path)
     config = config_from_json(json.loads(config_path.read_text()))
     graphdef, params, rest, meta = restore_weights(checkpoint, config.model)
-    return Predictor(config, params, rest, meta, graphdef, make_predict(graphdef))
+    halves = make_predict_halves(graphdef, config.model.name)
+    return Predictor(config, params, rest, meta, graphdef, make_predict(graphdef), halves)

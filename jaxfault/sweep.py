@@ -136,6 +136,7 @@ def measure(
     on_device: bool = False,
     key: jax.Array | None = None,
     timings: dict | None = None,
+    on_sampled=None,
 ) -> Sweep:
     """Measures one raw sweep.
 
@@ -153,6 +154,9 @@ def measure(
       key: FPS start key (FPS sampling only; default ``key(0)``).
       timings: a dict that receives the milliseconds of each phase (``sampling``, ``rings``,
         ``cells``; with `on_device`, sampling is what the host spends starting it).
+      on_sampled: called as ``on_sampled(points, valid)`` once the model's points are chosen,
+        before the rings and cells are measured (the verifier starts the network's point half
+        there).
 
     Raises:
       ValueError: `xyz` is not a numeric (N, 3) array, or `ring` does not fit it.
@@ -160,6 +164,8 @@ def measure(
     clock = _Clock(timings)
     xyz = check_sweep(xyz).astype(np.float32, copy=False)
     points, valid, n_points = _sample(xyz, data, on_device, key)
+    if on_sampled is not None:
+        on_sampled(points, valid)
     clock("sampling")
     if not cells:
         return Sweep(points, valid, int(n_points))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
@@ -42,7 +43,10 @@ class Verifier:
       predictor: a :class:`jaxfault.predict.Predictor`, or any model with its four members:
         ``data`` (the :class:`jaxfault.config.DataConfig` that sweeps are measured with),
         ``uses_grid`` (whether it reads the grid), ``predict_measured(sweep) -> probs (4,)``
-        and ``warmup()``; None runs stages 1 and 2 only.
+        and ``warmup()``; None runs stages 1 and 2 only. A model that also has
+        ``has_point_half`` true and ``start(points, valid) -> pooled`` (the Predictor of a
+        hybrid) gets its point half run on a second thread while the host measures the
+        sweep's cells, and ``predict_measured(sweep, pooled=...)`` then.
       config: thresholds.
       on_fault: called as ``on_fault(fault, verdict)`` once per concluded fault.
       on_clear: called as ``on_clear(fault, verdict)`` when a latched fault clears.
@@ -73,6 +77,10 @@ class Verifier:
         # Milliseconds of the last observe's phases: rings, sampling, cells (and grid), model,
         # stages (the core and its callbacks); "rings" inside measure is 0 (given).
         self.last_timings: dict[str, float] = {}
+        # A model with a point half (Predictor.start) runs it on this thread while the host
+        # measures the sweep's rings and cells.
+        self._model_thread: ThreadPoolExecutor | None = None
+        self._started: Future | None = None  # the point half of the sweep being measured
 
     @property
     def level(self) -> Level:
@@ -138,6 +146,7 @@ class Verifier:
         once (:func:`jaxfault.sweep.measure`) for the stages and the model alike; the model is
         not run when the point count fails."""
         timings = self.last_timings
+        self._started = None
         start = time.perf_counter()
         xyz = check_sweep(xyz)
         if ring is None and self.elevations_deg is not None:
@@ -148,9 +157,21 @@ class Verifier:
         model = self.predictor
         data = DataConfig() if model is None else model.data
         needs_grid = model is not None and model.uses_grid
-        # The sampling runs on the device while the host measures the cells.
+        # The sampling runs on the device while the host measures the cells, and so does the
+        # network's point half where the model has one.
         cells = self.config.occupancy or needs_grid
-        sweep = measure(xyz, rings, data, cells=cells, on_device=True, timings=timings)
+        started: list[Future] = []
+
+        def on_sampled(points, valid):
+            if getattr(model, "has_point_half", False):
+                if self._model_thread is None:
+                    self._model_thread = ThreadPoolExecutor(1, thread_name_prefix="jaxfault-model")
+                started.append(self._model_thread.submit(model.start, points, valid))
+
+        sweep = measure(
+            xyz, rings, data, cells=cells, on_device=True, timings=timings, on_sampled=on_sampled
+        )
+        self._started = started[0] if started else None
         n_points = sweep.n_points
         judged = model is not None and n_points >= stages.count_threshold(
             self.state.reference, self.config
@@ -165,6 +186,11 @@ class Verifier:
 
     def _probabilities(self, sweep: Sweep) -> tuple[float, ...]:
         start = time.perf_counter()
-        probs = tuple(float(v) for v in np.asarray(self.predictor.predict_measured(sweep)))
+        if self._started is not None:
+            pooled = self._started.result()
+            probs = self.predictor.predict_measured(sweep, pooled=pooled)
+        else:
+            probs = self.predictor.predict_measured(sweep)
+        probs = tuple(float(v) for v in np.asarray(probs))
         self.last_timings["model"] = (time.perf_counter() - start) * 1e3
         return probs
