@@ -15,7 +15,9 @@ from jaxfault.models import (
     MODELS,
     ModelConfig,
     create_model,
+    SPLIT_MODELS,
     make_predict,
+    make_predict_halves,
     param_count,
     range_image,
     sorted_sector_max,
@@ -135,6 +137,26 @@ def test_jit_equals_eager_and_pure_predict(model):
     np.testing.assert_allclose(predict(params, rest, points, valid), eager, rtol=1e-5, atol=1e-5)
     jitted = nnx.jit(lambda mod, p, v: mod(p, v))(m, points, valid)
     np.testing.assert_allclose(jitted, eager, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("occupancy", [False, True])
+def test_predict_halves_equal_the_whole(occupancy):
+    kw = {**VARIANTS["hybrid_cpu"], "occupancy": occupancy}
+    m = create_model(small(**kw), rngs=nnx.Rngs(0))
+    points, valid = cloud(6)
+    grid = None
+    if occupancy:
+        c = small(**kw)
+        shape = (2, c.occupancy_groups, 36, 4)
+        grid = jnp.asarray(np.random.default_rng(7).random(shape), jnp.float32)
+    graphdef, params, rest = split_model(m)
+    points_half, head = make_predict_halves(graphdef, "hybrid")
+    logits = head(params, rest, points_half(params, rest, points, valid), grid)
+    np.testing.assert_allclose(
+        logits, make_predict(graphdef)(params, rest, points, valid, grid), rtol=1e-6, atol=1e-6
+    )
+    assert set(SPLIT_MODELS) == {"hybrid"}
+    assert make_predict_halves(graphdef, "gcn3d") is None
 
 
 def test_knn_method_reaches_every_neighbour_search(model):
