@@ -13,9 +13,9 @@ from flax import nnx
 from jaxfault.graph import knn
 from jaxfault.models import (
     MODELS,
+    SPLIT_MODELS,
     ModelConfig,
     create_model,
-    SPLIT_MODELS,
     make_predict,
     make_predict_halves,
     param_count,
