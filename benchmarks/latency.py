@@ -10,7 +10,8 @@ sees the sweep ``--warmup + --frames`` times at 10 Hz; the first ``--warmup`` fr
 timed (the rings' layout and the count reference are learnt there, as on a real stream). Prints
 the median and 95th percentile of the whole ``observe`` and the median of each phase
 (``Verifier.last_timings``): ring recovery, sampling (the host's part), cells and grid, the
-model (with the wait for the device's sampling), the stages.
+model (what the host still waits for after the cells: the hybrid's point half runs on a
+second thread beside the rings and cells, then its head reads the grid), the stages.
 """
 
 from __future__ import annotations
