@@ -46,7 +46,8 @@ def main():
     )
     print(f"{'family':>8} {'workers':>7} {'sweeps/s':>9} {'points/sweep':>13}")
     for workers in (int(w) for w in args.workers.split(",")):
-        pool = ProcessPoolExecutor(workers) if workers > 1 else None
+        init = None if args.plain_malloc else keep_freed_memory  # whatever the start method
+        pool = ProcessPoolExecutor(workers, initializer=init) if workers > 1 else None
         for family in args.families.split(","):
             rates, points = [], []
             jobs = [(s, family, args.rate) for s in range(args.sweeps)]

@@ -351,7 +351,9 @@ def main():
     config = VerifierConfig(occupancy=args.occupancy.lower() in ("true", "1", "yes", "on"))
     print(f"model {args.model}; verifier {config}")
     spawn = multiprocessing.get_context("spawn")  # JAX is multithreaded: never fork it
-    with concurrent.futures.ProcessPoolExecutor(1, mp_context=spawn) as pool:
+    with concurrent.futures.ProcessPoolExecutor(
+        1, mp_context=spawn, initializer=keep_freed_memory
+    ) as pool:
         for hz in (float(r) for r in args.rates.split(",")):
             bench_rate(predictor, config, hz, args, pool)
     if args.pcap:

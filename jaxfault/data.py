@@ -214,7 +214,7 @@ def build_dataset(
         with (
             _exit_on_sigterm(),
             ProcessPoolExecutor(
-                workers, mp_context=context, initializer=_exit_with_parent, initargs=(os.getpid(),)
+                workers, mp_context=context, initializer=_init_worker, initargs=(os.getpid(),)
             ) as pool,
         ):
             try:
@@ -267,10 +267,10 @@ def _terminate_workers(pool: ProcessPoolExecutor) -> None:
         process.terminate()
 
 
-def _exit_with_parent(parent: int) -> None:
-    """Worker initializer: the worker exits when `parent` is no longer its parent (killed
-    outright, say), instead of finishing its shard as an orphan; and its malloc keeps freed
-    memory (:func:`jaxfault.memory.keep_freed_memory`: the simulator's temporaries)."""
+def _init_worker(parent: int) -> None:
+    """Worker initializer: its malloc keeps freed memory (:func:`jaxfault.memory.
+    keep_freed_memory`: the simulator's temporaries), and the worker exits when `parent` is no
+    longer its parent (killed outright, say), instead of finishing its shard as an orphan."""
     keep_freed_memory()
 
     def watch():

@@ -26,8 +26,9 @@ import dataclasses
 import numpy as np
 
 from jaxfault.config import GridConfig
-from jaxfault.rings import azimuth as azimuth_of
-from jaxfault.rings import label_order, ranges, recover_rings
+from jaxfault.geometry import azimuth as azimuth_of
+from jaxfault.geometry import ranges
+from jaxfault.rings import label_order, recover_rings
 
 __all__ = [
     "CHANNELS",

@@ -39,6 +39,7 @@ def keep_freed_memory() -> bool:
     except (OSError, AttributeError):
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
-    # Setting either turns off glibc's sliding mmap threshold, so both are set.
-    taken = mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD) == 1
-    return mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD) == 1 and taken
+    # Setting either turns off glibc's sliding mmap threshold, so both are set, or neither.
+    if mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD) != 1:
+        return False
+    return mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD) == 1

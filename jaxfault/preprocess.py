@@ -118,6 +118,8 @@ def distance_sample(
 # bucketed shapes (pad_to_bucket), so the squared ranges are rounded the same way and ties are
 # broken the same way (lower index first) as in the exported artifact, which holds these very
 # functions. A NumPy re-implementation chose different points on sweeps with many equal ranges.
+# jaxfault.sweep calls filtered_sample_host (the filter and the sampling in one dispatch);
+# range_filter_host and distance_sample_host are the same steps one at a time.
 
 
 @functools.partial(jax.jit, static_argnames=("box", "min_range"))

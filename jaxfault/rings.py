@@ -41,11 +41,14 @@ import functools
 import numpy as np
 from scipy.signal import find_peaks
 
+from jaxfault.geometry import azimuth, ranges
+
 __all__ = [
     "MIN_CONFIDENCE",
     "RingLayout",
     "RingTracker",
     "Rings",
+    "azimuth",
     "elevation_deg",
     "ranges",
     "recover_rings",
@@ -58,26 +61,6 @@ _FAR = 3.0  # horizontal distance (m) beyond which a cone is sharp (parallax, de
 _BIN = 0.01  # elevation histogram bin, degrees
 _SECTORS = 36
 _MAX_LASERS = 256
-
-
-def ranges(xyz) -> np.ndarray:
-    """(N,) distance of each point of an (N, 3) float array from the origin, in its own float
-    type: ``np.linalg.norm(xyz, axis=1)`` bit for bit (the same sums, in the same order), in a
-    tenth of its time (numpy's reduction over a length-3 axis is slow)."""
-    x = xyz[:, 0] * xyz[:, 0]
-    x += xyz[:, 1] * xyz[:, 1]
-    x += xyz[:, 2] * xyz[:, 2]
-    return np.sqrt(x, out=x)
-
-
-def azimuth(xyz) -> np.ndarray:
-    """(N,) azimuth of each point of an (N, 3) array in [0, 2 pi), in its own float type:
-    ``np.mod(np.arctan2(y, x), 2 pi)`` bit for bit (2 pi added where negative, and -0 made +0,
-    as the modulo does) without numpy's slow modulo."""
-    a = np.arctan2(xyz[:, 1], xyz[:, 0])
-    np.add(a, 2 * np.pi, out=a, where=a < 0)
-    a += 0.0
-    return a
 
 
 def label_order(labels: np.ndarray) -> np.ndarray:

@@ -168,7 +168,9 @@ def measure(
         on_sampled(points, valid)
     clock("sampling")
     if not cells:
-        return Sweep(points, valid, int(n_points))
+        n_points = int(n_points)
+        clock("sampling")
+        return Sweep(points, valid, n_points)
     rings = _rings(xyz, ring)
     clock("rings")
     keep = returns_mask(xyz, data.grid_min_range)
@@ -176,7 +178,9 @@ def measure(
     measured = ring_cells(np.compress(keep, xyz, axis=0), rings.ring[keep], data.grid.sectors)
     grid = grid_from_cells(measured, data.grid).features
     clock("cells")
-    return Sweep(points, valid, int(n_points), rings, measured, grid)
+    n_points = int(n_points)  # the wait for the sampling's dispatch, if any, is the sampling's
+    clock("sampling")
+    return Sweep(points, valid, n_points, rings, measured, grid)
 
 
 class _Clock:

@@ -381,3 +381,70 @@ def test_drives_stand_their_objects_on_the_sloping_ground():
         rail = (np.abs(y - 2.6) < 0.2) & (np.abs(x) < 10) & (z > -1.5)
         heights.append(np.percentile(z[rail], 90))
     assert abs(heights[1] - heights[0]) < 0.15, heights
+
+
+def _hit_boxes_reference(b, d):
+    """The slab test as plain expressions (a new array for every step)."""
+    c, s = np.cos(b.yaw)[:, None], np.sin(b.yaw)[:, None]
+    dx = c * d[..., 0] + s * d[..., 1]
+    dy = -s * d[..., 0] + c * d[..., 1]
+    ox = -(c[:, 0] * b.centre[:, 0] + s[:, 0] * b.centre[:, 1])
+    oy = -(-s[:, 0] * b.centre[:, 0] + c[:, 0] * b.centre[:, 1])
+    oz = -b.centre[:, 2]
+    t_near, t_far = np.zeros(d.shape[:2]), np.full(d.shape[:2], np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for o, dd, h in (
+            (ox, dx, b.half[:, 0]),
+            (oy, dy, b.half[:, 1]),
+            (oz, d[..., 2], b.half[:, 2]),
+        ):
+            inv = 1.0 / dd
+            t1, t2 = (-h - o)[:, None] * inv, (h - o)[:, None] * inv
+            t_near = np.maximum(t_near, np.fmin(t1, t2))
+            t_far = np.minimum(t_far, np.fmax(t1, t2))
+    return np.where((t_near <= t_far) & (t_far > 0), t_near, np.inf)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_in_place_box_slabs_equal_the_plain_expressions_bit_for_bit(dtype):
+    from jaxfault.sim.raycast import Boxes, _hit_boxes
+
+    rng = np.random.default_rng(3)
+    p, lasers = 400, 16
+    boxes = Boxes(
+        rng.uniform(-20, 20, (p, 3)), rng.uniform(0.1, 5, (p, 3)), rng.uniform(-3, 3, p),
+        np.zeros(p, int),
+    )  # fmt: skip
+    d = rng.normal(size=(p, lasers, 3))
+    d[:5, :, 2] = 0.0  # horizontal rays: a zero divisor
+    d = (d / np.linalg.norm(d, axis=-1, keepdims=True)).astype(dtype)
+    got = _hit_boxes(boxes, d[..., 0].copy(), d[..., 1].copy(), d[..., 2].copy())
+    expected = _hit_boxes_reference(boxes, d)
+    assert np.isfinite(expected).any() and np.isinf(expected).any()
+    np.testing.assert_array_equal(got.view(np.uint64), expected.view(np.uint64))
+
+
+def test_sorted_minimum_equals_numpy_minimum_at():
+    from jaxfault.sim.raycast import _minimum_at
+
+    rng = np.random.default_rng(4)
+    t_min = rng.uniform(0, 50, (30, 8))
+    t_min[3] = np.inf
+    firing = rng.integers(0, 30, 200)  # repeated firings, some never hit
+    t = np.where(rng.random((200, 8)) < 0.3, np.inf, rng.uniform(0, 60, (200, 8)))
+    expected = t_min.copy()
+    np.minimum.at(expected, firing, t)
+    got = t_min.copy()
+    _minimum_at(got, firing, t)
+    np.testing.assert_array_equal(got, expected)
+    _minimum_at(got, firing[:0], t[:0])  # no pairs: nothing changes
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_ground_height_broadcasts_its_coordinates():
+    ground = make_scene(2, "rural").ground
+    x, y = np.linspace(-30, 30, 7), np.linspace(-10, 10, 5)
+    grid = ground.height(x[None, :], y[:, None])
+    assert grid.shape == (5, 7)
+    np.testing.assert_array_equal(grid[2], ground.height(x, np.full(7, y[2])))
+    assert ground.height(np.float64(1.0), y).shape == (5,)

@@ -14,7 +14,7 @@ import functools
 
 import numpy as np
 
-from jaxfault.rings import ranges
+from jaxfault.geometry import ranges
 
 __all__ = ["MATERIALS", "Boxes", "Cylinders", "Ellipsoids", "Ground", "Scene", "cast"]
 
@@ -102,8 +102,7 @@ class Ground:
 
     def _phase(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """(..., W) ``x wave_x + y wave_y + phase``, computed in place (the same bits)."""
-        phase = np.multiply.outer(x, self.wave[:, 0])
-        phase += np.multiply.outer(y, self.wave[:, 1])
+        phase = np.multiply.outer(x, self.wave[:, 0]) + np.multiply.outer(y, self.wave[:, 1])
         phase += self.phase
         return phase
 
@@ -173,7 +172,7 @@ def _hit_boxes(b: Boxes, dx0: np.ndarray, dy0: np.ndarray, dz: np.ndarray) -> np
     oy = -(-s[:, 0] * b.centre[:, 0] + c[:, 0] * b.centre[:, 1])
     oz = -b.centre[:, 2]
     t_near = t_far = None
-    t1, t2 = np.empty_like(dx), np.empty_like(dx)
+    t1, t2, scratch = np.empty_like(dx), np.empty_like(dx), np.empty_like(dx)
     with np.errstate(divide="ignore", invalid="ignore"):
         for o, dd, h in ((ox, dx, b.half[:, 0]), (oy, dy, b.half[:, 1]), (oz, dz, b.half[:, 2])):
             inv = np.divide(1.0, dd, out=dd if dd is not dz else None)
@@ -183,8 +182,8 @@ def _hit_boxes(b: Boxes, dx0: np.ndarray, dy0: np.ndarray, dz: np.ndarray) -> np
                 t_near = np.maximum(0.0, np.fmin(t1, t2))
                 t_far = np.fmax(t1, t2)
                 continue
-            np.maximum(t_near, np.fmin(t1, t2, out=inv), out=t_near)
-            np.minimum(t_far, np.fmax(t1, t2, out=inv), out=t_far)
+            np.maximum(t_near, np.fmin(t1, t2, out=scratch), out=t_near)
+            np.minimum(t_far, np.fmax(t1, t2, out=scratch), out=t_far)
     return np.where((t_near <= t_far) & (t_far > 0), t_near, np.inf)
 
 
@@ -222,6 +221,19 @@ def _hit_ellipsoids(e: Ellipsoids, d: np.ndarray, porous_draw: np.ndarray) -> np
         t = (-bq - np.sqrt(disc)) / a
     ok = (disc >= 0) & (t > 0) & (porous_draw >= e.porosity[:, None])
     return np.where(ok, t, np.inf)
+
+
+def _minimum_at(t_min: np.ndarray, firing: np.ndarray, t: np.ndarray) -> None:
+    """``np.minimum.at(t_min, firing, t)`` for rows t (P, L) of firings (P,): the same minima
+    (a minimum does not depend on the order), by one stable sort and one reduceat, in a
+    fraction of its time."""
+    if not firing.size:
+        return
+    order = np.argsort(firing, kind="stable")
+    ordered = firing[order]
+    starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
+    first = ordered[starts]
+    t_min[first] = np.minimum(t_min[first], np.minimum.reduceat(t[order], starts, axis=0))
 
 
 def _normals(scene: Scene, kind: np.ndarray, prim: np.ndarray, hit: np.ndarray, world_hit):
@@ -348,14 +360,7 @@ def cast(
     t_min, owner_kind = t_ground, np.where(np.isfinite(t_ground), 0, -1).astype(np.int8)
 
     def merge(kind, prim, firing, t):
-        # The nearest hit per firing over its primitives: a stable sort and one reduceat, the
-        # minima of np.minimum.at (a minimum does not depend on the order) in a fraction of
-        # its time.
-        order = np.argsort(firing, kind="stable")
-        ordered = firing[order]
-        starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
-        first = ordered[starts]
-        t_min[first] = np.minimum(t_min[first], np.minimum.reduceat(t[order], starts, axis=0))
+        _minimum_at(t_min, firing, t)
         win = np.nonzero(np.isfinite(t) & (t <= t_min[firing]))
         owner_kind[firing[win[0]], win[1]] = kind
         owner_prim[firing[win[0]], win[1]] = prim[win[0]]
