@@ -160,18 +160,17 @@ class Verifier:
         # The sampling runs on the device while the host measures the cells, and so does the
         # network's point half where the model has one.
         cells = self.config.occupancy or needs_grid
-        started: list[Future] = []
 
         def on_sampled(points, valid):
-            if getattr(model, "has_point_half", False):
-                if self._model_thread is None:
-                    self._model_thread = ThreadPoolExecutor(1, thread_name_prefix="jaxfault-model")
-                started.append(self._model_thread.submit(model.start, points, valid))
+            if self._model_thread is None:
+                self._model_thread = ThreadPoolExecutor(1, thread_name_prefix="jaxfault-model")
+            self._started = self._model_thread.submit(model.start, points, valid)
 
+        split = getattr(model, "has_point_half", False)
         sweep = measure(
-            xyz, rings, data, cells=cells, on_device=True, timings=timings, on_sampled=on_sampled
-        )
-        self._started = started[0] if started else None
+            xyz, rings, data, cells=cells, on_device=True, timings=timings,
+            on_sampled=on_sampled if split else None,
+        )  # fmt: skip
         n_points = sweep.n_points
         judged = model is not None and n_points >= stages.count_threshold(
             self.state.reference, self.config
