@@ -253,17 +253,17 @@ def test_table1_grid_tiny(data_dir, tmp_path, monkeypatch):
     assert not table1.Row("cnn", "fps").model_config(base).occupancy  # as measured before
 
 
-def _sampling_benchmark():
+def _benchmark(name):
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("sampling", ROOT / "benchmarks" / "sampling.py")
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
 def test_sampling_statistics_of_a_ring():
-    sampling = _sampling_benchmark()
+    sampling = _benchmark("sampling")
     azimuth = (np.arange(128) + 0.5) / 128 * 2 * np.pi - np.pi  # two points per sector
     ring = np.stack([10 * np.cos(azimuth), 10 * np.sin(azimuth), np.zeros(128)], axis=1)
     points = np.concatenate([ring, np.full((32, 3), 40.0)])[None]
@@ -278,10 +278,72 @@ def test_sampling_statistics_of_a_ring():
 
 
 def test_sampling_benchmark_scores_a_built_dataset(data_dir):
-    result = _sampling_benchmark().score(data_dir, seed=0)
+    result = _benchmark("sampling").score(data_dir, seed=0)
     assert result["test_examples"] == len(load_split(data_dir, "test")["label"])
     assert 0 <= result["accuracy"] <= 1 and set(result["recall"]) == set(CLASSES)
     assert set(result["medians"]) == set(CLASSES)
+
+
+def test_diagnose_neighbourhoods_of_a_line():
+    from jaxfault.models import ModelConfig
+
+    diagnose = _benchmark("diagnose")
+    line = np.zeros((1, 80, 3), np.float32)
+    line[0, :64, 0] = np.arange(64)  # 64 points 1 m apart, then 16 padded
+    valid = np.arange(80)[None] < 64
+    c = ModelConfig(
+        k=4, sa_npoints=(16, 4), sa_radii=(0.5, 100.0), sa_nsamples=(8, 8),
+        next_radii=(0.5, 1000.0, 1000.0, 1000.0),
+    )  # fmt: skip
+    figures = diagnose.neighbourhood_figures(line, valid, c)
+    assert figures["points"] == 64 and figures["spacing m"] == pytest.approx(1.0)
+    assert figures["mean distance to the 4 nearest m"] == pytest.approx(1.5)  # (1 + 1 + 2 + 2) / 4
+    # Radii under the spacing: every group is its centroid alone.
+    assert figures["PointNet++ SA1 r=0.5 m: share alone"] == 1.0
+    assert figures["PointNeXt stage 1 r=0.5 m: median others"] == 0.0
+    # Radii over the cloud: every other candidate inside, up to the group size.
+    assert figures["PointNet++ SA2 r=100 m: median others"] == 7.0  # 16 candidates, groups of 8
+    assert figures["PointNet++ SA2 r=100 m: share alone"] == 0.0
+    assert figures["PointNeXt stage 2 r=1000 m: median others"] == 19.0  # 80 // 4 candidates
+
+
+def test_diagnose_accuracy_leaves_the_running_statistics(data_dir):
+    from flax import nnx
+
+    from jaxfault.models import ModelConfig, create_model, make_predict, split_model
+    from jaxfault.predict import Predictor
+
+    diagnose = _benchmark("diagnose")
+    config = dataclasses.replace(
+        load_config(TEST_CONFIG),
+        model=ModelConfig(
+            name="pointnext", next_width=8, next_channels=(8, 8, 8, 8), next_head=(8,)
+        ),
+    )
+    graphdef, params, rest = split_model(create_model(config.model, rngs=nnx.Rngs(0)))
+    assert jax.tree.leaves(rest)  # batch statistics to leave alone
+    predictor = Predictor(config, params, rest, {}, graphdef, make_predict(graphdef))
+    test = load_split(data_dir, "test")
+    idx = np.arange(len(test["label"]))
+    logits = predictor.predict(test["points"], test["valid"])
+    expected = float(np.mean(np.argmax(np.asarray(logits), -1) == test["label"]))
+    before = jax.tree.map(np.array, rest)
+    assert diagnose.accuracy(predictor, test, idx, batch=3) == expected  # a ragged last batch
+    for augmented in (None, config.augment):
+        got = diagnose.accuracy(predictor, test, idx, augmented=augmented, train_mode=True)
+        assert 0.0 <= got <= 1.0
+    jax.tree.map(np.testing.assert_array_equal, before, jax.tree.map(np.array, predictor.rest))
+    assert diagnose.accuracy(predictor, test, idx) == expected
+
+
+def test_diagnose_row_reads_the_curve(trained):
+    _, workdir, _ = trained
+    figures = _benchmark("diagnose").diagnose_row(workdir, 4, {})
+    epochs = [e for e in _metrics(workdir) if "train_loss" in e]
+    assert figures["loss first"] == epochs[0]["train_loss"]
+    assert figures["val accuracy"] == epochs[-1]["val_accuracy"]
+    assert all(0.0 <= v <= 1.0 for k, v in figures.items() if "loss" not in k)
+    assert {"test x0.5", "test x2", "eval-mode test, jitter 0.01 m only"} <= set(figures)
 
 
 def test_shipped_model_loads_and_predicts():
