@@ -51,14 +51,24 @@ from jaxfault.training import augment
 SCALES = (0.5, 2.0)
 
 
+def epochs(run: Path) -> list[dict]:
+    """The finished epochs' records of a run's ``metrics.jsonl``."""
+    records = map(json.loads, (run / "metrics.jsonl").read_text().splitlines())
+    return [r for r in records if "train_loss" in r]
+
+
+def evenly(n: int, count: int) -> np.ndarray:
+    """`count` indices spread evenly over range(n) (all of them when n <= count)."""
+    return np.linspace(0, n - 1, min(count, n)).astype(int)
+
+
 def curve(run: Path) -> dict:
-    epochs = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-    epochs = [e for e in epochs if "train_loss" in e]
+    done = epochs(run)
     return {
-        "loss first": epochs[0]["train_loss"],
-        "loss last": epochs[-1]["train_loss"],
-        "train-mode accuracy": epochs[-1]["train_accuracy"],
-        "val accuracy": epochs[-1].get("val_accuracy", math.nan),
+        "loss first": done[0]["train_loss"],
+        "loss last": done[-1]["train_loss"],
+        "train-mode accuracy": done[-1]["train_accuracy"],
+        "val accuracy": done[-1].get("val_accuracy", math.nan),
     }
 
 
@@ -105,15 +115,13 @@ def _train_mode(model, points, valid, grid, key):
 
 def diagnose_row(run: Path, examples: int, cache: dict) -> dict:
     predictor = load_predictor(run)
-    data_dir = json.loads((run / "config.json").read_text())["data_dir"]
+    data_dir = predictor.config.data_dir
     if data_dir not in cache:
         cache.clear()  # one dataset's splits in memory at a time
         cache[data_dir] = {s: load_split(data_dir, s) for s in ("train", "test")}
     train, test = cache[data_dir]["train"], cache[data_dir]["test"]
-    train_idx = np.linspace(0, len(train["label"]) - 1, min(examples, len(train["label"])))
-    test_idx = np.arange(len(test["label"]))
+    train_idx, test_idx = evenly(len(train["label"]), examples), np.arange(len(test["label"]))
     out = curve(run)
-    train_idx = train_idx.astype(int)
     aug = predictor.config.augment
     jitter = AugmentConfig(rotation_deg=0.0, translation=(0.0, 0.0, 0.0), jitter=aug.jitter)
     out["train-mode train, augmented"] = accuracy(
@@ -183,7 +191,7 @@ def neighbourhood_figures(points: np.ndarray, valid: np.ndarray, c: ModelConfig 
 def neighbourhoods(data_dir: Path, examples: int) -> dict:
     """:func:`neighbourhood_figures` of `examples` test examples of a dataset (evenly spaced)."""
     test = load_split(data_dir, "test")
-    idx = np.linspace(0, len(test["label"]) - 1, min(examples, len(test["label"]))).astype(int)
+    idx = evenly(len(test["label"]), examples)
     return neighbourhood_figures(test["points"][idx], test["valid"][idx])
 
 

@@ -18,15 +18,12 @@ import json
 import logging
 from pathlib import Path
 
+from diagnose import epochs  # this folder's script, on the path when run as one
+
 from jaxfault.config import apply_overrides
 from jaxfault.memory import keep_freed_memory
 from jaxfault.predict import config_from_json
 from jaxfault.training import train_and_evaluate
-
-
-def _epochs(run: Path) -> list[dict]:
-    lines = (run / "metrics.jsonl").read_text().splitlines()
-    return [e for e in map(json.loads, lines) if "train_loss" in e]
 
 
 def main(argv=None) -> int:
@@ -43,7 +40,7 @@ def main(argv=None) -> int:
     config = config_from_json(json.loads((args.row / "config.json").read_text()))
     config = apply_overrides(config, [*args.overrides, f"max_steps={args.steps}"])
     train_and_evaluate(config, args.workdir, progress=False)
-    row, probe = _epochs(args.row), _epochs(args.workdir)
+    row, probe = epochs(args.row), epochs(args.workdir)
     print(f"# {args.row} with {' '.join(args.overrides) or 'no change'}")
     print("epoch | train loss row / probe | train accuracy row / probe | val accuracy row / probe")
     for a, b in zip(row, probe, strict=False):
