@@ -29,6 +29,8 @@ def shipped():
 # benchmarks/README.md: strict xfails, so a model that fixes one of them makes the suite say so.
 KNOWN_FAULTY_NORMAL = {
     "rsrubyplus.npz": "RS-Ruby Plus (128 beams, 11 % of its slots return): c_model 0.993",
+    "av2_vlp32c_lower.npz": "Argoverse 2's upside-down lower unit: its vehicle and the upper unit "
+    "hide the same sectors every sweep; partial occlusion, c_model 0.994",
 }
 # Channel failure by clusters on the fast_gicp sweep (a campus without a ring field, its
 # ground band taken on a wall, README): 1 of benchmarks/real.py's 4 draws caught, 1 of the 3
