@@ -25,10 +25,14 @@ from jaxfault.memory import keep_freed_memory
 __all__ = ["check_file", "main"]
 
 
-def check_file(predictor, path, *, drop_ring: bool = False, c_thresh: float | None = None) -> dict:
+def check_file(
+    predictor, path, *, drop_ring: bool = False, c_thresh: float | None = None, rig=None
+) -> dict:
     """The check of one file as a dict: ``verdict`` (``normal``, a fault class, ``not judged``
-    or ``unreadable``), ``probabilities``, ``c_model``, ``rings`` and ``reason``."""
-    from jaxfault.rings import recover_rings  # here: scipy.signal is slow to import (--help)
+    or ``unreadable``), ``probabilities``, ``c_model``, ``rings`` and ``reason``; judged
+    against `rig` (a :class:`jaxfault.rig.Rig`) where given."""
+    from jaxfault.rig import RigError  # here: scipy.signal is slow to import (--help)
+    from jaxfault.sweep import measure
 
     c_thresh = C_THRESH if c_thresh is None else c_thresh
     out = {"file": str(path)}
@@ -38,13 +42,20 @@ def check_file(predictor, path, *, drop_ring: bool = False, c_thresh: float | No
         return {**out, "verdict": "unreadable", "reason": exc.reason}
     if len(cloud) == 0:
         return {**out, "verdict": "unreadable", "reason": "no finite points"}
-    rings = recover_rings(cloud.xyz, None if drop_ring else cloud.ring)
     out["points"] = len(cloud)
+    try:
+        # Rings and cells whatever the model reads: the trust rule needs the rings.
+        sweep = measure(cloud.xyz, None if drop_ring else cloud.ring, predictor.data, rig=rig)
+    except RigError as exc:
+        return {**out, "verdict": "not judged", "reason": f"the rig does not fit: {exc}"}
+    rings = sweep.rings
     out["rings"] = rings.to_dict()
+    if rig is not None:
+        out["rig"] = rig.sensor or "given"
     if not rings.trusted:
         reason = "the rings could not be recovered, and the model reads the firing grid"
         return {**out, "verdict": "not judged", "reason": reason}
-    probs, _ = predictor.predict_sweep(cloud.xyz, rings)
+    probs = predictor.predict_measured(sweep)
     # The verifier's rule: flagged or normal, and a flagged sweep's most likely fault.
     flagged = flags_fault(probs, c_thresh)
     verdict = CLASSES[int(np.argmax(probs[1:])) + 1] if flagged else "normal"
@@ -83,7 +94,12 @@ def main(argv=None) -> int:
     parser.add_argument("--c-thresh", type=float, default=C_THRESH,
                         help="a sweep is normal when 1 - p(normal) is below this")  # fmt: skip
     parser.add_argument("--json", action="store_true", help="one JSON object per sweep")
+    parser.add_argument(
+        "--rig", help="judge against this rig (python -m jaxfault.rig learn ... --out RIG.json)"
+    )
     args = parser.parse_args(argv)
+    if not 0.0 < args.c_thresh <= 1.0:
+        parser.error(f"--c-thresh must be in (0, 1], got {args.c_thresh}")
     keep_freed_memory()
     from jaxfault.predict import load_predictor  # once the arguments are read: JAX is slow
 
@@ -92,9 +108,18 @@ def main(argv=None) -> int:
     except (OSError, ValueError) as exc:
         print(f"error: cannot load the model {args.model}: {exc}", file=sys.stderr)
         return 2
+    rig = None
+    if args.rig is not None:
+        from jaxfault.rig import Rig, RigError
+
+        try:
+            rig = Rig.load(args.rig)
+        except RigError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     failed = 0
     for path in args.files:
-        row = check_file(predictor, path, drop_ring=args.drop_ring, c_thresh=args.c_thresh)
+        row = check_file(predictor, path, drop_ring=args.drop_ring, c_thresh=args.c_thresh, rig=rig)
         failed += row["verdict"] == "unreadable"
         print(json.dumps(row) if args.json else _text(row), flush=True)
     return 1 if failed else 0

@@ -55,10 +55,10 @@ KINDS = ("sim", "directory")
 
 def sensor_presets() -> tuple[str, ...]:
     """The sensor names, one vocabulary everywhere (``--sensor``, ``--sensors``,
-    ``SourceConfig.sensors``): the keys of :data:`jaxfault.sim.PRESETS`, the one list."""
-    from jaxfault.sim.sensor import PRESETS  # NumPy only
+    ``SourceConfig.sensors``): the keys of the sensor catalogue, the one list."""
+    from jaxfault.sensors import sensor_keys  # NumPy only
 
-    return tuple(PRESETS)
+    return sensor_keys()
 
 
 MODELS = ("hybrid", "gcn3d", "pointnet2", "pointnext", "cnn", "grid")
@@ -202,7 +202,7 @@ class SourceConfig:
       kind: ``sim`` or ``directory``.
       path: the directory for ``directory``.
       families: scene families the simulator cycles through.
-      sensors: simulator presets (keys of :data:`jaxfault.sim.PRESETS`); each scan takes one,
+      sensors: simulator presets (keys of :data:`jaxfault.sensors.CATALOGUE`); each scan takes one,
         drawn from its id.
       rotation_hz: spin rate without `randomize` (the preset's firing rate is kept, so 20 Hz
         halves the firings per turn).

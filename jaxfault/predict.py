@@ -69,10 +69,10 @@ class Predictor:
         logits = self._logits(self.params, self.rest, jnp.asarray(points), jnp.asarray(valid), grid)
         return jax.nn.softmax(logits, axis=-1)
 
-    def measure(self, xyz, ring=None, *, on_device: bool = False) -> Sweep:
+    def measure(self, xyz, ring=None, *, on_device: bool = False, rig=None) -> Sweep:
         """:func:`jaxfault.sweep.measure` of one raw sweep with this model's data config
-        (cells and grid only for a model that reads them)."""
-        return measure(xyz, ring, self.data, cells=self.uses_grid, on_device=on_device)
+        (cells and grid only for a model that reads them; against `rig` where given)."""
+        return measure(xyz, ring, self.data, cells=self.uses_grid, on_device=on_device, rig=rig)
 
     @property
     def has_point_half(self) -> bool:
@@ -105,15 +105,16 @@ class Predictor:
             inputs += (sweep.grid[None],)
         return np.asarray(self.predict(*inputs)[0])
 
-    def predict_sweep(self, xyz, ring=None) -> tuple[np.ndarray, int]:
+    def predict_sweep(self, xyz, ring=None, *, rig=None) -> tuple[np.ndarray, int]:
         """``(probabilities (4,), points in range)`` of one raw sweep (N, 3) with optional
-        per-point ``ring`` (recovered from the sweep where None)."""
-        sweep = self.measure(xyz, ring)
+        per-point ``ring`` (recovered from the sweep, or numbered by the rig's layout, where
+        None), judged against `rig` (a :class:`jaxfault.rig.Rig`) where given."""
+        sweep = self.measure(xyz, ring, rig=rig)
         return self.predict_measured(sweep), sweep.n_points
 
-    def predict_cloud(self, cloud: PointCloud) -> np.ndarray:
+    def predict_cloud(self, cloud: PointCloud, *, rig=None) -> np.ndarray:
         """Class probabilities (4,) of one raw sweep (its ``ring`` field used where present)."""
-        return self.predict_sweep(cloud.xyz, cloud.ring)[0]
+        return self.predict_sweep(cloud.xyz, cloud.ring, rig=rig)[0]
 
     def warmup(self) -> None:
         """Compiles the network for its input shape (the first sweep's latency then does not

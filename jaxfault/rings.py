@@ -17,7 +17,7 @@ order of trust:
      through the sensor's firing order, which is learnt from the sweep.
 
 3. **table**: the lasers found from elevation matched to a known sensor's published table
-   (:data:`jaxfault.sim.sensor.PRESETS`), which names the sensor and keeps ring ids fixed when
+   (:data:`jaxfault.sensors.CATALOGUE`), which names the sensor and keeps ring ids fixed when
    its lowest or highest lasers die.
 4. **geometry**: elevation clustering of the sweep alone, after removing a smooth elevation
    offset per azimuth sector (a tilted or pitching unit, motion and deskewing shift every
@@ -42,6 +42,7 @@ import numpy as np
 from scipy.signal import find_peaks
 
 from jaxfault.geometry import azimuth, ranges
+from jaxfault.sensors import CATALOGUE
 
 __all__ = [
     "MIN_CONFIDENCE",
@@ -829,8 +830,6 @@ def _match_table(sweep: _Sweep, found: Rings) -> Rings | None:
     third of the table's local gap of one table laser (a tenth on average), one to one, and
     at least a quarter of the table's lasers seen. Returns rings numbered by the table (which
     names the sensor)."""
-    from jaxfault.sim.sensor import PRESETS
-
     if found.layout is None:
         return None
     centres = found.layout.centres
@@ -839,8 +838,8 @@ def _match_table(sweep: _Sweep, found: Rings) -> Rings | None:
     if len(seen) < 4:
         return None
     best = None
-    for name, preset in PRESETS.items():
-        table = np.sort(np.asarray(preset.elevations_deg, np.float64))
+    for name, entry in CATALOGUE.items():
+        table = np.sort(np.asarray(entry.elevations_deg, np.float64))
         if len(table) < len(seen) or len(seen) < 0.25 * len(table):
             continue
         gaps = np.diff(table)
@@ -865,14 +864,14 @@ def _match_table(sweep: _Sweep, found: Rings) -> Rings | None:
     ring = found.ring.astype(np.int64)
     dead = remap[np.clip(ring, 0, len(centres) - 1)] < 0
     new = np.where(dead, _nearest(sweep.elevation, table), remap[np.clip(ring, 0, None)])
-    layout = dataclasses.replace(found.layout, centres=table, sensor=PRESETS[name].name)
+    layout = dataclasses.replace(found.layout, centres=table, sensor=CATALOGUE[name].name)
     if layout.slot_ring is not None:
         slot = np.asarray(layout.slot_ring)
         layout = dataclasses.replace(layout, slot_ring=np.where(remap[slot] >= 0, remap[slot], 0))
     source = found.source if found.source != "geometry" else "table"
     conf = _confidence(sweep, new.astype(np.int32), table, np.zeros(_SECTORS))
     conf = max(conf, found.confidence)
-    return Rings(new.astype(np.int32), n_table, source, conf, PRESETS[name].name, layout)
+    return Rings(new.astype(np.int32), n_table, source, conf, CATALOGUE[name].name, layout)
 
 
 def _follow(sweep: _Sweep, layout: RingLayout) -> Rings | None:
@@ -981,3 +980,24 @@ class RingTracker:
                 best = max(self._seen, key=lambda r: r.confidence)
                 self.layout = best.layout
         return rings
+
+
+def table_rings(xyz, elevations_deg, sensor: str | None = None) -> Rings:
+    """Rings of a ring-less sweep numbered by a sensor's elevation table (degrees, any order):
+    each return takes the nearest table laser, so ring ids stay fixed when the lowest or
+    highest lasers die. The confidence is the share of far returns within a third of the
+    table's local gap of their laser; the source ``table``, never ``field``."""
+    table = np.sort(np.asarray(elevations_deg, np.float64))
+    if table.ndim != 1 or len(table) == 0:
+        raise ValueError("the elevation table must be a non-empty list of degrees")
+    # The table's elevations are the lasers' own: the cone apex at the origin, no search.
+    sweep = _Sweep(np.asarray(xyz, np.float64).reshape(-1, 3), origin_z=0.0)
+    ring = _nearest(sweep.elevation, table).astype(np.int32)
+    if len(table) == 1 or sweep.n_returns < 32:
+        return Rings(ring, len(table), "table", float(len(table) == 1), sensor)
+    gaps = np.diff(table)
+    local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
+    far = sweep.far
+    on_cone = np.abs(sweep.elevation[far] - table[ring[far]]) <= local[ring[far]] / 3.0
+    conf = float(np.mean(on_cone)) if on_cone.size else 0.0
+    return Rings(ring, len(table), "table", conf, sensor)

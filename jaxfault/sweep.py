@@ -42,7 +42,7 @@ from jaxfault.preprocess import (
 )
 from jaxfault.rings import Rings, recover_rings
 
-__all__ = ["Sweep", "check_sweep", "measure", "returns", "traced"]
+__all__ = ["Sweep", "check_sweep", "measure", "returns", "rings_of", "traced"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +75,11 @@ def check_sweep(xyz) -> np.ndarray:
     return xyz
 
 
-def _rings(xyz: np.ndarray, ring) -> Rings:
+def rings_of(xyz: np.ndarray, ring, rig=None) -> Rings:
+    """The one boundary of rings: a sweep's :class:`Rings` from its ring field (used as it is),
+    else the rig's learnt layout (:meth:`jaxfault.rig.Rig.rings`), else the point order, a
+    catalogue table or geometry (:func:`jaxfault.rings.recover_rings`). `ring` may also be
+    the sweep's Rings where already found (a stream's tracker)."""
     if isinstance(ring, Rings):
         found = ring
     else:
@@ -88,7 +92,7 @@ def _rings(xyz: np.ndarray, ring) -> Rings:
                 )
             if len(ring) and ring.min() < 0:
                 raise ValueError(f"ring ids must be >= 0, got {int(ring.min())}")
-        found = recover_rings(xyz, ring)
+        found = recover_rings(xyz, ring) if rig is None else rig.rings(xyz, ring)
     if found.ring.shape != (len(xyz),):
         raise ValueError(f"rings must be ({len(xyz)},) like the sweep, got {found.ring.shape}")
     return found
@@ -137,6 +141,7 @@ def measure(
     key: jax.Array | None = None,
     timings: dict | None = None,
     on_sampled=None,
+    rig=None,
 ) -> Sweep:
     """Measures one raw sweep.
 
@@ -157,9 +162,13 @@ def measure(
       on_sampled: called as ``on_sampled(points, valid)`` once the model's points are chosen,
         before the rings and cells are measured (the verifier starts the network's point half
         there).
+      rig: a :class:`jaxfault.rig.Rig`: ring-less sweeps are numbered by its layout, and the
+        grid is the one relative to the rig (:meth:`jaxfault.rig.Rig.relative`); the cells
+        stay as measured.
 
     Raises:
-      ValueError: `xyz` is not a numeric (N, 3) array, or `ring` does not fit it.
+      ValueError: `xyz` is not a numeric (N, 3) array, or `ring` does not fit it;
+        :class:`jaxfault.rig.RigError` where the sweep does not fit the rig.
     """
     clock = _Clock(timings)
     xyz = check_sweep(xyz).astype(np.float32, copy=False)
@@ -171,12 +180,13 @@ def measure(
         n_points = int(n_points)
         clock("sampling")
         return Sweep(points, valid, n_points)
-    rings = _rings(xyz, ring)
+    rings = rings_of(xyz, ring, rig)
     clock("rings")
     keep = returns_mask(xyz, data.grid_min_range)
     # np.compress: numpy's boolean row mask of an (N, 3) array is some five times slower.
     measured = ring_cells(np.compress(keep, xyz, axis=0), rings.ring[keep], data.grid.sectors)
-    grid = grid_from_cells(measured, data.grid).features
+    judged = measured if rig is None else rig.relative(measured)
+    grid = grid_from_cells(judged, data.grid).features
     clock("cells")
     n_points = int(n_points)  # the wait for the sampling's dispatch, if any, is the sampling's
     clock("sampling")

@@ -88,10 +88,10 @@ def test_json_round_trip(name):
 
 def test_inference_imports_no_training_code():
     # flax.nnx itself imports optax (nnx.Optimizer), so optax cannot be checked here. The
-    # simulator's sensor presets are the sensor vocabulary the configs and ring recovery share.
+    # sensor vocabulary comes from the catalogue (jaxfault.sensors), not the simulator.
     code = (
-        "import sys, jaxfault.monitor, jaxfault.predict\n"
-        "bad = [m for m in ('sklearn', 'tqdm', 'jaxfault.training',\n"
+        "import sys, jaxfault.monitor, jaxfault.monitor.verifier, jaxfault.predict, jaxfault.rig\n"
+        "bad = [m for m in ('sklearn', 'tqdm', 'jaxfault.training', 'jaxfault.sim',\n"
         "       'jaxfault.data', 'jaxfault.faults', 'jaxfault.sources') if m in sys.modules]\n"
         "print(bad)\n"
     )

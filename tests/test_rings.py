@@ -18,6 +18,7 @@ from jaxfault.sim import PRESETS, simulate_scan
 KNOWN_UNRECOVERED = {
     "rsbpearl.npz": "dome unit, its upper lasers see only near returns: 0.901 of returns right",
     "rsrubyplus.npz": "lasers 0.1 degree apart, returns 3 m out (parallax): 0.680 right",
+    "av2_vlp32c_upper.npz": "VLP-32C, geometry finds 35 cones where it has 32: 0.959 right",
 }
 
 

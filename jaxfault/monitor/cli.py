@@ -61,13 +61,12 @@ def _elevations(args):
     """The elevation table of ``--sensor`` for a recorded source (None for sim or none)."""
     if args.sensor is None:
         return None
-    from jaxfault.sim.sensor import PRESETS
+    from jaxfault.sensors import get_sensor
 
-    if args.sensor not in PRESETS:
-        raise ValueError(f"unknown --sensor {args.sensor!r}; known: {', '.join(PRESETS)}")
+    sensor = get_sensor(args.sensor)  # a clear error for an unknown key, whatever the source
     if args.source == "sim":
         return None
-    return PRESETS[args.sensor].elevations_deg
+    return sensor.elevations_deg
 
 
 def _yes_no(text: str) -> bool:
@@ -120,7 +119,7 @@ def main(argv=None) -> int:
     parser.add_argument("--rotation-hz", type=float, default=10.0, help="sim: spin rate, Hz")
     parser.add_argument(
         "--sensor",
-        help="the sensor, a preset name (jaxfault.sim.PRESETS, README's table): sim: the one "
+        help="the sensor, a catalogue key (jaxfault.sensors, README's table): sim: the one "
         "simulated; pcap: the one decoded (" + ", ".join(PCAP_MODELS) + "); both hdl32e by "
         "default; other sources: its elevation table gives rings to sweeps that carry none",
     )
@@ -131,6 +130,14 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--drop-ring", action="store_true",
         help="withhold the sweeps' ring field: rings are recovered from point order or geometry",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rig", help="the unit's rig (python -m jaxfault.rig learn ... --out RIG.json); without "
+        "one, a rig is learnt from the first frames the model calls normal (--learn-rig)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--learn-rig", type=int, default=10, metavar="N",
+        help="without --rig: learn the rig from the first N frames called normal (0: never)",
     )  # fmt: skip
     parser.add_argument("--diagnostic", action="store_true", help="print DiagnosticStatus dicts")
     parser.add_argument("--output", help="write the JSON lines here instead of stdout")
@@ -163,7 +170,16 @@ def main(argv=None) -> int:
         try:
             from jaxfault.monitor.verifier import Verifier
 
-            verifier = Verifier(predictor, config, elevations_deg=_elevations(args))
+            rig = None
+            if args.rig is not None:
+                from jaxfault.rig import Rig
+
+                sensor = args.sensor if args.source == "pcap" else None
+                rig = Rig.load(args.rig, sensor=sensor)
+            verifier = Verifier(
+                predictor, config, elevations_deg=_elevations(args), rig=rig,
+                learn_rig=args.learn_rig,
+            )  # fmt: skip
             verifier.warmup()
             summary = run_stream(
                 frames, verifier, out=out, diagnostic=args.diagnostic, drop_ring=args.drop_ring

@@ -22,6 +22,7 @@ import numpy as np
 
 from jaxfault.io import PointCloudError, read_points
 from jaxfault.ros import decode_pointcloud2, pointcloud2_xyz, time_span
+from jaxfault.sensors import CATALOGUE
 from jaxfault.sources import SourceConfig, list_scans
 
 __all__ = [
@@ -176,14 +177,9 @@ def rosbag_frames(path: str, *, topic: str | None = None) -> Iterator[StreamFram
 # --- Velodyne pcap ----------------------------------------------------------------------
 
 
-# The sensor presets whose pcap this reader decodes: velodyne-decoder's model and the factory
-# byte (the last of a data packet) of each.
-PCAP_MODELS = {
-    "hdl32e": ("HDL32E", 0x21),
-    "hdl32e_20hz": ("HDL32E", 0x21),
-    "vlp16": ("VLP16", 0x22),
-    "vlp32c": ("VLP32C", 0x28),
-}
+# The catalogue's sensors whose pcap this reader decodes: velodyne-decoder's model and the
+# factory byte (the last of a data packet) of each.
+PCAP_MODELS = {key: s.pcap for key, s in CATALOGUE.items() if s.pcap is not None}
 
 
 def pcap_frames(path: str, *, port: int = 2368, sensor: str = "hdl32e") -> Iterator[StreamFrame]:

@@ -67,12 +67,14 @@ def run_stream(
                     duration=frame.duration,
                     origin=frame.origin,
                     rings=None if verifier.last_rings is None else verifier.last_rings.to_dict(),
+                    rig=getattr(verifier, "rig_status", None),
                     **({"label": frame.label} if frame.label is not None else {}),
                 )
             )
     lat = np.asarray(latencies) if latencies else np.zeros(1)
     summary = {
         "frames": len(latencies),
+        "rig": getattr(verifier, "rig_status", None),
         "levels": levels,
         "malformed_frames": int(malformed),
         "faults": faults,

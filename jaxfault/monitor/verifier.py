@@ -14,8 +14,8 @@ from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
+from jaxfault import c_model
 from jaxfault.config import DataConfig, VerifierConfig
-from jaxfault.grid import rings_from_table
 from jaxfault.io import PointCloud
 from jaxfault.monitor import stages
 from jaxfault.monitor.core import (
@@ -27,11 +27,16 @@ from jaxfault.monitor.core import (
     tick,
     update,
 )
-from jaxfault.rings import Rings, RingTracker
+from jaxfault.rig import Rig, RigError
+from jaxfault.rings import Rings, RingTracker, table_rings
 from jaxfault.ros import time_span
 from jaxfault.sweep import Sweep, check_sweep, measure
 
-__all__ = ["FaultCallback", "Verifier"]
+__all__ = ["LEARN_C_MODEL", "FaultCallback", "Verifier"]
+
+# A frame teaches a stream's learnt rig only when the generic model calls it normal with
+# c_model below this (well under the verifier's c_thresh): a doubtful frame is no reference.
+LEARN_C_MODEL = 0.5
 
 FaultCallback = Callable[[ConcludedFault, Verdict], None]
 
@@ -50,10 +55,16 @@ class Verifier:
       config: thresholds.
       on_fault: called as ``on_fault(fault, verdict)`` once per concluded fault.
       on_clear: called as ``on_clear(fault, verdict)`` when a latched fault clears.
-      elevations_deg: the sensor's laser elevation table (say, a preset's
+      elevations_deg: the sensor's laser elevation table (say, a catalogue entry's
         ``elevations_deg``): sweeps that come without rings get theirs from it
-        (:func:`jaxfault.grid.rings_from_table`) instead of from their own elevation peaks,
-        so that dead lowest or highest lasers do not shift the ring ids.
+        (:func:`jaxfault.rings.table_rings`, reported as ``source="table"``) instead of from
+        their own elevation peaks, so that dead lowest or highest lasers do not shift the ids.
+      rig: a :class:`jaxfault.rig.Rig` of the stream's unit: ring-less sweeps are numbered by
+        its layout and the model judges every sweep against it. Without one, the verifier
+        learns one from its first `learn_rig` frames that the generic model calls normal
+        with ``c_model`` below :data:`LEARN_C_MODEL` (a fault there from the first frame is
+        flagged, so it is never learnt as the rig's normal); ``learn_rig=0`` does not learn.
+      learn_rig: how many such frames the learnt rig is made from.
     """
 
     def __init__(
@@ -64,8 +75,15 @@ class Verifier:
         on_fault: FaultCallback | None = None,
         on_clear: FaultCallback | None = None,
         elevations_deg=None,
+        rig: Rig | None = None,
+        learn_rig: int = 10,
     ):
         self.predictor = predictor
+        self.rig = rig
+        self.rig_source = "given" if rig is not None else None
+        self.learn_rig = 0 if rig is not None or predictor is None else int(learn_rig)
+        self._taught: list = []  # (cells, frame) of the frames that teach the rig
+        self._learnt_from: list[int] = []
         self.elevations_deg = None if elevations_deg is None else tuple(map(float, elevations_deg))
         self.config = config
         self.on_fault = on_fault
@@ -149,9 +167,12 @@ class Verifier:
         self._started = None
         start = time.perf_counter()
         xyz = check_sweep(xyz)
-        if ring is None and self.elevations_deg is not None:
-            ring = rings_from_table(xyz, self.elevations_deg)
-        rings = self.rings(xyz, ring)
+        if ring is None and self.rig is not None and self.rig.layout is not None:
+            rings = self.rig.rings(xyz)
+        elif ring is None and self.elevations_deg is not None:
+            rings = table_rings(xyz, self.elevations_deg)
+        else:
+            rings = self.rings(xyz, ring)
         self.last_rings = rings
         timings["rings"] = (time.perf_counter() - start) * 1e3
         model = self.predictor
@@ -167,9 +188,12 @@ class Verifier:
             self._started = self._model_thread.submit(model.start, points, valid)
 
         split = getattr(model, "has_point_half", False)
+        rig = self.rig if rings.trusted else None
+        if rig is not None and rings.n_rings > rig.n_rings:
+            raise RigError(f"the sweep has {rings.n_rings} rings, the rig {rig.n_rings}")
         sweep = measure(
             xyz, rings, data, cells=cells, on_device=True, timings=timings,
-            on_sampled=on_sampled if split else None,
+            on_sampled=on_sampled if split else None, rig=rig,
         )  # fmt: skip
         n_points = sweep.n_points
         judged = model is not None and n_points >= stages.count_threshold(
@@ -181,7 +205,48 @@ class Verifier:
             if needs_grid or not judged:
                 return n_points, None, None
             return n_points, self._probabilities(sweep), None
-        return n_points, self._probabilities(sweep) if judged else None, sweep.cells
+        probabilities = self._probabilities(sweep) if judged else None
+        if self.rig is None and self.learn_rig and probabilities is not None:
+            self._teach(sweep, rings, probabilities)
+        return n_points, probabilities, sweep.cells
+
+    @property
+    def rig_status(self) -> dict | None:
+        """Where the rig comes from, for each output line: ``given``, ``learnt`` (from the
+        frames named) or ``learning`` (frames so far of `learn_rig`); None without a model."""
+        if self.rig_source == "given":
+            return {"source": "given", "sensor": self.rig.sensor}
+        if self.rig is not None:
+            return {"source": "learnt", "frames": self._learnt_from, "sensor": self.rig.sensor}
+        if not self.learn_rig:
+            return None
+        return {"source": "learning", "frames": len(self._taught), "of": self.learn_rig}
+
+    def _teach(self, sweep: Sweep, rings: Rings, probabilities) -> None:
+        """Keeps a frame the generic model calls clearly normal; with `learn_rig` of them,
+        learns the rig (ring ids: the tracker's layout or the field, so they stay the same)."""
+        if c_model(probabilities) >= LEARN_C_MODEL or sweep.cells is None:
+            return
+        if sweep.cells.firings == 0 or sweep.cells.n_rings == 0:
+            return
+        self._taught.append((sweep.cells, self.state.frame + 1))
+        if len(self._taught) < self.learn_rig:
+            return
+        cells = [c for c, _ in self._taught]
+        if len({c.counts.shape[1] for c in cells}) != 1:
+            self._taught = []
+            return
+        try:
+            self.rig = Rig.from_cells(
+                cells, layout=rings.layout, ring_field=rings.source == "field",
+                sensor=None,
+            )  # fmt: skip
+        except RigError:
+            self._taught = []  # the frames disagree (another rate): learn again
+            return
+        self.rig_source = "learnt"
+        self._learnt_from = [f for _, f in self._taught]
+        self._taught = []
 
     def _probabilities(self, sweep: Sweep) -> tuple[float, ...]:
         start = time.perf_counter()

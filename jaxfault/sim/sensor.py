@@ -4,9 +4,8 @@ imperfections of real units.
 Sensor frame: x forward, y left, z up, origin at the optical centre. Laser ``i`` of a firing is
 entry ``i`` of :attr:`SensorConfig.elevations_deg` (the firing order); a point's ``ring`` is
 the elevation order (0 = lowest beam), as in nuScenes. Everything sensor-specific lives in a
-:class:`SensorConfig`; :data:`PRESETS` holds the common spinning lidars, from their published
-elevation tables (Velodyne manuals and the calibration files their drivers ship; Ouster's data
-sheets).
+:class:`SensorConfig`; :data:`PRESETS` holds a simulated unit of every entry of the sensor
+catalogue (:mod:`jaxfault.sensors`: the published elevation tables and data sheets).
 """
 
 from __future__ import annotations
@@ -16,7 +15,7 @@ import functools
 
 import numpy as np
 
-from jaxfault.sim import tables
+from jaxfault import sensors
 
 __all__ = [
     "HDL32E_10HZ",
@@ -25,46 +24,15 @@ __all__ = [
     "PRESETS",
     "SensorConfig",
     "beam_profile",
+    "from_catalogue",
     "ray_directions",
     "sensor_frame",
     "sensor_preset",
 ]
 
-# HDL-32E manual: elevation of laser id 0..31 in firing order, degrees. Two interleaved banks:
-# even ids -30.67 .. -10.67, odd ids -9.33 .. +10.67, steps of 4/3 degree.
-LASER_ELEVATIONS_DEG = np.array([
-    -30.67, -9.33, -29.33, -8.00, -28.00, -6.67, -26.67, -5.33,
-    -25.33, -4.00, -24.00, -2.67, -22.67, -1.33, -21.33, 0.00,
-    -20.00, 1.33, -18.67, 2.67, -17.33, 4.00, -16.00, 5.33,
-    -14.67, 6.67, -13.33, 8.00, -12.00, 9.33, -10.67, 10.67,
-])  # fmt: skip
-# ring (elevation order) of each HDL-32E laser id.
+# HDL-32E laser elevations in firing order (the catalogue's), and each laser's ring.
+LASER_ELEVATIONS_DEG = np.array(sensors.HDL32E)
 LASER_RING = np.argsort(np.argsort(LASER_ELEVATIONS_DEG)).astype(np.int32)
-
-# VLP-16 manual: 2-degree steps, interleaved.
-_VLP16 = (-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15)
-# VLP-32C manual (laser id order): dense near the horizon, sparse below.
-_VLP32C = (
-    -25.0, -1.0, -1.667, -15.639, -11.31, 0.0, -0.667, -8.843,
-    -7.254, 0.333, -0.333, -6.148, -5.333, 1.333, 0.667, -4.0,
-    -4.667, 1.667, 1.0, -3.667, -3.333, 3.333, 2.333, -2.667,
-    -3.0, 7.0, 4.667, -2.333, -2.0, 15.0, 10.333, -1.333,
-)  # fmt: skip
-# HDL-64E S2 (a factory db.xml, laser id order): upper block +5 .. -11 deg, lower -11 .. -25.
-_HDL64E = (
-    -8.77, -8.36, 2.49, 2.98, -7.78, -7.26, -10.86, -10.36,
-    -6.86, -6.26, -9.82, -9.34, -2.59, -2.06, -5.67, -5.19,
-    -1.59, -1.15, -4.70, -4.17, -0.57, -0.22, -3.71, -3.19,
-    3.50, 4.00, 0.51, 0.98, 4.49, 4.97, 1.45, 1.97,
-    -22.73, -22.36, -11.52, -10.95, -21.89, -21.31, -24.85, -24.42,
-    -20.86, -20.12, -23.85, -23.18, -16.55, -16.11, -19.57, -19.19,
-    -15.69, -15.18, -18.72, -18.22, -14.60, -14.08, -17.76, -17.11,
-    -10.54, -9.99, -13.41, -12.97, -9.62, -9.07, -12.42, -12.07,
-)  # fmt: skip
-
-
-def _uniform(n: int, low: float, high: float) -> tuple[float, ...]:
-    return tuple(float(v) for v in np.round(np.linspace(low, high, n), 3))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,7 +72,7 @@ class SensorConfig:
     """
 
     name: str = "HDL-32E"
-    elevations_deg: tuple[float, ...] = tuple(float(v) for v in LASER_ELEVATIONS_DEG)
+    elevations_deg: tuple[float, ...] = sensors.HDL32E
     rotation_hz: float = 10.0
     firings_per_rev: int = 2168
     firing_period_s: float = 1.152e-6
@@ -160,65 +128,28 @@ class SensorConfig:
         return self.firings_per_rev * self.n_lasers
 
 
-def _preset(name, elevations, firings_at_10hz, **kw) -> SensorConfig:
+def from_catalogue(sensor: sensors.Sensor, **mount) -> SensorConfig:
+    """The simulated unit of a catalogue entry (:mod:`jaxfault.sensors`): its datasheet facts,
+    with `mount` and imperfection fields (``height``, ``pitch_deg``, ...) as given."""
     return SensorConfig(
-        name=name,
-        elevations_deg=tuple(map(float, elevations)),
-        firings_per_rev=firings_at_10hz,
-        **kw,
+        name=sensor.name,
+        elevations_deg=sensor.elevations_deg,
+        rotation_hz=sensor.rotation_hz,
+        firings_per_rev=sensor.firings_per_rev,
+        firing_period_s=sensor.firing_period_s,
+        min_range=sensor.min_range,
+        max_range=sensor.max_range,
+        **mount,
     )
 
 
-HDL32E_10HZ = SensorConfig()
-HDL32E_20HZ = dataclasses.replace(HDL32E_10HZ, rotation_hz=20.0, firings_per_rev=1084)
-
-# The presets, all at 10 Hz but the HDL-32E's 20 Hz (nuScenes); `at_rate` changes the spin rate.
+# The simulated units: every catalogue entry, at its rate; KITTI's HDL-64E sits 1.73 m up.
+_MOUNTS = {"hdl64e": {"height": 1.73}}
 PRESETS: dict[str, SensorConfig] = {
-    "hdl32e": HDL32E_10HZ,
-    "hdl32e_20hz": HDL32E_20HZ,
-    "vlp16": _preset("VLP-16", _VLP16, 1808, firing_period_s=2.304e-6, max_range=100.0),
-    "vlp32c": _preset("VLP-32C", _VLP32C, 1808, firing_period_s=1.152e-6, max_range=200.0),
-    "hdl64e": _preset(
-        "HDL-64E", _HDL64E, 2083, firing_period_s=0.5e-6, max_range=120.0, height=1.73
-    ),
-    "os1_64": _preset(
-        "OS1-64", _uniform(64, -21.2, 21.2), 1024, firing_period_s=0.0, max_range=120.0
-    ),
-    "os1_128": _preset(
-        "OS1-128", _uniform(128, -21.2, 21.2), 1024, firing_period_s=0.0, max_range=120.0
-    ),
-    # From the drivers' calibration files (jaxfault.sim.tables); firings per turn at 10 Hz from
-    # the data sheets' horizontal resolution.
-    "vls128": _preset("VLS-128", tables.VLS128, 1800, firing_period_s=0.33e-6,
-                      max_range=245.0),
-    "pandar40p": _preset("Pandar40P", tables.PANDAR40P, 1800, firing_period_s=1.5e-6,
-                         max_range=200.0),
-    "pandar64": _preset("Pandar64", tables.PANDAR64, 1800, firing_period_s=1.0e-6, max_range=200.0),
-    "pandar_ot128": _preset("Pandar OT128", tables.PANDAR_OT128, 1800, firing_period_s=0.4e-6,
-                            max_range=200.0),
-    "pandar_qt64": _preset("PandarQT64", tables.PANDAR_QT64, 600, firing_period_s=1.5e-6,
-                           min_range=0.1, max_range=20.0),
-    "pandar_qt128": _preset("PandarQT128", tables.PANDAR_QT128, 900, firing_period_s=0.8e-6,
-                            min_range=0.05, max_range=50.0),
-    "pandar_xt16": _preset("PandarXT-16", tables.PANDAR_XT16, 2000, firing_period_s=3.0e-6,
-                           min_range=0.05, max_range=120.0),
-    "pandar_xt32": _preset("PandarXT-32", tables.PANDAR_XT32, 2000, firing_period_s=1.5e-6,
-                           min_range=0.05, max_range=120.0),
-    "rs_bpearl": _preset("RS-Bpearl", tables.RS_BPEARL, 1800, firing_period_s=1.5e-6,
-                         min_range=0.1, max_range=30.0),
-    "rs_ruby_plus": _preset("RS-Ruby Plus", tables.RS_RUBY_PLUS, 1800, firing_period_s=0.4e-6,
-                            max_range=250.0),
-    "rs_helios": _preset("RS-Helios", tables.RS_HELIOS, 1800, firing_period_s=1.5e-6,
-                         min_range=0.2, max_range=150.0),
-    "os0_32": _preset("OS0-32", tables.OS0_32, 1024, firing_period_s=0.0, min_range=0.3,
-                      max_range=50.0),
-    "os0_128": _preset("OS0-128", tables.OS0_128, 1024, firing_period_s=0.0, min_range=0.3,
-                       max_range=50.0),
-    "os2_32": _preset("OS2-32", tables.OS2_32, 1024, firing_period_s=0.0, min_range=0.8,
-                      max_range=240.0),
-    "os2_128": _preset("OS2-128", tables.OS2_128, 1024, firing_period_s=0.0, min_range=0.8,
-                       max_range=240.0),
-}  # fmt: skip
+    key: from_catalogue(entry, **_MOUNTS.get(key, {})) for key, entry in sensors.CATALOGUE.items()
+}
+HDL32E_10HZ = PRESETS["hdl32e"]
+HDL32E_20HZ = PRESETS["hdl32e_20hz"]
 
 
 def at_rate(sensor: SensorConfig, rotation_hz: float) -> SensorConfig:

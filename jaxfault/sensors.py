@@ -1,10 +1,58 @@
-"""Published laser elevation tables of spinning lidars, degrees, in each driver's channel order.
+"""The sensor catalogue: datasheet facts of the common spinning lidars, one entry a model.
 
-Each table is read from a public calibration file (the source is named above it): tier4/nebula's
-Hesai and RoboSense calibration files, a Velodyne driver's VLS-128 parameters (radians there),
-and one unit's ``beam_altitude_angles`` from ouster-sdk's sample metadata. Individual units differ
-from these by a few hundredths of a degree; ring recovery matches within a third of the local gap.
+A :class:`Sensor` is what a model's data sheet and its driver's calibration file say: the
+lasers' elevations in firing order, firings per turn at its rate, the firing period, the range
+limits and the pcap decoder that reads its packets. It is not a rig (one unit as mounted on one
+vehicle: :mod:`jaxfault.rig`) and not a simulated unit (:class:`jaxfault.sim.SensorConfig`
+builds on it with a mount and imperfections). Ring recovery matches found cones to these
+tables; the simulator, the stream CLI and the rig take their sensor keys from here.
+
+Each elevation table below is read from a public calibration file (the source is named above
+it): tier4/nebula's Hesai and RoboSense calibration files, a Velodyne driver's VLS-128
+parameters (radians there), one unit's ``beam_altitude_angles`` from ouster-sdk's sample
+metadata, and the Velodyne manuals. Individual units differ from these by a few hundredths of a
+degree; ring recovery matches within a third of the local gap.
 """
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+__all__ = ["CATALOGUE", "Sensor", "by_name", "get_sensor", "sensor_keys"]
+
+# HDL-32E manual: elevation of laser id 0..31 in firing order, degrees. Two interleaved banks:
+# even ids -30.67 .. -10.67, odd ids -9.33 .. +10.67, steps of 4/3 degree.
+HDL32E = (
+    -30.67, -9.33, -29.33, -8.00, -28.00, -6.67, -26.67, -5.33,
+    -25.33, -4.00, -24.00, -2.67, -22.67, -1.33, -21.33, 0.00,
+    -20.00, 1.33, -18.67, 2.67, -17.33, 4.00, -16.00, 5.33,
+    -14.67, 6.67, -13.33, 8.00, -12.00, 9.33, -10.67, 10.67,
+)  # fmt: skip
+# VLP-16 manual: 2-degree steps, interleaved.
+VLP16 = (-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15)
+# VLP-32C manual (laser id order): dense near the horizon, sparse below.
+VLP32C = (
+    -25.0, -1.0, -1.667, -15.639, -11.31, 0.0, -0.667, -8.843,
+    -7.254, 0.333, -0.333, -6.148, -5.333, 1.333, 0.667, -4.0,
+    -4.667, 1.667, 1.0, -3.667, -3.333, 3.333, 2.333, -2.667,
+    -3.0, 7.0, 4.667, -2.333, -2.0, 15.0, 10.333, -1.333,
+)  # fmt: skip
+# HDL-64E S2 (a factory db.xml, laser id order): upper block +5 .. -11 deg, lower -11 .. -25.
+HDL64E = (
+    -8.77, -8.36, 2.49, 2.98, -7.78, -7.26, -10.86, -10.36,
+    -6.86, -6.26, -9.82, -9.34, -2.59, -2.06, -5.67, -5.19,
+    -1.59, -1.15, -4.70, -4.17, -0.57, -0.22, -3.71, -3.19,
+    3.50, 4.00, 0.51, 0.98, 4.49, 4.97, 1.45, 1.97,
+    -22.73, -22.36, -11.52, -10.95, -21.89, -21.31, -24.85, -24.42,
+    -20.86, -20.12, -23.85, -23.18, -16.55, -16.11, -19.57, -19.19,
+    -15.69, -15.18, -18.72, -18.22, -14.60, -14.08, -17.76, -17.11,
+    -10.54, -9.99, -13.41, -12.97, -9.62, -9.07, -12.42, -12.07,
+)  # fmt: skip
+# Ouster OS1 data sheet: uniform spacing over the vertical field of view.
+OS1_64 = tuple(float(v) for v in np.round(np.linspace(-21.2, 21.2, 64), 3))
+OS1_128 = tuple(float(v) for v in np.round(np.linspace(-21.2, 21.2, 128), 3))
 
 # source: umautobots/velodyne 364c499b2b808deee869b12f9b127be18f8f729e
 # velodyne_pointcloud/params/VLS128.yaml
@@ -194,3 +242,94 @@ OS2_128 = (
     -8.38, -8.55, -8.72, -8.89, -9.06, -9.23, -9.4, -9.57, -9.74, -9.91, -10.07, -10.24, -10.41,
     -10.58, -10.75, -10.92, -11.09
 )  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class Sensor:
+    """One lidar model's datasheet facts.
+
+    Attributes:
+      key: the catalogue key (``--sensor``, ``Rig.sensor``).
+      name: the model's name as its maker writes it.
+      elevations_deg: elevation of each laser in firing order, degrees.
+      firings_per_rev: azimuth steps per turn at `rotation_hz`.
+      rotation_hz: the spin rate those firings are given at, Hz.
+      firing_period_s: time between consecutive lasers of a firing, seconds.
+      min_range, max_range: the measurable range, metres.
+      pcap: ``(velodyne-decoder model, factory byte)`` of a unit whose packets the pcap reader
+        decodes, else None.
+    """
+
+    key: str
+    name: str
+    elevations_deg: tuple[float, ...]
+    firings_per_rev: int
+    rotation_hz: float = 10.0
+    firing_period_s: float = 0.0
+    min_range: float = 1.0
+    max_range: float = 100.0
+    pcap: tuple[str, int] | None = None
+
+    @property
+    def n_lasers(self) -> int:
+        return len(self.elevations_deg)
+
+
+def _entry(key, name, elevations, firings, **facts) -> tuple[str, Sensor]:
+    return key, Sensor(key, name, tuple(map(float, elevations)), firings, **facts)
+
+
+# Firings per turn at 10 Hz from the data sheets' horizontal resolution (the HDL-32E's 20 Hz
+# entry is nuScenes' rate).
+CATALOGUE: dict[str, Sensor] = dict([
+    _entry("hdl32e", "HDL-32E", HDL32E, 2168, firing_period_s=1.152e-6, pcap=("HDL32E", 0x21)),
+    _entry("hdl32e_20hz", "HDL-32E", HDL32E, 1084, rotation_hz=20.0, firing_period_s=1.152e-6,
+           pcap=("HDL32E", 0x21)),
+    _entry("vlp16", "VLP-16", VLP16, 1808, firing_period_s=2.304e-6, pcap=("VLP16", 0x22)),
+    _entry("vlp32c", "VLP-32C", VLP32C, 1808, firing_period_s=1.152e-6, max_range=200.0,
+           pcap=("VLP32C", 0x28)),
+    _entry("hdl64e", "HDL-64E", HDL64E, 2083, firing_period_s=0.5e-6, max_range=120.0),
+    _entry("os1_64", "OS1-64", OS1_64, 1024, max_range=120.0),
+    _entry("os1_128", "OS1-128", OS1_128, 1024, max_range=120.0),
+    _entry("vls128", "VLS-128", VLS128, 1800, firing_period_s=0.33e-6, max_range=245.0),
+    _entry("pandar40p", "Pandar40P", PANDAR40P, 1800, firing_period_s=1.5e-6, max_range=200.0),
+    _entry("pandar64", "Pandar64", PANDAR64, 1800, firing_period_s=1.0e-6, max_range=200.0),
+    _entry("pandar_ot128", "Pandar OT128", PANDAR_OT128, 1800, firing_period_s=0.4e-6,
+           max_range=200.0),
+    _entry("pandar_qt64", "PandarQT64", PANDAR_QT64, 600, firing_period_s=1.5e-6, min_range=0.1,
+           max_range=20.0),
+    _entry("pandar_qt128", "PandarQT128", PANDAR_QT128, 900, firing_period_s=0.8e-6,
+           min_range=0.05, max_range=50.0),
+    _entry("pandar_xt16", "PandarXT-16", PANDAR_XT16, 2000, firing_period_s=3.0e-6,
+           min_range=0.05, max_range=120.0),
+    _entry("pandar_xt32", "PandarXT-32", PANDAR_XT32, 2000, firing_period_s=1.5e-6,
+           min_range=0.05, max_range=120.0),
+    _entry("rs_bpearl", "RS-Bpearl", RS_BPEARL, 1800, firing_period_s=1.5e-6, min_range=0.1,
+           max_range=30.0),
+    _entry("rs_ruby_plus", "RS-Ruby Plus", RS_RUBY_PLUS, 1800, firing_period_s=0.4e-6,
+           max_range=250.0),
+    _entry("rs_helios", "RS-Helios", RS_HELIOS, 1800, firing_period_s=1.5e-6, min_range=0.2,
+           max_range=150.0),
+    _entry("os0_32", "OS0-32", OS0_32, 1024, min_range=0.3, max_range=50.0),
+    _entry("os0_128", "OS0-128", OS0_128, 1024, min_range=0.3, max_range=50.0),
+    _entry("os2_32", "OS2-32", OS2_32, 1024, min_range=0.8, max_range=240.0),
+    _entry("os2_128", "OS2-128", OS2_128, 1024, min_range=0.8, max_range=240.0),
+])  # fmt: skip
+
+
+def sensor_keys() -> tuple[str, ...]:
+    """The catalogue's keys, one vocabulary everywhere (``--sensor``, ``SourceConfig.sensors``,
+    ``Rig.sensor``)."""
+    return tuple(CATALOGUE)
+
+
+def get_sensor(key: str) -> Sensor:
+    """The catalogue entry `key`, or ValueError naming the known keys."""
+    if key not in CATALOGUE:
+        raise ValueError(f"unknown sensor {key!r}; known: {', '.join(CATALOGUE)}")
+    return CATALOGUE[key]
+
+
+def by_name(name: str) -> Sensor | None:
+    """The first entry of the model `name` (``HDL-32E``), as ring recovery reports it."""
+    return next((s for s in CATALOGUE.values() if s.name == name), None)

@@ -1,0 +1,537 @@
+"""A rig: one sensor as mounted on one vehicle, learnt from a few of its normal sweeps.
+
+A single sweep of an unknown rig cannot tell the vehicle's own body from a blockage, nor a laser
+that never fires on this unit from one that died. A :class:`Rig` holds what the rig's normal
+sweeps show, so that a verdict is about the rig as it is mounted:
+
+* the sensor (a catalogue key of :mod:`jaxfault.sensors` when its table matched);
+* the ring layout (:class:`jaxfault.rings.RingLayout`: the lasers' cones, the point order,
+  the tilt), which numbers the rings of later sweeps that come without a ring field;
+* the mount: spin axis (tilt), upside down or not, height above the ground;
+* the static mask: firing-grid cells (ring x azimuth sector) that do not return on any of the
+  normal sweeps (the vehicle's body, a second unit, brackets; a laser that never fires);
+* the baseline occupancy of each cell (the median share of its slots that return) with its
+  spread over the sweeps, and each ring's typical level.
+
+:meth:`Rig.relative` turns a sweep's measured cells into what the model reads against this
+rig: a masked cell shows at least its ring's typical occupancy on this sweep (its emptiness is
+the rig's, not evidence), a ring that returns sparsely on every normal sweep is scaled to a
+dense ring's level, and a laser that never returns is left out of the grid. Every number the
+transform shows comes from the sweep itself (its own unmasked cells), so a fault on the sweep
+(thinning, dead rings, a blocked sector outside the mask) stays in the grid.
+
+``Rig.learn(clouds)`` learns one; ``save(path)`` / ``Rig.load(path)`` keep it as versioned
+JSON; ``python -m jaxfault.rig learn`` is the command.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from jaxfault.config import DataConfig
+from jaxfault.grid import RingCells, returns_mask, ring_cells
+from jaxfault.io import PointCloud
+from jaxfault.rings import RingLayout, Rings, elevation_deg, recover_rings
+from jaxfault.sensors import CATALOGUE, by_name
+
+__all__ = ["FORMAT", "VERSION", "Mount", "Rig", "RigError"]
+
+FORMAT = "jaxfault-rig"
+VERSION = 1
+# A cell is in the static mask when less than this share of its slots return on every normal
+# sweep the rig was learnt from: nothing comes back there on this rig.
+MASK_OCCUPANCY = 0.05
+# A dense ring returns about this share of its slots on a normal sweep (the simulated units'
+# normal, which the model learnt); a ring of the rig that returns less on its normal sweeps is
+# scaled up to it (a sparse 128-beam unit's weak lasers, an open scene's upper rings).
+DENSE_LEVEL = 0.8
+
+
+class RigError(ValueError):
+    """A rig that cannot be learnt, read or used with a sweep; the message is one line."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Mount:
+    """How the unit sits on the vehicle.
+
+    Attributes:
+      rotation: (3, 3) the turn that brings the spin axis onto z (None: level).
+      tilt_deg: angle between the spin axis and the frame's z, degrees.
+      upside_down: the unit hangs upside down (the ground lies above its lasers' cones).
+      height: the optical centre above the ground, metres (None where no ground was seen).
+    """
+
+    rotation: np.ndarray | None = None
+    tilt_deg: float = 0.0
+    upside_down: bool = False
+    height: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Rig:
+    """One sensor as mounted on one vehicle (module docstring).
+
+    Attributes:
+      sensor: catalogue key of the matched sensor, or None (then only what was measured).
+      n_rings: ring ids of the rig, 0 .. n_rings - 1 (the ring field's ids where the normal
+        sweeps had one, else the recovered ones).
+      sectors: azimuth sectors of the cells (the model's grid).
+      firings: firings per turn measured on the normal sweeps.
+      layout: the ring layout that numbers ring-less sweeps with the rig's ids (None where it
+        could not be learnt).
+      mount: :class:`Mount`.
+      mask: bool (R, S), cells that returned on none of the normal sweeps.
+      baseline: float (R, S), median share of each cell's slots that return.
+      spread: float (R, S), the standard deviation of that share over the sweeps (0 for one).
+      level: float (R,), each ring's median share over its unmasked cells (0: never returns).
+      sweeps: how many normal sweeps it was learnt from.
+      ring_field: whether they carried a ring field.
+    """
+
+    sensor: str | None
+    n_rings: int
+    sectors: int
+    firings: int
+    layout: RingLayout | None
+    mount: Mount
+    mask: np.ndarray
+    baseline: np.ndarray
+    spread: np.ndarray
+    level: np.ndarray
+    sweeps: int
+    ring_field: bool
+
+    # --- learning -------------------------------------------------------------------------
+
+    @classmethod
+    def learn(
+        cls,
+        clouds: Sequence[PointCloud],
+        data: DataConfig | None = None,
+        *,
+        drop_ring: bool = False,
+        sensor: str | None = None,
+    ) -> Rig:
+        """Learns a rig from one or more normal sweeps of it.
+
+        Args:
+          clouds: raw sweeps (their ring field used unless `drop_ring`).
+          data: the model's data config (the grid's sectors, the no-return range; default
+            :class:`jaxfault.config.DataConfig`'s).
+          drop_ring: learn as if the sweeps had no ring field.
+          sensor: the catalogue key, where the user knows it (else the matched table's).
+
+        Raises:
+          RigError: no sweep, a sweep without returns, rings that cannot be recovered, sweeps
+            of different sensors, or an unknown `sensor`.
+        """
+        data = DataConfig() if data is None else data
+        if not clouds:
+            raise RigError("a rig is learnt from at least one normal sweep; none given")
+        if sensor is not None and sensor not in CATALOGUE:
+            raise RigError(f"unknown sensor {sensor!r}; known: {', '.join(CATALOGUE)}")
+        sectors = data.grid.sectors
+        measured, layout, matched = [], None, None
+        for i, cloud in enumerate(clouds):
+            xyz = np.asarray(cloud.xyz, np.float64)
+            keep = returns_mask(xyz, data.grid_min_range)
+            if np.count_nonzero(keep) < 32:
+                raise RigError(f"sweep {i} holds {np.count_nonzero(keep)} returns: no rig in it")
+            field = None if drop_ring else cloud.ring
+            rings = _rings_for_learning(xyz, field, layout)
+            if not rings.trusted:
+                raise RigError(f"sweep {i}: its rings cannot be recovered ({rings.describe()})")
+            if field is not None:
+                if layout is None:
+                    layout = _layout_from_field(xyz, keep, rings)
+            elif layout is None:
+                layout = rings.layout
+            matched = matched or rings.sensor or (layout.sensor if layout is not None else None)
+            measured.append(ring_cells(np.compress(keep, xyz, axis=0), rings.ring[keep], sectors))
+        return cls.from_cells(
+            measured,
+            layout=layout,
+            mount=_mount(clouds[0].xyz, layout, data.grid_min_range),
+            sensor=sensor or _catalogue_key(matched, max(c.n_rings for c in measured)),
+            ring_field=not drop_ring and all(c.ring is not None for c in clouds),
+        )
+
+    @classmethod
+    def from_cells(
+        cls,
+        measured: Sequence[RingCells],
+        *,
+        layout: RingLayout | None,
+        mount: Mount | None = None,
+        sensor: str | None = None,
+        ring_field: bool = False,
+    ) -> Rig:
+        """The rig of normal sweeps already measured (their :class:`RingCells`, ring ids as
+        `layout`'s or the field's): what a stream learns from its first frames.
+
+        Raises:
+          RigError: a sweep whose firing step cannot be measured, or sweeps of different rates.
+        """
+        for i, cells in enumerate(measured):
+            if cells.firings == 0 or cells.n_rings == 0:
+                raise RigError(f"sweep {i}: its firing step cannot be measured")
+        sectors = measured[0].counts.shape[1]
+        n_rings = max(c.n_rings for c in measured)
+        occupancy = np.stack([_occupancy(c, n_rings) for c in measured])
+        firings = [c.firings for c in measured]
+        if max(firings) > 1.2 * min(firings):
+            raise RigError(f"the sweeps are of different sensors or rates (firings {firings})")
+        mask = np.all(occupancy < MASK_OCCUPANCY, axis=0)
+        baseline = np.median(occupancy, axis=0)
+        level = np.array(
+            [np.median(baseline[r, ~mask[r]]) if (~mask[r]).any() else 0.0 for r in range(n_rings)]
+        )
+        return cls(
+            sensor=sensor,
+            n_rings=n_rings,
+            sectors=sectors,
+            firings=int(np.median(firings)),
+            layout=layout,
+            mount=Mount() if mount is None else mount,
+            mask=mask,
+            baseline=baseline.astype(np.float32),
+            spread=occupancy.std(axis=0).astype(np.float32),
+            level=level.astype(np.float32),
+            sweeps=len(measured),
+            ring_field=ring_field,
+        )
+
+    # --- use ------------------------------------------------------------------------------
+
+    @property
+    def absent(self) -> np.ndarray:
+        """bool (R,): rings with no return on any normal sweep (lasers that never fire)."""
+        return self.mask.all(axis=1)
+
+    def rings(self, xyz, ring=None) -> Rings:
+        """A sweep's rings with this rig's ids: the ring field where given, else numbered by
+        the learnt layout, else recovered from the sweep alone."""
+        if ring is not None or self.layout is None:
+            return recover_rings(xyz, ring)
+        return recover_rings(xyz, layout=self.layout)
+
+    def check(self, cells: RingCells) -> None:
+        """RigError unless `cells` can be judged against this rig (ring ids and sectors)."""
+        if cells.counts.shape[1] != self.sectors:
+            raise RigError(
+                f"the rig has {self.sectors} sectors, the model's grid {cells.counts.shape[1]}"
+            )
+        if cells.n_rings > self.n_rings:
+            raise RigError(
+                f"the sweep has {cells.n_rings} rings, the rig {self.n_rings}: another sensor"
+            )
+
+    def relative(self, cells: RingCells) -> RingCells:
+        """A sweep's cells as the model reads them against this rig (module docstring).
+
+        Args:
+          cells: the sweep's :class:`RingCells`, ring ids as the rig's.
+
+        Returns:
+          :class:`RingCells` of the rig's present rings (absent lasers left out), with masked
+          cells at least the ring's typical occupancy and gap rates on this sweep, and sparse
+          rings scaled to :data:`DENSE_LEVEL`.
+
+        Raises:
+          RigError: the sweep does not fit the rig (:meth:`check`).
+        """
+        self.check(cells)
+        if cells.firings == 0:
+            return cells
+        per_cell = cells.firings / self.sectors
+        occupancy = _occupancy(cells, self.n_rings)
+        returned = np.maximum(_pad(cells.counts, self.n_rings), 1.0)
+        rates = [_pad(g, self.n_rings) / returned for g in (cells.short_gaps, cells.medium_gaps)]
+        gain = np.maximum(1.0, DENSE_LEVEL / np.maximum(self.level, 1e-3))
+        occupancy = np.minimum(occupancy * gain[:, None], 1.0)
+        present = ~self.absent
+        for r in np.flatnonzero(present):
+            live, masked = ~self.mask[r], self.mask[r]
+            if not masked.any():
+                continue
+            # The sweep's own typical value of the ring, never the rig's: a thinned or dead
+            # ring stays thinned or dead in its masked cells too.
+            occupancy[r, masked] = np.maximum(occupancy[r, masked], np.median(occupancy[r, live]))
+            for rate in rates:
+                rate[r, masked] = np.median(rate[r, live])
+        counts = occupancy[present] * per_cell
+        kept = np.maximum(counts, 1.0)
+        return RingCells(
+            counts,
+            rates[0][present] * kept,
+            rates[1][present] * kept,
+            _pad(cells.long_gaps, self.n_rings)[present],
+            cells.firings,
+            int(np.count_nonzero(present)),
+            cells.returns_per_firing,
+        )
+
+    # --- people ---------------------------------------------------------------------------
+
+    def summary(self) -> dict:
+        """What the rig holds, for a report (JSON-ready)."""
+        sensor = CATALOGUE[self.sensor] if self.sensor in CATALOGUE else None
+        return {
+            "sensor": self.sensor,
+            "sensor_name": sensor.name if sensor else None,
+            "lasers": sensor.n_lasers if sensor else None,
+            "rings": self.n_rings,
+            "absent_rings": [int(r) for r in np.flatnonzero(self.absent)],
+            "ring_layout": None if self.layout is None else self.layout.source,
+            "firings": self.firings,
+            "masked_share": round(float(self.mask.mean()), 4),
+            "mount": {
+                "tilt_deg": round(self.mount.tilt_deg, 2),
+                "upside_down": self.mount.upside_down,
+                "height_m": None if self.mount.height is None else round(self.mount.height, 2),
+            },
+            "sweeps": self.sweeps,
+            "ring_field": self.ring_field,
+        }
+
+    def describe(self) -> str:
+        """A few lines for people: sensor, rings, mount, masked share of cells."""
+        s = self.summary()
+        name = f"{s['sensor_name']} ({s['sensor']})" if s["sensor"] else "no catalogue match"
+        lasers = f" of {s['lasers']} lasers" if s["lasers"] else ""
+        absent = f", never returning: {s['absent_rings']}" if s["absent_rings"] else ""
+        mount = s["mount"]
+        height = "unknown" if mount["height_m"] is None else f"{mount['height_m']:.2f} m"
+        return "\n".join([
+            f"sensor: {name}",
+            f"rings: {s['rings']}{lasers}, layout {s['ring_layout'] or 'none'}"
+            f"{' (ring field)' if s['ring_field'] else ''}{absent}",
+            f"mount: tilt {mount['tilt_deg']:.1f} deg, "
+            f"{'upside down' if mount['upside_down'] else 'upright'}, height {height}",
+            f"static mask: {100 * s['masked_share']:.1f} % of {self.n_rings} x {self.sectors} "
+            f"cells, learnt from {s['sweeps']} sweep{'s' * (s['sweeps'] != 1)}",
+        ])  # fmt: skip
+
+    # --- files ----------------------------------------------------------------------------
+
+    def to_json(self) -> dict:
+        layout = None
+        if self.layout is not None:
+            lay = self.layout
+            layout = {
+                "source": lay.source,
+                "centres": _floats(lay.centres),
+                "period": int(lay.period),
+                "slot_ring": None if lay.slot_ring is None else [int(v) for v in lay.slot_ring],
+                "sensor": lay.sensor,
+                "rotation": None if lay.rotation is None else _floats(lay.rotation),
+                "origin_z": lay.origin_z,
+            }
+        mount = self.mount
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "sensor": self.sensor,
+            "n_rings": self.n_rings,
+            "sectors": self.sectors,
+            "firings": self.firings,
+            "sweeps": self.sweeps,
+            "ring_field": self.ring_field,
+            "layout": layout,
+            "mount": {
+                "rotation": None if mount.rotation is None else _floats(mount.rotation),
+                "tilt_deg": mount.tilt_deg,
+                "upside_down": mount.upside_down,
+                "height": mount.height,
+            },
+            "mask": [[int(v) for v in row] for row in self.mask],
+            "baseline": _floats(self.baseline),
+            "spread": _floats(self.spread),
+            "level": _floats(self.level),
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Writes the rig as JSON (atomically: a half-written file never replaces a rig)."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(self.to_json()))
+        os.replace(tmp, path)
+
+    @classmethod
+    def from_json(cls, doc: dict) -> Rig:
+        """The rig of :meth:`to_json`'s dict. Raises RigError for another format or version."""
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+            raise RigError("not a jaxfault rig file")
+        version = doc.get("version")
+        if not isinstance(version, int) or version > VERSION:
+            raise RigError(
+                f"rig format version {version}, this jaxfault reads up to {VERSION}: upgrade"
+            )
+        try:
+            lay = doc["layout"]
+            layout = None
+            if lay is not None:
+                layout = RingLayout(
+                    source=str(lay["source"]),
+                    centres=_array(lay["centres"]),
+                    period=int(lay["period"]),
+                    slot_ring=None
+                    if lay["slot_ring"] is None
+                    else np.asarray(lay["slot_ring"], np.int32),
+                    sensor=lay["sensor"],
+                    rotation=None if lay["rotation"] is None else _array(lay["rotation"]),
+                    origin_z=lay["origin_z"],
+                )
+            m = doc["mount"]
+            mount = Mount(
+                None if m["rotation"] is None else _array(m["rotation"]),
+                float(m["tilt_deg"]),
+                bool(m["upside_down"]),
+                None if m["height"] is None else float(m["height"]),
+            )
+            n, s = int(doc["n_rings"]), int(doc["sectors"])
+            rig = cls(
+                sensor=doc["sensor"],
+                n_rings=n,
+                sectors=s,
+                firings=int(doc["firings"]),
+                layout=layout,
+                mount=mount,
+                mask=np.asarray(doc["mask"], bool).reshape(n, s),
+                baseline=_array(doc["baseline"], np.float32).reshape(n, s),
+                spread=_array(doc["spread"], np.float32).reshape(n, s),
+                level=_array(doc["level"], np.float32).reshape(n),
+                sweeps=int(doc["sweeps"]),
+                ring_field=bool(doc["ring_field"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RigError(f"a corrupt rig file ({type(exc).__name__}: {exc})") from None
+        if rig.sensor is not None and rig.sensor not in CATALOGUE:
+            raise RigError(f"the rig names an unknown sensor {rig.sensor!r}")
+        return rig
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, *, sensor: str | None = None) -> Rig:
+        """Reads a rig file; with `sensor`, RigError unless the rig is of that sensor.
+
+        Raises:
+          RigError: a missing, unreadable or corrupt file, another format, a newer version,
+            or a rig of another sensor than `sensor`.
+        """
+        try:
+            doc = json.loads(Path(path).read_text())
+        except OSError as exc:
+            raise RigError(f"cannot read the rig {path}: {exc.strerror or exc}") from None
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            raise RigError(f"{path}: a corrupt rig file (not JSON)") from None
+        try:
+            rig = cls.from_json(doc)
+        except RigError as exc:
+            raise RigError(f"{path}: {exc}") from None
+        if sensor is not None and rig.sensor is not None and sensor != rig.sensor:
+            raise RigError(f"{path} is a rig of {rig.sensor}, not of {sensor}")
+        return rig
+
+
+def _rings_for_learning(xyz, field, layout) -> Rings:
+    if field is not None:
+        return recover_rings(xyz, field)
+    return recover_rings(xyz) if layout is None else recover_rings(xyz, layout=layout)
+
+
+def _layout_from_field(xyz: np.ndarray, keep: np.ndarray, rings: Rings) -> RingLayout | None:
+    """A layout with the ring field's ids, for later sweeps of the rig that come without the
+    field: the cones are the field's rings' median elevations (after the tilt that ring
+    recovery finds on the sweep alone, where it finds one)."""
+    alone = recover_rings(xyz)
+    rotation = None if alone.layout is None else alone.layout.rotation
+    turned = xyz if rotation is None else xyz @ np.asarray(rotation).T
+    far = keep & (np.hypot(turned[:, 0], turned[:, 1]) > 3.0)
+    if np.count_nonzero(far) < 32:
+        return None
+    elevation = elevation_deg(turned[far])
+    ring = rings.ring[far]
+    centres = np.full(rings.n_rings, np.nan)
+    for r in np.unique(ring):
+        centres[r] = np.median(elevation[ring == r])
+    alive = centres[~np.isnan(centres)]
+    if len(alive) < 4 or np.any(np.diff(np.sort(alive)) <= 0):
+        return None
+    return RingLayout("table", centres, sensor=rings.sensor or alone.sensor, rotation=rotation,
+                      origin_z=None if alone.layout is None else alone.layout.origin_z)  # fmt: skip
+
+
+def _catalogue_key(name: str | None, n_rings: int) -> str | None:
+    """The catalogue key of the sensor ring recovery matched (by its model name, the entry
+    with as many lasers where several share the name)."""
+    if name is None:
+        return None
+    entries = [s for s in CATALOGUE.values() if s.name == name]
+    same = [s for s in entries if s.n_lasers == n_rings]
+    entry = (same or entries or [by_name(name)])[0]
+    return None if entry is None else entry.key
+
+
+def _mount(xyz, layout: RingLayout | None, min_range: float) -> Mount:
+    """Tilt from the layout's turn; upside down and height from the ground, taken as the most
+    populated 0.1 m height band of the returns 4-30 m out horizontally and at least 0.3 m off
+    the lasers' plane: below the unit on an upright mount, above it on an upside-down one.
+    What the scene suggests (a low ceiling can outnumber the floor): reported, not judged by."""
+    xyz = np.asarray(xyz, np.float64)
+    rotation = None if layout is None or layout.rotation is None else np.asarray(layout.rotation)
+    tilt = 0.0
+    if rotation is not None:
+        xyz = xyz @ rotation.T
+        tilt = float(np.degrees(np.arccos(np.clip(rotation[2, 2], -1.0, 1.0))))
+    keep = returns_mask(xyz, min_range)
+    horizontal = np.hypot(xyz[:, 0], xyz[:, 1])
+    band = keep & (horizontal > 4.0) & (horizontal < 30.0) & (np.abs(xyz[:, 2]) < 4.0)
+    if np.count_nonzero(band) < 100:
+        return Mount(rotation, tilt)
+    z = xyz[band, 2]
+    edges = np.arange(0.3, 4.05, 0.1)  # nearer than 0.3 m to the lasers' plane: the horizon
+    below, _ = np.histogram(-z, bins=edges)
+    above, _ = np.histogram(z, bins=edges)
+    flipped = above.max() > below.max()
+    counts = above if flipped else below
+    if counts.max() < 50:
+        return Mount(rotation, tilt)
+    peak = int(counts.argmax())
+    height = 0.5 * (edges[peak] + edges[peak + 1])
+    return Mount(rotation, tilt, upside_down=bool(flipped), height=float(height))
+
+
+def _occupancy(cells: RingCells, n_rings: int) -> np.ndarray:
+    """(n_rings, S) share of each cell's slots that return (rings the sweep lacks: 0)."""
+    if cells.firings == 0:
+        return np.zeros((n_rings, cells.counts.shape[1] if cells.counts.ndim == 2 else 0))
+    return np.minimum(_pad(cells.counts, n_rings) / (cells.firings / cells.counts.shape[1]), 1.0)
+
+
+def _pad(values: np.ndarray, n_rings: int) -> np.ndarray:
+    out = np.zeros((n_rings, values.shape[1]), np.float64)
+    out[: len(values)] = values
+    return out
+
+
+def _floats(values) -> list:
+    """A float array as nested lists, NaN as None (JSON has no NaN)."""
+    array = np.asarray(values, np.float64)
+    return [None if np.isnan(v) else round(float(v), 6) for v in array.ravel()] if array.ndim == 1 \
+        else [_floats(row) for row in array]  # fmt: skip
+
+
+def _array(values, dtype=np.float64) -> np.ndarray:
+    return np.asarray(
+        np.vectorize(lambda v: np.nan if v is None else v, otypes=[np.float64])(
+            np.asarray(values, dtype=object)
+        ),
+        dtype,
+    )

@@ -1,0 +1,206 @@
+"""The rig: learnt from normal sweeps, saved and loaded, and used by the model, the check and the
+stream. A simulated unit whose mount hides a fixed sector is the case a single sweep cannot
+judge: without its rig the shipped model may call it occluded; with a rig learnt from other
+sweeps of the same unit it must call it normal, and still see a real blockage elsewhere."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxfault import C_THRESH, c_model
+from jaxfault.check import check_file
+from jaxfault.geometry import azimuth
+from jaxfault.io import PointCloud, write_points
+from jaxfault.monitor.frames import sim_frames
+from jaxfault.monitor.verifier import Verifier
+from jaxfault.predict import load_predictor
+from jaxfault.rig import VERSION, Rig, RigError
+from jaxfault.rig.__main__ import main as rig_main
+from jaxfault.sim import PRESETS, simulate_scan
+
+SHIPPED = Path(__file__).resolve().parents[1] / "pretrained" / "default"
+# A VLP-32C whose mount hides 170-230 degrees of azimuth from every laser.
+HIDDEN = dataclasses.replace(
+    PRESETS["vlp32c"], mount_block_deg=90.0, mount_block_azimuth=(200.0, 60.0)
+)
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return load_predictor(SHIPPED)
+
+
+@pytest.fixture(scope="module")
+def hidden_rig(shipped):
+    references = [simulate_scan(seed, "urban", sensor=HIDDEN) for seed in (1, 2)]
+    return Rig.learn(references, shipped.data)
+
+
+def _blocked(cloud: PointCloud, low_deg: float, high_deg: float) -> PointCloud:
+    """`cloud` with every return between two azimuths removed (a bag over the window)."""
+    a = np.degrees(azimuth(cloud.xyz.astype(np.float64)))
+    return cloud.select(~((a >= low_deg) & (a < high_deg)))
+
+
+def test_the_rig_learns_the_hidden_sector_and_the_sensor(hidden_rig):
+    assert hidden_rig.sensor == "vlp32c" and hidden_rig.n_rings == 32
+    sectors = np.flatnonzero(hidden_rig.mask.all(axis=0))  # masked in every ring
+    # 170-230 degrees: sectors 17..22 of 10 degrees, with the edge ones partly hidden.
+    assert set(range(18, 22)) <= set(sectors) <= set(range(16, 24)), sectors
+    assert not hidden_rig.absent.any()
+
+
+def test_a_self_occluded_rig_is_normal_with_its_profile(shipped, hidden_rig):
+    without, with_rig = [], []
+    for seed in (3, 4, 5):  # other sweeps of the same unit than the rig's
+        cloud = simulate_scan(seed, "urban", sensor=HIDDEN)
+        without.append(c_model(shipped.predict_cloud(cloud)))
+        with_rig.append(c_model(shipped.predict_cloud(cloud, rig=hidden_rig)))
+    # Without the profile the model may call it occluded (it does, today); with it, never.
+    assert max(with_rig) < C_THRESH, (without, with_rig)
+
+
+def test_a_real_blockage_of_another_sector_is_still_caught(shipped, hidden_rig):
+    # Seeds 4 and 5: scenes where the generic model catches this blockage on an unhidden unit
+    # (c_model 0.97; on seed 3's it gives 0.72 with or without the rig).
+    for seed in (4, 5):
+        cloud = _blocked(simulate_scan(seed, "urban", sensor=HIDDEN), 40.0, 80.0)
+        probs = shipped.predict_cloud(cloud, rig=hidden_rig)
+        assert c_model(probs) >= C_THRESH and int(np.argmax(probs)) == 3, np.round(probs, 3)
+
+
+def test_a_rig_never_hides_a_fault_on_its_own_reference(shipped):
+    reference = simulate_scan(7, "urban", sensor=HIDDEN)
+    rig = Rig.learn([reference], shipped.data)
+    probs = shipped.predict_cloud(_blocked(reference, 300.0, 340.0), rig=rig)
+    assert c_model(probs) >= C_THRESH and int(np.argmax(probs)) == 3, np.round(probs, 3)
+    dead = np.isin(reference.ring, np.arange(0, 32, 2))  # every other laser dead
+    probs = shipped.predict_cloud(reference.select(~dead), rig=rig)
+    assert c_model(probs) >= C_THRESH and int(np.argmax(probs)) == 1, np.round(probs, 3)
+
+
+def test_save_and_load_give_the_same_rig(hidden_rig, tmp_path):
+    path = tmp_path / "rig.json"
+    hidden_rig.save(path)
+    loaded = Rig.load(path)
+    for field in ("sensor", "n_rings", "sectors", "firings", "sweeps", "ring_field"):
+        assert getattr(loaded, field) == getattr(hidden_rig, field)
+    for field in ("mask", "baseline", "spread", "level"):
+        np.testing.assert_allclose(getattr(loaded, field), getattr(hidden_rig, field), atol=1e-6)
+    a, b = loaded.layout, hidden_rig.layout
+    assert a.source == b.source and a.sensor == b.sensor
+    np.testing.assert_allclose(a.centres, b.centres, atol=1e-6)
+    assert loaded.mount.upside_down == hidden_rig.mount.upside_down
+    assert loaded.summary() == hidden_rig.summary()
+
+
+def test_a_rig_with_nan_cones_round_trips(tmp_path):
+    cloud = simulate_scan(0, "urban", sensor=PRESETS["vlp16"])
+    rig = Rig.learn([PointCloud(cloud.xyz)])  # ring-less: a recovered layout
+    layout = dataclasses.replace(rig.layout, centres=np.r_[np.nan, rig.layout.centres[1:]])
+    rig = dataclasses.replace(rig, layout=layout)
+    rig.save(tmp_path / "r.json")
+    loaded = Rig.load(tmp_path / "r.json").layout.centres
+    assert np.isnan(loaded[0]) and np.allclose(loaded[1:], layout.centres[1:], atol=1e-6)
+
+
+def test_bad_rig_files_give_one_clear_line(hidden_rig, tmp_path):
+    good = tmp_path / "rig.json"
+    hidden_rig.save(good)
+    with pytest.raises(RigError, match="a rig of vlp32c, not of hdl64e"):
+        Rig.load(good, sensor="hdl64e")
+    corrupt = tmp_path / "corrupt.json"
+    corrupt.write_text(good.read_text()[:200])
+    with pytest.raises(RigError, match="corrupt rig file"):
+        Rig.load(corrupt)
+    doc = json.loads(good.read_text())
+    doc["mask"] = doc["mask"][:3]
+    (tmp_path / "short.json").write_text(json.dumps(doc))
+    with pytest.raises(RigError, match="corrupt rig file"):
+        Rig.load(tmp_path / "short.json")
+    doc = json.loads(good.read_text())
+    doc["version"] = VERSION + 1
+    (tmp_path / "future.json").write_text(json.dumps(doc))
+    with pytest.raises(RigError, match=f"version {VERSION + 1}, this jaxfault reads up to"):
+        Rig.load(tmp_path / "future.json")
+    (tmp_path / "other.json").write_text(json.dumps({"format": "something else"}))
+    with pytest.raises(RigError, match="not a jaxfault rig file"):
+        Rig.load(tmp_path / "other.json")
+    with pytest.raises(RigError, match="cannot read the rig"):
+        Rig.load(tmp_path / "missing.json")
+    for path in tmp_path.iterdir():  # every message is one line
+        try:
+            Rig.load(path, sensor="hdl64e")
+        except RigError as exc:
+            assert "\n" not in str(exc)
+
+
+def test_a_sweep_of_another_sensor_does_not_fit_the_rig(shipped, hidden_rig, tmp_path):
+    path = tmp_path / "hdl64e.npz"
+    write_points(path, simulate_scan(0, "urban", sensor=PRESETS["hdl64e"]))
+    row = check_file(shipped, path, rig=hidden_rig)
+    assert row["verdict"] == "not judged" and "the sweep has 64 rings, the rig 32" in row["reason"]
+
+
+def test_learning_refuses_an_empty_or_unmeasurable_sweep():
+    with pytest.raises(RigError, match="returns: no rig in it"):
+        Rig.learn([PointCloud(np.zeros((100, 3), np.float32))])
+    with pytest.raises(RigError, match="at least one normal sweep"):
+        Rig.learn([])
+    with pytest.raises(RigError, match="unknown sensor"):
+        Rig.learn([simulate_scan(0, "urban")], sensor="hdl99")
+
+
+def test_ringless_sweeps_are_numbered_by_the_rig_learnt_with_the_field(shipped):
+    reference = simulate_scan(1, "urban", sensor=HIDDEN)
+    rig = Rig.learn([reference], shipped.data)
+    later = simulate_scan(4, "urban", sensor=HIDDEN)
+    rings = rig.rings(later.xyz)
+    assert rings.trusted and rings.source != "field"
+    keep = np.linalg.norm(later.xyz, axis=1) > 0.5
+    assert np.mean(rings.ring[keep] == later.ring[keep]) > 0.99
+
+
+def test_the_command_learns_saves_and_warns(tmp_path, capsys):
+    sweep = tmp_path / "ref.npz"
+    write_points(sweep, simulate_scan(1, "urban", sensor=HIDDEN))
+    out = tmp_path / "rig.json"
+    assert rig_main(["learn", str(sweep), "--out", str(out)]) == 0
+    text = capsys.readouterr()
+    assert "sensor: VLP-32C (vlp32c)" in text.out and "static mask:" in text.out
+    assert "warning: the generic model calls" in text.err  # it sees the hidden sector
+    assert Rig.load(out).sensor == "vlp32c"
+    empty = tmp_path / "empty.npz"
+    write_points(empty, PointCloud(np.zeros((50, 3), np.float32)))
+    assert rig_main(["learn", str(empty), "--out", str(tmp_path / "x.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_a_stream_learns_its_rig_and_says_so(shipped):
+    verifier = Verifier(shipped, learn_rig=3)
+    statuses = []
+    for frame in sim_frames(6, seed=3, sensor="vlp16"):
+        verifier.observe(frame.xyz, frame.timestamp, ring=frame.ring)
+        statuses.append(verifier.rig_status)
+    assert statuses[0] == {"source": "learning", "frames": 1, "of": 3}
+    assert statuses[-1]["source"] == "learnt" and len(statuses[-1]["frames"]) == 3
+    assert verifier.rig is not None
+
+
+@pytest.mark.parametrize("fault", ["partial_occlusion@0", "channel_failure/rings@0"])
+def test_a_stream_does_not_learn_a_fault_there_from_the_first_frame(shipped, fault):
+    from jaxfault.monitor.inject import inject_faults, parse_fault
+
+    frames = inject_faults(sim_frames(12, seed=5), (parse_fault(fault),), seed=2)
+    verifier = Verifier(shipped, learn_rig=3)
+    flagged = []
+    for frame in frames:
+        verdict = verifier.observe(frame.xyz, frame.timestamp, ring=frame.ring)
+        flagged.append(verdict.level.name == "ERROR")
+    # Concluded after the counter, and still latched at the end: nothing learnt it away.
+    assert flagged[-1] and sum(flagged) >= 6, (flagged, verifier.rig_status)
