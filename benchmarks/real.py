@@ -14,6 +14,13 @@ rings, global occlusion, partial occlusion; applied to every return of the sweep
 builder does). Then the real VLP-16 pcap runs through the stream CLI
 (``python -m jaxfault.stream --source pcap --sensor vlp16``) and its false alarms are
 counted. Prints one table (and the pcap's line); figures are deterministic for a model.
+
+The rig tables (``--tables rig`` prints them alone) judge every sweep against a rig
+(:mod:`jaxfault.rig`) learnt from ANOTHER sweep of the same rig where the folder holds one
+(:data:`PARTNERS`), else from the sweep itself, with the same fault draws, with the ring field
+and with it withheld (the rig then learnt without it too). Then the VLP-16 pcap is streamed with
+a rig learnt by ``python -m jaxfault.rig learn`` from its first 10 sweeps: its false alarms,
+and the frames from a fault's onset (sweep 20) to its conclusion.
 """
 
 from __future__ import annotations
@@ -54,14 +61,17 @@ SENSORS = {
     "rsrubyplus.npz": "RS-Ruby Plus",
 }
 PCAP = ("vlp16_veloview.pcap", "vlp16")
+# Other sweeps of the same rig in the folder: KITTI's two sweeps are of one car's HDL-64E.
+PARTNERS = {"kitti_hdl64e.bin": "kitti_hdl64e_2.npz", "kitti_hdl64e_2.npz": "kitti_hdl64e.bin"}
 
 
-def _pcap_row(model: str, path: Path, drop_ring: bool = False) -> dict:
+def _pcap_row(model: str, path: Path, drop_ring: bool = False, extra=()) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "lines.jsonl"
         cmd = [sys.executable, "-m", "jaxfault.stream", "--source", "pcap", "--path", str(path),
                "--sensor", PCAP[1], "--model", model, "--output", str(out)]  # fmt: skip
         cmd += ["--drop-ring"] if drop_ring else []
+        cmd += list(extra)
         subprocess.run(cmd, check=True)
         lines = [json.loads(line) for line in out.read_text().splitlines()]
     frames = [line for line in lines if "summary" not in line]
@@ -95,9 +105,53 @@ def _ring_table(clouds: dict) -> None:
     print()
 
 
-def _model_table(predictor, clouds: dict, args, label: str) -> dict:
+def _rig_stream(model: str, pcap: Path, drop_ring: bool) -> None:
+    """The pcap streamed with a rig learnt from its first 10 sweeps, as is and with faults
+    from sweep 20."""
+    with tempfile.TemporaryDirectory() as tmp:
+        rig = Path(tmp) / "rig.json"
+        learn = [sys.executable, "-m", "jaxfault.rig", "learn", str(pcap), "--sensor", PCAP[1],
+                 "--frames", "10", "--out", str(rig), "--model", model]  # fmt: skip
+        subprocess.run(learn + (["--drop-ring"] if drop_ring else []), check=True)
+        flag = ", --drop-ring" if drop_ring else ""
+        for fault in (None, "channel_failure/rings@20", "partial_occlusion@20",
+                      "global_occlusion@20", "channel_failure/clusters@20"):  # fmt: skip
+            extra = ["--rig", str(rig)] + (["--fault", fault] if fault else [])
+            s = _pcap_row(model, pcap, drop_ring, extra)["summary"]
+            if fault is None:
+                print(f"{PCAP[0]} with its rig ({PCAP[1]}{flag}): {s['frames']} frames, "
+                      f"{len(s['faults'])} concluded fault(s) (false alarms)")  # fmt: skip
+                continue
+            onset = next((o for o in s.get("onsets", ()) if o["onset"] == 20), None)
+            alarm = None if onset is None or onset["alarm"] is None else onset["alarm"] - 20
+            print(f"{PCAP[0]} with its rig ({PCAP[1]}{flag}), {fault}: concluded "
+                  f"{'never' if alarm is None else f'{alarm} frames after onset'}, "
+                  f"{s.get('alarms_on_normal_frames')} alarm(s) on normal frames")  # fmt: skip
+
+
+def _rig_tables(predictor, clouds: dict, args) -> dict:
+    from jaxfault.rig import Rig
+
+    tables = {}
+    for label, drop in (("rig, ring field as read", False), ("rig, ring field withheld", True)):
+        sweeps = {n: dataclasses.replace(c, ring=None) if drop else c for n, c in clouds.items()}
+        rigs, learnt_from = {}, {}
+        for name in sweeps:
+            source = PARTNERS.get(name) if PARTNERS.get(name) in sweeps else name
+            rigs[name] = Rig.learn([sweeps[source]], predictor.data)
+            learnt_from[name] = source
+        title = (
+            f"{label} (learnt from another sweep of the rig: "
+            + ", ".join(f"{n} <- {s}" for n, s in learnt_from.items() if s != n)
+            + "; else from the sweep itself)"
+        )
+        tables[label] = _model_table(predictor, sweeps, args, title, rigs=rigs)
+    return tables
+
+
+def _model_table(predictor, clouds: dict, args, label: str, rigs=None) -> dict:
     start = time.perf_counter()
-    results = check_sweeps(predictor, clouds, draws=args.draws)
+    results = check_sweeps(predictor, clouds, draws=args.draws, rigs=rigs)
     table = summarise(results, args.c_thresh)
     seconds = time.perf_counter() - start
     print(f"## {label}: {args.model} ({platform.machine()}, {os.cpu_count()} CPUs; "
@@ -145,19 +199,29 @@ def main() -> None:
         help="a sweep is called normal when c_model = 1 - p(normal) is below this",
     )
     parser.add_argument("--json", help="also write the per-sweep summary to this JSON file")
+    parser.add_argument(
+        "--tables", choices=("all", "rig"), default="all", help="rig: the rig tables alone"
+    )
     args = parser.parse_args()
     keep_freed_memory()  # as every jaxfault command does
     root = Path(args.realdata)
     predictor = load_predictor(args.model)
     names = sorted(p.name for p in root.iterdir() if p.suffix in (".bin", ".pcd", ".npz", ".npy"))
     clouds = {name: read_points(root / name) for name in names}
-    _ring_table(clouds)
     tables = {}
-    for label, drop in (("ring field as read", False), ("ring field withheld", True)):
-        sweeps = {n: dataclasses.replace(c, ring=None) if drop else c for n, c in clouds.items()}
-        tables[label] = _model_table(predictor, sweeps, args, label)
+    if args.tables == "all":
+        _ring_table(clouds)
+        for label, drop in (("ring field as read", False), ("ring field withheld", True)):
+            sweeps = {
+                n: dataclasses.replace(c, ring=None) if drop else c for n, c in clouds.items()
+            }
+            tables[label] = _model_table(predictor, sweeps, args, label)
+    tables.update(_rig_tables(predictor, clouds, args))
     pcap = root / PCAP[0]
     if pcap.is_file():
+        for drop in (False, True):
+            _rig_stream(args.model, pcap, drop)
+    if pcap.is_file() and args.tables == "all":
         for drop in (False, True):
             row = _pcap_row(args.model, pcap, drop)
             s = row["summary"]

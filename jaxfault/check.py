@@ -52,7 +52,7 @@ def check_file(
     out["rings"] = rings.to_dict()
     if rig is not None:
         out["rig"] = rig.sensor or "given"
-    if not rings.trusted:
+    if not sweep.judged:
         reason = "the rings could not be recovered, and the model reads the firing grid"
         return {**out, "verdict": "not judged", "reason": reason}
     probs = predictor.predict_measured(sweep)

@@ -51,7 +51,12 @@ class SweepResult:
 
 
 def check_sweeps(
-    predictor, clouds: Mapping[str, PointCloud], *, draws: int = 12, seed: int = 0
+    predictor,
+    clouds: Mapping[str, PointCloud],
+    *,
+    draws: int = 12,
+    seed: int = 0,
+    rigs: Mapping | None = None,
 ) -> list[SweepResult]:
     """Classifies every sweep as it is and with `draws` draws of each fault variant.
 
@@ -61,19 +66,25 @@ def check_sweeps(
       draws: fault draws per variant and sweep; draw ``i`` of variant ``v`` on sweep ``s`` uses
         the key ``fold_in(fold_in(fold_in(key(seed), s), v), i)``, so results are reproducible.
       seed: base seed of the draws.
+      rigs: name -> :class:`jaxfault.rig.Rig` that the sweep (and its faulted copies) is
+        judged against; sweeps without one are judged without a rig.
     """
     data = predictor.config.data
     results = []
     root = jax.random.key(seed)
     for s, (name, cloud) in enumerate(clouds.items()):
+        rig = None if rigs is None else rigs.get(name)
+        # Rings as the rig numbers them where the sweep has no field (the faults act on them).
+        if rig is not None and cloud.ring is None:
+            cloud = dataclasses.replace(cloud, ring=rig.rings(cloud.xyz).ring)
         cloud = returns(cloud, data)
-        probs = predictor.predict_cloud(cloud)
+        probs = predictor.predict_cloud(cloud, rig=rig)
         results.append(SweepResult(name, "normal", -1, 0, int(np.argmax(probs)), _tuple(probs)))
         for v, (variant, class_id, config) in enumerate(fault_variants(data.faults)):
             for i in range(draws):
                 key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, s), v), i)
                 faulted, _ = apply_fault(class_id, cloud, key, config)
-                probs = predictor.predict_cloud(faulted)
+                probs = predictor.predict_cloud(faulted, rig=rig)
                 results.append(
                     SweepResult(name, variant, i, class_id, int(np.argmax(probs)), _tuple(probs))
                 )

@@ -42,7 +42,30 @@ from jaxfault.preprocess import (
 )
 from jaxfault.rings import Rings, recover_rings
 
-__all__ = ["Sweep", "check_sweep", "measure", "returns", "rings_of", "traced"]
+__all__ = [
+    "RIG_MIN_CONFIDENCE",
+    "Sweep",
+    "check_sweep",
+    "may_judge",
+    "measure",
+    "returns",
+    "rings_of",
+    "traced",
+]
+
+# The trust rule, in one place: a sweep's grid is judged when its rings are trusted
+# (:attr:`jaxfault.rings.Rings.trusted`), or, against a rig, when they reach this confidence:
+# the rig's layout was learnt from a trusted sweep of the same unit, so a later sweep whose
+# cones are blurred (a pitching car, a two-block unit's parallax) keeps the rig's ids, and not
+# judging it would be a miss.
+RIG_MIN_CONFIDENCE = 0.5
+
+
+def may_judge(rings: Rings, rig=None) -> bool:
+    """Whether a sweep with these rings may be judged by the grid (module's trust rule)."""
+    if rings.n_rings == 0:
+        return False
+    return rings.trusted or (rig is not None and rings.confidence >= RIG_MIN_CONFIDENCE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +80,8 @@ class Sweep:
       rings: the sweep's :class:`jaxfault.rings.Rings` (None where cells were not asked for).
       cells: returns and gap runs per ring and sector (None where not asked for).
       grid: float32 (G, S, 4) firing-grid occupancy (None where cells were not asked for).
+      judged: whether the grid may be judged (:func:`may_judge`; False where the rings could
+        not be recovered: what cannot be recovered is not judged, never called a fault).
     """
 
     points: np.ndarray
@@ -65,6 +90,7 @@ class Sweep:
     rings: Rings | None = None
     cells: RingCells | None = None
     grid: np.ndarray | None = None
+    judged: bool = True
 
 
 def check_sweep(xyz) -> np.ndarray:
@@ -190,7 +216,7 @@ def measure(
     clock("cells")
     n_points = int(n_points)  # the wait for the sampling's dispatch, if any, is the sampling's
     clock("sampling")
-    return Sweep(points, valid, n_points, rings, measured, grid)
+    return Sweep(points, valid, n_points, rings, measured, grid, may_judge(rings, rig))
 
 
 class _Clock:

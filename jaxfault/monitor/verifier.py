@@ -188,7 +188,7 @@ class Verifier:
             self._started = self._model_thread.submit(model.start, points, valid)
 
         split = getattr(model, "has_point_half", False)
-        rig = self.rig if rings.trusted else None
+        rig = self.rig
         if rig is not None and rings.n_rings > rig.n_rings:
             raise RigError(f"the sweep has {rings.n_rings} rings, the rig {rig.n_rings}")
         sweep = measure(
@@ -199,7 +199,7 @@ class Verifier:
         judged = model is not None and n_points >= stages.count_threshold(
             self.state.reference, self.config
         )
-        if not rings.trusted:
+        if not sweep.judged:
             # Rings that could not be recovered: the occupancy stage and a model that reads
             # the firing grid do not judge this sweep (no "dead rings" that do not exist).
             if needs_grid or not judged:
