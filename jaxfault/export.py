@@ -21,6 +21,12 @@ for a sweep without one, the rings :func:`jaxfault.rings.recover_rings` finds on
 (recovery searches and matches tables; it is not traced). The kNN graph is computed in XLA
 (the blocked method) because a serialized artifact cannot call back into Python; its answers
 equal the CPU KD-tree's, up to the order of tied neighbours.
+
+``--rig RIG.json`` bakes a rig (:mod:`jaxfault.rig`) into the artifact: its static mask, ring
+scales and absent lasers (:meth:`jaxfault.rig.Rig.tables`) are constants of the traced grid,
+which is then the one relative to the rig, as ``check --rig`` and the verifier judge it. The
+rig's summary is written into ``detector.json``; the `ring` input then carries the rig's ring
+ids (the ring field, or ``Rig.load(path).rings(xyz).ring`` on the host for a sweep without one).
 """
 
 from __future__ import annotations
@@ -46,12 +52,13 @@ def sampling_window(predictor) -> int:
     return data.n_input * data.stride
 
 
-def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
+def export_predictor(predictor, out, *, platforms=("cpu", "cuda"), rig=None) -> Path:
     """Serializes `predictor` (a :class:`jaxfault.predict.Predictor`) into folder `out`; returns
-    the artifact's path.
+    the artifact's path. With `rig` (a :class:`jaxfault.rig.Rig`), its tables are baked in.
 
     Raises:
-      ValueError: the predictor does not use distance sampling.
+      ValueError: the predictor does not use distance sampling, or a rig is given for a model
+        that reads no grid.
     """
     import jax  # here, not at import: the CLI's --help needs no JAX
     import jax.numpy as jnp
@@ -64,6 +71,9 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
         raise ValueError("only distance-sampling models can be exported")
 
     uses_grid = predictor.uses_grid
+    if rig is not None and not uses_grid:
+        raise ValueError("a rig changes the firing grid, and this model reads none")
+    tables = None if rig is None else rig.tables()
 
     # Its own jitted function with the XLA kNN: the predictor's (KD-tree callback, already
     # traced when the predictor has run) cannot be serialized.
@@ -71,7 +81,7 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
 
     def detect(xyz, valid, *ring):
         ring = ring[0] if ring else jnp.zeros(xyz.shape[:1], jnp.int32)
-        points, sampled, grid = traced(xyz, valid, ring, data)
+        points, sampled, grid = traced(xyz, valid, ring, data, tables)
         extra = (grid[None],) if uses_grid else ()
         logits = logits_fn(predictor.params, predictor.rest, points[None], sampled[None], *extra)
         return jax.nn.softmax(logits, axis=-1)[0]
@@ -95,7 +105,8 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
             "shape": ["N"],
             "dtype": "int32",
             "meaning": "laser ring, 0 = lowest beam, below 256: the ring field, or "
-            "jaxfault.rings.recover_rings(xyz).ring for a sweep without one",
+            "jaxfault.rings.recover_rings(xyz).ring for a sweep without one"
+            + ("" if rig is None else " (with the rig baked in: Rig.load(path).rings(xyz).ring)"),
         }
     names = ["xyz", "valid"] + (["ring"] if uses_grid else [])
     meta = {
@@ -116,6 +127,7 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda")) -> Path:
         "jax_version": jax.__version__,
         "jaxfault_version": __version__,
         "model": predictor.config.model.name,
+        "rig": None if rig is None else rig.summary(),
         "usage": f"jax.export.deserialize(open(artifact, 'rb').read()).call({', '.join(names)})",
     }
     (out / METADATA).write_text(json.dumps(meta, indent=2) + "\n")
@@ -134,13 +146,16 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--platforms", default="cpu,cuda", help="comma-separated lowering platforms"
     )
+    parser.add_argument("--rig", help="bake this rig (python -m jaxfault.rig learn) into it")
     args = parser.parse_args(argv)
     keep_freed_memory()
     from jaxfault.predict import load_predictor
+    from jaxfault.rig import Rig
 
     try:
+        rig = None if args.rig is None else Rig.load(args.rig)
         predictor = load_predictor(args.model)
-        path = export_predictor(predictor, args.out, platforms=args.platforms.split(","))
+        path = export_predictor(predictor, args.out, platforms=args.platforms.split(","), rig=rig)
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

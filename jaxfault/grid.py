@@ -315,18 +315,32 @@ MAX_RINGS = 256  # ring ids the traced grid counts (0 .. MAX_RINGS - 1)
 _LOG_BINS = 1400  # > log(40000 / 50) / 0.005 + 1: every histogram bin of _sorted_step
 
 
-def grid_features_jnp(xyz, keep, ring, config: GridConfig = GridConfig()):
+def grid_features_jnp(xyz, keep, ring, config: GridConfig = GridConfig(), rig_tables=None):
     """float32 (G, S, 4): :func:`grid_features` of the returns ``xyz[keep]`` with rings
     ``ring[keep]``, in jax.numpy (traceable, any fixed N; rings outside 0 .. MAX_RINGS - 1
-    are not counted). Equal to the host form up to float64 rounding."""
+    are not counted). Equal to the host form up to float64 rounding.
+
+    `rig_tables`: ``(mask bool[MAX_RINGS, S], gain float[MAX_RINGS], present
+    bool[MAX_RINGS])`` of a rig (:meth:`jaxfault.rig.Rig.tables`): the grid is then the one
+    relative to the rig (:meth:`jaxfault.rig.Rig.relative`), as the host's."""
     import jax
     import jax.numpy as jnp
 
     with jax.enable_x64(True):
-        return _grid_jnp(jnp, jax.lax, xyz, keep, ring, config).astype(jnp.float32)
+        return _grid_jnp(jnp, jax.lax, xyz, keep, ring, config, rig_tables).astype(jnp.float32)
 
 
-def _grid_jnp(jnp, lax, xyz, keep, ring, config: GridConfig):
+def _masked_median(jnp, values, live):
+    """Per row of `values` (R, S), the median of the entries where `live` (np.median's: the
+    mean of the two middle ones); 0 for a row without any."""
+    k = jnp.sum(live, axis=1)
+    ordered = jnp.sort(jnp.where(live, values, jnp.inf), axis=1)
+    low = jnp.take_along_axis(ordered, jnp.maximum(k - 1, 0)[:, None] // 2, axis=1)[:, 0]
+    high = jnp.take_along_axis(ordered, (k // 2)[:, None], axis=1)[:, 0]
+    return jnp.where(k > 0, (low + high) / 2.0, 0.0)
+
+
+def _grid_jnp(jnp, lax, xyz, keep, ring, config: GridConfig, rig_tables=None):
     s, g = config.sectors, config.ring_groups
     two_pi = 2 * np.pi
     xyz = jnp.asarray(xyz).astype(jnp.float64)
@@ -408,11 +422,25 @@ def _grid_jnp(jnp, lax, xyz, keep, ring, config: GridConfig):
     firings = jnp.round(two_pi / step)
     occupancy = jnp.minimum(cells / (firings / s), 1.0)
     returned = jnp.maximum(cells, 1.0)
+    rates = (short / returned, medium / returned)
     rings = jnp.arange(MAX_RINGS)
     member = rings < n_rings
-    group = jnp.where(member, (rings * g) // jnp.maximum(n_rings, 1), g)
+    rank = rings
+    if rig_tables is not None:  # Rig.relative: the same steps on the padded rows
+        mask, gain, present = (jnp.asarray(t) for t in rig_tables)
+        occupancy = jnp.minimum(occupancy * gain[:, None], 1.0)
+        live = ~mask
+        fill = _masked_median(jnp, occupancy, live)
+        occupancy = jnp.where(mask, jnp.maximum(occupancy, fill[:, None]), occupancy)
+        rates = tuple(
+            jnp.where(mask, _masked_median(jnp, rate, live)[:, None], rate) for rate in rates
+        )
+        member = present
+        n_rings = jnp.sum(present)
+        rank = jnp.cumsum(present) - 1  # the ring's row among the present ones
+    group = jnp.where(member, (rank * g) // jnp.maximum(n_rings, 1), g)
     members = jnp.zeros(g + 1).at[group].add(1.0)[:g]
-    channels = (occupancy, (occupancy < 0.25) * 1.0, short / returned, medium / returned)
+    channels = (occupancy, (occupancy < 0.25) * 1.0, *rates)
     features = (
         jnp.stack([jnp.zeros((g + 1, s)).at[group].add(c)[:g] for c in channels], axis=-1)
         / jnp.maximum(members, 1.0)[:, None, None]

@@ -232,7 +232,7 @@ class _Clock:
             self.last = now
 
 
-def traced(xyz, valid, ring, data: DataConfig):
+def traced(xyz, valid, ring, data: DataConfig, rig_tables=None):
     """:func:`measure` in ``jax.numpy``, traceable, for a sweep padded to any fixed size:
     ``(points[n_input, 3], sampled[n_input], grid[G, S, 4])``.
 
@@ -240,6 +240,7 @@ def traced(xyz, valid, ring, data: DataConfig):
       xyz: float32 (N, 3); valid: bool (N,), false for padding rows; ring: int (N,), each
         point's ring (from the field, or recovered on the host).
       data: distance sampling only (the deployed model's).
+      rig_tables: a rig's :meth:`jaxfault.rig.Rig.tables`: the grid relative to the rig.
     """
     if data.sampling != "distance":
         raise ValueError("the traced sweep supports distance sampling only")
@@ -253,5 +254,5 @@ def traced(xyz, valid, ring, data: DataConfig):
     with jax.enable_x64(True):  # returns_mask measures in float64
         distance = jnp.linalg.norm(xyz.astype(jnp.float64), axis=1)
         is_return = valid & jnp.isfinite(distance) & (distance >= data.grid_min_range)
-    grid = grid_features_jnp(xyz, is_return, ring, data.grid)
+    grid = grid_features_jnp(xyz, is_return, ring, data.grid, rig_tables)
     return points, sampled, grid

@@ -143,3 +143,34 @@ def test_artifact_matches_the_predictor_on_every_real_sweep(exported, realdata, 
     outside = _outside(artifact, sweeps, tmp_path)
     worst = dict(zip(names, np.max(np.abs(outside - np.stack(expected)), axis=1), strict=True))
     assert len(worst) >= 2 * len(files) - 4 and max(worst.values()) <= 1e-4, worst
+
+
+def test_artifact_with_a_rig_baked_in_matches_the_predictor_with_it(realdata, tmp_path):
+    """Argoverse 2's lower unit, whose body the shipped model calls occluded: with its rig
+    baked in, the artifact (outside jaxfault) gives what predict_sweep(rig=...) gives, normal
+    and with a blocked sector, with the ring field and with rings numbered by the rig."""
+    from jaxfault.geometry import azimuth
+    from jaxfault.io import read_points
+    from jaxfault.rig import Rig
+
+    predictor = load_predictor(DEFAULT_MODEL)
+    cloud = read_points(realdata / "av2_vlp32c_lower.npz")
+    rig = Rig.learn([cloud], predictor.data)
+    rig.save(tmp_path / "rig.json")
+    out = tmp_path / "exported"
+    assert (
+        jexport.main(["--out", str(out), "--platforms", "cpu", "--rig", str(tmp_path / "rig.json")])
+        == 0
+    )
+    meta = json.loads((out / jexport.METADATA).read_text())
+    assert meta["rig"] == rig.summary()
+    a = np.degrees(azimuth(cloud.xyz.astype(np.float64)))
+    blocked = cloud.select(~((a >= 60.0) & (a < 100.0)))
+    sweeps, expected = [], []
+    for c in (cloud, blocked):
+        for ring in (c.ring, rig.rings(c.xyz).ring):
+            sweeps.append((c.xyz, np.ones(len(c), bool), ring))
+            expected.append(predictor.predict_sweep(c.xyz, ring, rig=rig)[0])
+    outside = _outside(out / jexport.ARTIFACT, sweeps, tmp_path)
+    np.testing.assert_allclose(outside, np.stack(expected), atol=1e-4)
+    assert outside[0, 0] > 0.9 and outside[2, 3] > 0.9  # normal; the blocked sector caught

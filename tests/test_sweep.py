@@ -1,5 +1,7 @@
 """One owner of "raw sweep -> model input": the host and traced forms agree, bad rings fail."""
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -82,3 +84,35 @@ def test_returns_keep_the_rings_recovered_on_the_raw_sweep():
         1, out, jax.random.key(0), FaultConfig(channel_failure=ChannelFailureConfig(method="rings"))
     )
     assert len(failed) < len(out) and info.params
+
+
+def _real_or_sim(name):
+    from conftest import REALDATA
+
+    from jaxfault.io import read_points
+
+    path = REALDATA / name
+    return read_points(path) if path.is_file() else None
+
+
+@pytest.mark.parametrize("name", ["rsrubyplus.npz", "av2_vlp32c_lower.npz", "vlp16.npz", "sim"])
+def test_traced_grid_against_a_rig_equals_the_host_one(name):
+    """Masked cells, sparse rings scaled, absent lasers left out: the same in both forms."""
+    from jaxfault.rig import Rig
+
+    cloud = simulate_scan(2, "urban") if name == "sim" else _real_or_sim(name)
+    if cloud is None:
+        pytest.skip(f"{name}: no shared real sweeps here")
+    rig = Rig.learn([cloud], DATA)
+    if name == "sim":  # a rig whose lowest two lasers never return, and a hidden sector
+        mask = rig.mask.copy()
+        mask[:2] = True
+        mask[:, 5:8] = True
+        rig = dataclasses.replace(rig, mask=mask)
+    faulted, _ = apply_fault(3, returns(cloud, DATA), jax.random.key(1), FaultConfig())
+    run = jax.jit(lambda xyz, valid, ring, tables: traced(xyz, valid, ring, DATA, tables))
+    for xyz, ring in ((cloud.xyz, cloud.ring), (faulted.xyz, faulted.ring)):
+        host = measure(xyz, ring, DATA, rig=rig)
+        grid = run(*_padded(xyz, ring), rig.tables())[2]
+        np.testing.assert_allclose(np.asarray(grid), host.grid, atol=1e-6)
+        assert not np.allclose(host.grid, measure(xyz, ring, DATA).grid)  # the rig mattered

@@ -254,8 +254,7 @@ class Rig:
         occupancy = _occupancy(cells, self.n_rings)
         returned = np.maximum(_pad(cells.counts, self.n_rings), 1.0)
         rates = [_pad(g, self.n_rings) / returned for g in (cells.short_gaps, cells.medium_gaps)]
-        gain = np.maximum(1.0, DENSE_LEVEL / np.maximum(self.level, 1e-3))
-        occupancy = np.minimum(occupancy * gain[:, None], 1.0)
+        occupancy = np.minimum(occupancy * _gain(self.level)[:, None], 1.0)
         present = ~self.absent
         for r in np.flatnonzero(present):
             live, masked = ~self.mask[r], self.mask[r]
@@ -277,6 +276,21 @@ class Rig:
             int(np.count_nonzero(present)),
             cells.returns_per_firing,
         )
+
+    def tables(self, rows: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(mask bool[rows, S], gain float64[rows], present bool[rows])``: what
+        :meth:`relative` applies, padded to `rows` ring ids (the traced grid's
+        :data:`jaxfault.grid.MAX_RINGS`), for :func:`jaxfault.grid.grid_features_jnp` and the
+        exported artifact."""
+        if self.n_rings > rows:
+            raise RigError(f"the rig has {self.n_rings} rings, the traced grid counts {rows}")
+        mask = np.zeros((rows, self.sectors), bool)
+        gain = np.ones(rows)
+        present = np.zeros(rows, bool)
+        mask[: self.n_rings] = self.mask & ~self.absent[:, None]
+        gain[: self.n_rings] = _gain(self.level)
+        present[: self.n_rings] = ~self.absent
+        return mask, gain, present
 
     # --- people ---------------------------------------------------------------------------
 
@@ -438,6 +452,11 @@ class Rig:
         if sensor is not None and rig.sensor is not None and sensor != rig.sensor:
             raise RigError(f"{path} is a rig of {rig.sensor}, not of {sensor}")
         return rig
+
+
+def _gain(level: np.ndarray) -> np.ndarray:
+    """Each ring's scale: sparse rings (level below :data:`DENSE_LEVEL`) up to it, others 1."""
+    return np.maximum(1.0, DENSE_LEVEL / np.maximum(np.asarray(level, np.float64), 1e-3))
 
 
 def _rings_for_learning(xyz, field, layout) -> Rings:
