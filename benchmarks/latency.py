@@ -12,6 +12,11 @@ the median and 95th percentile of the whole ``observe`` and the median of each p
 (``Verifier.last_timings``): ring recovery, sampling (the host's part), cells and grid, the
 model (what the host still waits for after the cells: the hybrid's point half runs on a
 second thread beside the rings and cells, then its head reads the grid), the stages.
+
+``--rig`` gives every verifier a rig (:mod:`jaxfault.rig`) learnt from another sweep of the
+same unit (a simulated preset's seed-1 sweep; a real sweep's rig from itself), learnt with the
+ring field where the sweep has one and without it for the withheld rows: ring-less sweeps are
+then numbered by the rig's layout.
 """
 
 from __future__ import annotations
@@ -35,20 +40,23 @@ def _sweeps(args):
 
     if not args.no_real:
         for path in sorted(p for p in Path(args.realdata).iterdir() if is_scan_file(p)):
-            yield path.name, read_points(path)
+            cloud = read_points(path)
+            yield path.name, cloud, cloud
     for name in filter(None, args.sim.split(",")):
-        yield f"sim {name}", simulate_scan(0, "urban", sensor=PRESETS[name])
+        unit = PRESETS[name]
+        reference = simulate_scan(1, "urban", sensor=unit)
+        yield f"sim {name}", simulate_scan(0, "urban", sensor=unit), reference
         if name == "vls128":
-            raw = simulate_scan(0, "urban", sensor=PRESETS[name], returns_only=False)
-            yield f"sim {name} raw", raw
+            raw = simulate_scan(0, "urban", sensor=unit, returns_only=False)
+            yield f"sim {name} raw", raw, simulate_scan(1, "urban", sensor=unit, returns_only=False)
 
 
-def _run(predictor, cloud, ring, frames: int, warmup: int):
+def _run(predictor, cloud, ring, frames: int, warmup: int, rig=None):
     import time
 
     from jaxfault.monitor import Verifier, VerifierConfig
 
-    verifier = Verifier(predictor, VerifierConfig())
+    verifier = Verifier(predictor, VerifierConfig(), rig=rig)
     verifier.warmup()
     totals, phases = [], {p: [] for p in PHASES}
     for i in range(warmup + frames):
@@ -73,6 +81,7 @@ def main(argv=None) -> None:
         "--sim", default="vlp16,hdl32e,hdl64e,os1_128,vls128", help="simulated presets"
     )
     parser.add_argument("--no-real", action="store_true", help="skip the shared real sweeps")
+    parser.add_argument("--rig", action="store_true", help="a rig for every verifier")
     parser.add_argument(
         "--realdata", default=os.environ.get("JAXFAULT_REALDATA", str(REALDATA)), help="sweeps"
     )
@@ -98,10 +107,15 @@ def main(argv=None) -> None:
         + " |"
     )
     print("| --- | ---: | --- | ---: | ---: |" + " ---: |" * len(PHASES))
-    for name, cloud in _sweeps(args):
+    for name, cloud, reference in _sweeps(args):
         options = [("field", cloud.ring)] if cloud.ring is not None else []
         for how, ring in options + [("withheld", None)]:
-            totals, phases = _run(predictor, cloud, ring, args.frames, args.warmup)
+            rig = None
+            if args.rig:
+                from jaxfault.rig import Rig
+
+                rig = Rig.learn([reference], predictor.data, drop_ring=ring is None)
+            totals, phases = _run(predictor, cloud, ring, args.frames, args.warmup, rig)
             cells = " | ".join(f"{phases[p]:.1f}" for p in PHASES)
             print(
                 f"| {name} | {len(cloud.xyz):,} | {how} | {np.median(totals):.1f} | "

@@ -256,15 +256,13 @@ class Rig:
         rates = [_pad(g, self.n_rings) / returned for g in (cells.short_gaps, cells.medium_gaps)]
         occupancy = np.minimum(occupancy * _gain(self.level)[:, None], 1.0)
         present = ~self.absent
-        for r in np.flatnonzero(present):
-            live, masked = ~self.mask[r], self.mask[r]
-            if not masked.any():
-                continue
-            # The sweep's own typical value of the ring, never the rig's: a thinned or dead
-            # ring stays thinned or dead in its masked cells too.
-            occupancy[r, masked] = np.maximum(occupancy[r, masked], np.median(occupancy[r, live]))
-            for rate in rates:
-                rate[r, masked] = np.median(rate[r, live])
+        # The sweep's own typical value of each ring over its unmasked cells, never the rig's:
+        # a thinned or dead ring stays thinned or dead in its masked cells too.
+        masked = self.mask & present[:, None]
+        if masked.any():
+            fill = _live_median(occupancy, masked)
+            occupancy = np.where(masked, np.maximum(occupancy, fill[:, None]), occupancy)
+            rates = [np.where(masked, _live_median(rate, masked)[:, None], rate) for rate in rates]
         counts = occupancy[present] * per_cell
         kept = np.maximum(counts, 1.0)
         return RingCells(
@@ -452,6 +450,17 @@ class Rig:
         if sensor is not None and rig.sensor is not None and sensor != rig.sensor:
             raise RigError(f"{path} is a rig of {rig.sensor}, not of {sensor}")
         return rig
+
+
+def _live_median(values: np.ndarray, masked: np.ndarray) -> np.ndarray:
+    """(R,) each row's median over its unmasked entries (0 for a row with none)."""
+    live = ~masked
+    k = live.sum(axis=1)
+    ordered = np.sort(np.where(live, values, np.inf), axis=1)
+    rows = np.arange(len(values))
+    low = ordered[rows, np.maximum(k - 1, 0) // 2]
+    high = ordered[rows, np.minimum(k // 2, values.shape[1] - 1)]
+    return np.where(k > 0, (low + high) / 2.0, 0.0)
 
 
 def _gain(level: np.ndarray) -> np.ndarray:
