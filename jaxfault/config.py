@@ -97,7 +97,7 @@ class ChannelFailureConfig:
         (paper: U[0.3, 0.8]).
       n_rings: laser channels assumed by the jittable :func:`ring_failure_mask` when called
         directly; :func:`channel_failure` uses the cloud's own ring count (its ``ring`` field,
-        or rings estimated from elevation by :func:`jaxfault.grid.estimate_rings`).
+        or rings recovered by :func:`jaxfault.sweep.rings_of`).
       band_around_ground: centre the dense band on the cloud's ground, the mode of the z
         histogram (0.1 m bins) of the points 1-20 m away horizontally (nearer ones are the
         ego vehicle: a roof is no ground), +- `band_half_width`;

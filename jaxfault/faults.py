@@ -30,7 +30,6 @@ from jaxfault.config import (
     GlobalOcclusionConfig,
     PartialOcclusionConfig,
 )
-from jaxfault.grid import estimate_rings
 from jaxfault.io import PointCloud
 from jaxfault.preprocess import pad_to_bucket
 
@@ -207,7 +206,10 @@ def _rings_jit(key, ring, valid, config):
 
 
 def _cloud_rings(cloud: PointCloud) -> tuple[np.ndarray, int]:
-    return estimate_rings(cloud.xyz, cloud.ring)
+    from jaxfault.sweep import rings_of  # the one boundary of rings (it imports no fault)
+
+    rings = rings_of(cloud.xyz, cloud.ring)
+    return rings.ring, rings.n_rings
 
 
 def _to_python(params: dict) -> dict:

@@ -5,8 +5,8 @@ hold a return and do not. Counting points cannot tell "fewer returns than this s
 from "a sensor that gives fewer returns" (16 beams against 128, 20 Hz against 10 Hz); counting
 *slots* can. This module is the one definition of that grid in the package:
 
-* :func:`estimate_rings`: the point's laser ring, from the ``ring`` field where the data carry
-  it, else by clustering elevation angles (each laser sweeps a cone of fixed elevation);
+* ring ids come in: the one boundary that finds them (the ring field, a rig's layout, the
+  point order, a catalogue table or geometry) is :func:`jaxfault.sweep.rings_of`;
 * :func:`firing_step`: the sweep's own azimuth step, the mode of the azimuth gaps between
   consecutive returns of each ring (robust to missing returns: a single-slot gap stays the
   most common one until more than half the slots are empty);
@@ -28,63 +28,22 @@ import numpy as np
 from jaxfault.config import GridConfig
 from jaxfault.geometry import azimuth as azimuth_of
 from jaxfault.geometry import ranges
-from jaxfault.rings import label_order, recover_rings
+from jaxfault.rings import label_order
 
 __all__ = [
     "CHANNELS",
     "GridConfig",
-    "estimate_rings",
     "firing_step",
     "grid_features",
     "grid_from_cells",
     "returns_mask",
     "returns_per_firing",
-    "rings_from_table",
     "occupancy_grid",
     "ring_cells",
     "RingCells",
 ]
 
 CHANNELS = ("occupancy", "dead", "short_gaps", "medium_gaps")
-
-
-def _elevation_deg(xyz: np.ndarray) -> np.ndarray:
-    return np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
-
-
-def estimate_rings(xyz: np.ndarray, ring: np.ndarray | None = None) -> tuple[np.ndarray, int]:
-    """Each point's ring (0 = lowest beam) and the number of rings: the ``ring`` field where
-    the data carry one, else recovered from the point order or geometry
-    (:func:`jaxfault.rings.recover_rings`, which also says how sure it is).
-
-    Args:
-      xyz: (N, 3) points in the sensor frame, metres, in the order the source stored them.
-      ring: (N,) laser ring where the data carry one; used as it is.
-
-    Returns:
-      ``(ring int32 (N,), n_rings)``.
-    """
-    found = recover_rings(xyz, ring)
-    return found.ring, found.n_rings
-
-
-def rings_from_table(xyz: np.ndarray, elevations_deg) -> np.ndarray:
-    """Each point's ring (0 = lowest beam) as the nearest laser of a sensor's elevation table
-    (degrees, any order; e.g. a preset's ``elevations_deg``), for data without a ring field.
-
-    Unlike :func:`estimate_rings`, which finds the lasers from the sweep itself, the table
-    keeps ring ids fixed when the lowest or highest lasers die, so that a comparison with
-    earlier sweeps (the verifier's occupancy stage) sees dead rings, not shifted ones.
-    """
-    table = np.sort(np.asarray(elevations_deg, np.float64))
-    if table.ndim != 1 or len(table) == 0:
-        raise ValueError("the elevation table must be a non-empty list of degrees")
-    elevation = _elevation_deg(np.asarray(xyz, np.float64).reshape(-1, 3))
-    if len(table) == 1:
-        return np.zeros(len(elevation), np.int32)
-    upper = np.clip(np.searchsorted(table, elevation), 1, len(table) - 1)
-    nearer_upper = table[upper] - elevation < elevation - table[upper - 1]
-    return np.where(nearer_upper, upper, upper - 1).astype(np.int32)
 
 
 def firing_step(azimuth: np.ndarray, ring: np.ndarray) -> float:
@@ -137,14 +96,12 @@ class Grid:
     n_rings: int
 
 
-def occupancy_grid(
-    xyz: np.ndarray, ring: np.ndarray | None = None, config: GridConfig = GridConfig()
-) -> Grid:
+def occupancy_grid(xyz: np.ndarray, ring: np.ndarray, config: GridConfig = GridConfig()) -> Grid:
     """The firing-grid occupancy of one sweep (returns only, already range-filtered).
 
     Args:
       xyz: (N, 3) returns in the sensor frame, metres.
-      ring: (N,) ring ids where the data carry them (else estimated from elevation).
+      ring: (N,) each return's ring id (:func:`jaxfault.sweep.rings_of` finds them).
       config: grid shape.
 
     Returns:
@@ -208,10 +165,11 @@ class RingCells:
     returns_per_firing: int = 1
 
 
-def ring_cells(xyz, ring=None, sectors: int = 36) -> RingCells:
-    """Returns and gap runs per ring and sector of one sweep (returns only)."""
+def ring_cells(xyz, ring, sectors: int = 36) -> RingCells:
+    """Returns and gap runs per ring and sector of one sweep (returns only; `ring` (N,) each
+    return's ring id, as :func:`jaxfault.sweep.rings_of` finds them)."""
     xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
-    rings, n_rings = estimate_rings(xyz, ring)
+    rings, n_rings = _ring_ids(ring, len(xyz))
     empty = np.zeros((n_rings, sectors))
     if n_rings == 0:
         return RingCells(empty, empty, empty, empty, 0, 0)
@@ -228,12 +186,24 @@ def ring_cells(xyz, ring=None, sectors: int = 36) -> RingCells:
     return RingCells(counts, *gaps, int(round(2 * np.pi / step)), n_rings, per_firing)
 
 
+def _ring_ids(ring, n: int) -> tuple[np.ndarray, int]:
+    if ring is None:
+        raise ValueError("ring ids are needed: find them with jaxfault.sweep.rings_of(xyz, ring)")
+    ring = np.asarray(ring)
+    if ring.shape != (n,) or not (n == 0 or np.issubdtype(ring.dtype, np.integer)):
+        raise ValueError(
+            f"ring must be ({n},) integers like the sweep, got {ring.dtype} {ring.shape}"
+        )
+    ring = ring.astype(np.int32)
+    return ring, int(ring.max()) + 1 if n else 0
+
+
 _MAX_RETURNS = 3  # triple-return units exist; more is not a return mode
 _SAME_FIRING = 0.02  # returns of one ring closer than this many steps: one firing
 _MODE_SHARE = 0.2  # share of firings that must hold k returns for a k-return mode
 
 
-def returns_per_firing(xyz, ring=None) -> int:
+def returns_per_firing(xyz, ring) -> int:
     """The sweep's return mode: 1 for a single-return sensor, 2 for dual return (strongest and
     last, both reported for every firing), 3 for triple; 1 when it cannot be told.
 
@@ -298,7 +268,7 @@ def returns_mask(xyz, min_range: float) -> np.ndarray:
     return np.isfinite(distance) & (distance >= min_range)
 
 
-def grid_features(xyz, ring=None, config: GridConfig = GridConfig()) -> np.ndarray:
+def grid_features(xyz, ring, config: GridConfig = GridConfig()) -> np.ndarray:
     """float32 (G, S, 4): :func:`occupancy_grid`'s features alone."""
     return occupancy_grid(xyz, ring, config).features
 

@@ -40,7 +40,7 @@ from jaxfault.preprocess import (
     range_filter,
     range_filter_host,
 )
-from jaxfault.rings import Rings, recover_rings
+from jaxfault.rings import Rings, recover_rings, table_rings
 
 __all__ = [
     "RIG_MIN_CONFIDENCE",
@@ -101,27 +101,45 @@ def check_sweep(xyz) -> np.ndarray:
     return xyz
 
 
-def rings_of(xyz: np.ndarray, ring, rig=None) -> Rings:
-    """The one boundary of rings: a sweep's :class:`Rings` from its ring field (used as it is),
-    else the rig's learnt layout (:meth:`jaxfault.rig.Rig.rings`), else the point order, a
-    catalogue table or geometry (:func:`jaxfault.rings.recover_rings`). `ring` may also be
-    the sweep's Rings where already found (a stream's tracker)."""
+def rings_of(xyz: np.ndarray, ring, rig=None, *, tracker=None, elevations_deg=None) -> Rings:
+    """The one boundary of rings: a sweep's :class:`Rings`, in this order of trust, from
+
+    1. its ring field (`ring`, used as it is);
+    2. the rig's learnt layout (:meth:`jaxfault.rig.Rig.rings`);
+    3. a sensor's elevation table the caller names (`elevations_deg`:
+       :func:`jaxfault.rings.table_rings`, reported as ``table``);
+    4. a stream's :class:`jaxfault.rings.RingTracker` (`tracker`: the layout its first sweeps
+       taught);
+    5. the point order, a catalogue table or geometry (:func:`jaxfault.rings.recover_rings`).
+
+    `ring` may also be the sweep's Rings where already found. Every result carries its source
+    and confidence; what may be judged is :func:`may_judge`'s to say.
+    """
     if isinstance(ring, Rings):
         found = ring
+    elif ring is None and rig is not None and rig.layout is not None:
+        found = rig.rings(xyz)
+    elif ring is None and elevations_deg is not None:
+        found = table_rings(xyz, elevations_deg)
+    elif tracker is not None:
+        found = tracker(xyz, None if ring is None else _checked_ring(xyz, ring))
     else:
-        if ring is not None:
-            ring = np.asarray(ring)
-            if ring.shape != (len(xyz),) or not np.issubdtype(ring.dtype, np.integer):
-                raise ValueError(
-                    f"ring must be ({len(xyz)},) integers like the sweep, got {ring.dtype} "
-                    f"{ring.shape}"
-                )
-            if len(ring) and ring.min() < 0:
-                raise ValueError(f"ring ids must be >= 0, got {int(ring.min())}")
-        found = recover_rings(xyz, ring) if rig is None else rig.rings(xyz, ring)
+        ring = None if ring is None else _checked_ring(xyz, ring)
+        found = recover_rings(xyz, ring)
     if found.ring.shape != (len(xyz),):
         raise ValueError(f"rings must be ({len(xyz)},) like the sweep, got {found.ring.shape}")
     return found
+
+
+def _checked_ring(xyz, ring) -> np.ndarray:
+    ring = np.asarray(ring)
+    if ring.shape != (len(xyz),) or not np.issubdtype(ring.dtype, np.integer):
+        raise ValueError(
+            f"ring must be ({len(xyz)},) integers like the sweep, got {ring.dtype} {ring.shape}"
+        )
+    if len(ring) and ring.min() < 0:
+        raise ValueError(f"ring ids must be >= 0, got {int(ring.min())}")
+    return ring
 
 
 def returns(cloud: PointCloud, data: DataConfig) -> PointCloud:
@@ -129,7 +147,7 @@ def returns(cloud: PointCloud, data: DataConfig) -> PointCloud:
     field, or rings recovered from the whole raw sweep (in its point order, with their real
     error) where it has none."""
     if cloud.ring is None:
-        cloud = dataclasses.replace(cloud, ring=recover_rings(cloud.xyz).ring)
+        cloud = dataclasses.replace(cloud, ring=rings_of(cloud.xyz, None).ring)
     return cloud.select(returns_mask(cloud.xyz, data.grid_min_range))
 
 

@@ -28,10 +28,10 @@ from jaxfault.faults import (
     partial_occlusion_mask,
     ring_failure_mask,
 )
-from jaxfault.grid import estimate_rings
 from jaxfault.io import PointCloud
 from jaxfault.preprocess import range_filter
 from jaxfault.sim import HDL32E_10HZ, simulate_scan
+from jaxfault.sweep import rings_of
 
 RINGS = ChannelFailureConfig(method="rings")
 seeds = st.integers(0, 2**31 - 1)
@@ -158,7 +158,7 @@ def test_dense_band_is_not_the_ego_roof():
 
 
 def test_rings_from_elevation_recovers_simulated_rings(scan):
-    assert np.mean(estimate_rings(scan.xyz)[0] == scan.ring) > 0.999
+    assert np.mean(rings_of(scan.xyz, None).ring == scan.ring) > 0.999
     no_ring = PointCloud(scan.xyz, scan.intensity)
     out, info = channel_failure(no_ring, 5, RINGS)
     _, with_ring = channel_failure(scan, 5, RINGS)

@@ -8,7 +8,6 @@ import pytest
 
 from jaxfault.grid import (
     GridConfig,
-    estimate_rings,
     firing_step,
     occupancy_grid,
     returns_per_firing,
@@ -16,6 +15,12 @@ from jaxfault.grid import (
 )
 from jaxfault.io import PointCloud, read_points
 from jaxfault.sim import PRESETS, at_rate, simulate_scan
+from jaxfault.sweep import rings_of
+
+
+def _rings(xyz, ring=None):
+    found = rings_of(xyz, ring)
+    return found.ring, found.n_rings
 
 
 def _azimuth(xyz):
@@ -42,12 +47,12 @@ def test_firing_step_survives_heavy_thinning():
 @pytest.mark.parametrize("name", ["hdl32e", "vlp16", "os1_64"])
 def test_rings_from_elevation(name):
     cloud = simulate_scan(4, "urban", sensor=PRESETS[name])
-    ring, n = estimate_rings(cloud.xyz)
+    ring, n = _rings(cloud.xyz)
     present = np.unique(cloud.ring)
     assert n == len(present)
     # Rank among the rings present is the true ring's rank.
     assert np.mean(present[ring] == cloud.ring) > 0.99
-    given, n_given = estimate_rings(cloud.xyz, cloud.ring)
+    given, n_given = _rings(cloud.xyz, cloud.ring)
     np.testing.assert_array_equal(given, cloud.ring) and n_given == cloud.ring.max() + 1
 
 
@@ -56,7 +61,7 @@ def test_rings_from_elevation_on_a_low_mount():
     sensor = dataclasses.replace(PRESETS["hdl32e"], height=0.6, ego_body=False)
     cloud = simulate_scan(4, "urban", sensor=sensor)
     assert np.percentile(np.hypot(cloud.xyz[:, 0], cloud.xyz[:, 1])[cloud.ring < 8], 90) < 3.0
-    ring, n = estimate_rings(cloud.xyz)
+    ring, n = _rings(cloud.xyz)
     assert n == 32 and np.mean(ring == cloud.ring) > 0.99
 
 
@@ -66,7 +71,7 @@ def test_dead_lasers_show_as_rings_without_points():
     cloud = simulate_scan(1, "urban")
     failed, info = channel_failure(cloud, 3, ChannelFailureConfig(method="rings"))
     dead = int(np.sum(info.params["dropped_rings"]))
-    ring, n = estimate_rings(failed.xyz)  # no ring field: from elevation alone
+    ring, n = _rings(failed.xyz)  # no ring field: from elevation alone
     found_dead = n - len(np.unique(ring))
     # Dead lasers between live ones leave wider gaps between elevation peaks; most are found
     # (two dead neighbours in a row can hide one another), none is invented.
@@ -121,9 +126,9 @@ def test_grid_reads_the_same_at_every_spin_rate_and_beam_count():
 
 
 def test_empty_and_tiny_sweeps_give_an_empty_grid():
-    empty = occupancy_grid(np.zeros((0, 3)))
+    empty = occupancy_grid(np.zeros((0, 3)), np.zeros(0, np.int32))
     assert empty.firings == 0 and not empty.features.any()
-    tiny = occupancy_grid(np.array([[5.0, 0.0, 0.0], [0.0, 5.0, 0.0]]))
+    tiny = occupancy_grid(np.array([[5.0, 0.0, 0.0], [0.0, 5.0, 0.0]]), np.zeros(2, np.int32))
     assert tiny.firings == 0 and not tiny.features.any()
 
 
@@ -151,7 +156,7 @@ def test_dual_return_sweeps_are_judged_per_return():
     dual = _dual_return(cloud)
     assert returns_per_firing(cloud.xyz, cloud.ring) == 1
     assert returns_per_firing(dual.xyz, dual.ring) == 2
-    assert returns_per_firing(dual.xyz) == 2  # rings from elevation
+    assert returns_per_firing(dual.xyz, _rings(dual.xyz)[0]) == 2  # rings from elevation
     single, double = ring_cells(cloud.xyz, cloud.ring), ring_cells(dual.xyz, dual.ring)
     assert double.returns_per_firing == 2 and double.firings == single.firings
     np.testing.assert_allclose(double.counts, single.counts)
@@ -177,7 +182,7 @@ def test_real_dual_return_sweeps(realdata):
                        ("pandarxt32.npz", 1), ("nuscenes_hdl32e.pcd.bin", 1)):  # fmt: skip
         cloud = read_points(realdata / name)
         returns = np.any(cloud.xyz != 0, axis=1)
-        ring = None if cloud.ring is None else cloud.ring[returns]
+        ring = _rings(cloud.xyz, cloud.ring)[0][returns]
         assert returns_per_firing(cloud.xyz[returns], ring) == mode, name
 
 
@@ -189,13 +194,13 @@ def test_real_sweeps(realdata):
     # Ring-less real sweeps: rings from elevation, HDL-32E and HDL-64E.
     gicp = read_points(realdata / "hdl32e_fastgicp.pcd")
     gicp = PointCloud(gicp.xyz[np.linalg.norm(gicp.xyz, axis=1) > 1.0])
-    grid = occupancy_grid(gicp.xyz)
+    grid = occupancy_grid(gicp.xyz, _rings(gicp.xyz)[0])
     assert grid.n_rings == 32 and grid.firings == pytest.approx(2170, rel=0.03)
     kitti = read_points(realdata / "kitti_hdl64e.bin")
-    assert 60 <= estimate_rings(kitti.xyz)[1] <= 70  # 64 lasers in two irregular blocks
+    assert 60 <= rings_of(kitti.xyz, None).n_rings <= 70  # 64 lasers in two irregular blocks
     # A PandarXT-32 indoors: its lower 16 lasers return only from within 3 m.
     xt32 = read_points(realdata / "pandarxt32.npz")
-    assert estimate_rings(xt32.xyz)[1] == 32
+    assert rings_of(xt32.xyz, None).n_rings == 32
 
 
 def test_a_mount_hides_the_lowest_beams_in_its_window():
@@ -210,3 +215,11 @@ def test_a_mount_hides_the_lowest_beams_in_its_window():
     azimuth = np.degrees(_azimuth(cloud.xyz))
     hidden = np.isin(cloud.ring, np.flatnonzero(low)) & (np.abs(azimuth - 180.0) < 45.0)
     assert not hidden.any() and np.isin(cloud.ring, np.flatnonzero(low)).any()
+
+
+def test_the_grid_needs_ring_ids():
+    xyz = np.array([[5.0, 0.0, 0.0], [0.0, 5.0, 0.0]])
+    with pytest.raises(ValueError, match="rings_of"):
+        ring_cells(xyz, None)
+    with pytest.raises(ValueError, match="integers like the sweep"):
+        ring_cells(xyz, np.zeros(3, np.int32))

@@ -28,9 +28,9 @@ from jaxfault.monitor.core import (
     update,
 )
 from jaxfault.rig import Rig, RigError
-from jaxfault.rings import Rings, RingTracker, table_rings
+from jaxfault.rings import Rings, RingTracker
 from jaxfault.ros import time_span
-from jaxfault.sweep import Sweep, check_sweep, measure
+from jaxfault.sweep import Sweep, check_sweep, measure, rings_of
 
 __all__ = ["LEARN_C_MODEL", "FaultCallback", "Verifier"]
 
@@ -167,12 +167,9 @@ class Verifier:
         self._started = None
         start = time.perf_counter()
         xyz = check_sweep(xyz)
-        if ring is None and self.rig is not None and self.rig.layout is not None:
-            rings = self.rig.rings(xyz)
-        elif ring is None and self.elevations_deg is not None:
-            rings = table_rings(xyz, self.elevations_deg)
-        else:
-            rings = self.rings(xyz, ring)
+        rings = rings_of(
+            xyz, ring, self.rig, tracker=self.rings, elevations_deg=self.elevations_deg
+        )
         self.last_rings = rings
         timings["rings"] = (time.perf_counter() - start) * 1e3
         model = self.predictor

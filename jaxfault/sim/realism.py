@@ -78,8 +78,9 @@ def occupancy_statistics(xyz, ring=None, sectors: int = 36) -> dict:
         rings.
     """
     from jaxfault.grid import ring_cells
+    from jaxfault.sweep import rings_of
 
-    cells = ring_cells(xyz, ring, sectors)
+    cells = ring_cells(xyz, rings_of(xyz, ring).ring, sectors)
     if cells.firings == 0:
         return {"firings": 0, "rings": cells.n_rings}
     occupancy = np.minimum(cells.counts / (cells.firings / sectors), 1.0)
