@@ -77,6 +77,8 @@ def _text(row: dict) -> str:
         text = f"  rings: {r['n_rings']} from {r['source']}, confidence {r['confidence']:.2f}"
         lines.append(text + ("" if r["trusted"] else " (not trusted)"))
         lines.append(f"  sensor: {r['sensor'] or 'no published table matched'}")
+    if "rig" in row:
+        lines.append(f"  judged against the rig ({row['rig']})")
     if row.get("reason"):
         lines.append(f"  why: {row['reason']}")
     return "\n".join(lines)

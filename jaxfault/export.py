@@ -24,7 +24,9 @@ equal the CPU KD-tree's, up to the order of tied neighbours.
 
 ``--rig RIG.json`` bakes a rig (:mod:`jaxfault.rig`) into the artifact: its static mask, ring
 scales and absent lasers (:meth:`jaxfault.rig.Rig.tables`) are constants of the traced grid,
-which is then the one relative to the rig, as ``check --rig`` and the verifier judge it. The
+which is then the one relative to the rig, as ``check --rig`` and the verifier judge it (ring
+ids at or above the rig's ring count, which the host refuses as another sensor, are not counted
+there). The
 rig's summary is written into ``detector.json``; the `ring` input then carries the rig's ring
 ids (the ring field, or ``Rig.load(path).rings(xyz).ring`` on the host for a sweep without one).
 """
@@ -73,6 +75,8 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda"), rig=None) -> 
     uses_grid = predictor.uses_grid
     if rig is not None and not uses_grid:
         raise ValueError("a rig changes the firing grid, and this model reads none")
+    if rig is not None and rig.sectors != data.grid.sectors:
+        raise ValueError(f"the rig has {rig.sectors} sectors, the model's grid {data.grid.sectors}")
     tables = None if rig is None else rig.tables()
 
     # Its own jitted function with the XLA kNN: the predictor's (KD-tree callback, already

@@ -74,21 +74,30 @@ def check_sweeps(
     root = jax.random.key(seed)
     for s, (name, cloud) in enumerate(clouds.items()):
         rig = None if rigs is None else rigs.get(name)
-        # Rings as the rig numbers them where the sweep has no field (the faults act on them).
-        if rig is not None and cloud.ring is None:
+        # A ring-less sweep judged against a rig is numbered by its layout, as a user's is
+        # (check --drop-ring --rig): the faults act on those rings, and each faulted copy is
+        # numbered again, by the layout, without them.
+        ringless = rig is not None and cloud.ring is None
+        if ringless:
             cloud = dataclasses.replace(cloud, ring=rig.rings(cloud.xyz).ring)
         cloud = returns(cloud, data)
-        probs = predictor.predict_cloud(cloud, rig=rig)
+        probs = _judge(predictor, cloud, rig, ringless)
         results.append(SweepResult(name, "normal", -1, 0, int(np.argmax(probs)), _tuple(probs)))
         for v, (variant, class_id, config) in enumerate(fault_variants(data.faults)):
             for i in range(draws):
                 key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, s), v), i)
                 faulted, _ = apply_fault(class_id, cloud, key, config)
-                probs = predictor.predict_cloud(faulted, rig=rig)
+                probs = _judge(predictor, faulted, rig, ringless)
                 results.append(
                     SweepResult(name, variant, i, class_id, int(np.argmax(probs)), _tuple(probs))
                 )
     return results
+
+
+def _judge(predictor, cloud: PointCloud, rig, ringless: bool) -> np.ndarray:
+    if ringless:
+        return predictor.predict_sweep(cloud.xyz, None, rig=rig)[0]
+    return predictor.predict_cloud(cloud, rig=rig)
 
 
 def _tuple(probs) -> tuple[float, ...]:

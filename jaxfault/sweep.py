@@ -62,10 +62,13 @@ RIG_MIN_CONFIDENCE = 0.5
 
 
 def may_judge(rings: Rings, rig=None) -> bool:
-    """Whether a sweep with these rings may be judged by the grid (module's trust rule)."""
+    """Whether a sweep with these rings may be judged by the grid (module's trust rule): its
+    rings are trusted, or they were numbered by `rig`'s learnt layout with at least
+    :data:`RIG_MIN_CONFIDENCE`."""
     if rings.n_rings == 0:
         return False
-    return rings.trusted or (rig is not None and rings.confidence >= RIG_MIN_CONFIDENCE)
+    by_rig = rig is not None and rig.layout is not None and rings.layout is rig.layout
+    return rings.trusted or (by_rig and rings.confidence >= RIG_MIN_CONFIDENCE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,7 +105,8 @@ def check_sweep(xyz) -> np.ndarray:
 
 
 def rings_of(xyz: np.ndarray, ring, rig=None, *, tracker=None, elevations_deg=None) -> Rings:
-    """The one boundary of rings: a sweep's :class:`Rings`, in this order of trust, from
+    """The one boundary of rings: a sweep's :class:`Rings` (`xyz` (N, 3) metres in its source's
+    order; `ring` (N,) its ring field or None), in this order of trust, from
 
     1. its ring field (`ring`, used as it is);
     2. the rig's learnt layout (:meth:`jaxfault.rig.Rig.rings`);
@@ -117,8 +121,8 @@ def rings_of(xyz: np.ndarray, ring, rig=None, *, tracker=None, elevations_deg=No
     """
     if isinstance(ring, Rings):
         found = ring
-    elif ring is None and rig is not None and rig.layout is not None:
-        found = rig.rings(xyz)
+    elif rig is not None:  # the field checked against the rig, or the rig's layout
+        found = rig.rings(xyz, None if ring is None else _checked_ring(xyz, ring))
     elif ring is None and elevations_deg is not None:
         found = table_rings(xyz, elevations_deg)
     elif tracker is not None:

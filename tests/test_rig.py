@@ -126,6 +126,13 @@ def test_bad_rig_files_give_one_clear_line(hidden_rig, tmp_path):
     (tmp_path / "future.json").write_text(json.dumps(doc))
     with pytest.raises(RigError, match=f"version {VERSION + 1}, this jaxfault reads up to"):
         Rig.load(tmp_path / "future.json")
+    for field, value in (("level", [None] * 32), ("sensor", ["vlp32c"]), ("n_rings", True),
+                         ("version", 0), ("mask", [[2] * 36] * 32)):  # fmt: skip
+        doc = json.loads(good.read_text())
+        doc[field] = value
+        (tmp_path / f"bad_{field}.json").write_text(json.dumps(doc))
+        with pytest.raises(RigError, match="corrupt rig file"):
+            Rig.load(tmp_path / f"bad_{field}.json")
     (tmp_path / "other.json").write_text(json.dumps({"format": "something else"}))
     with pytest.raises(RigError, match="not a jaxfault rig file"):
         Rig.load(tmp_path / "other.json")
@@ -141,8 +148,30 @@ def test_bad_rig_files_give_one_clear_line(hidden_rig, tmp_path):
 def test_a_sweep_of_another_sensor_does_not_fit_the_rig(shipped, hidden_rig, tmp_path):
     path = tmp_path / "hdl64e.npz"
     write_points(path, simulate_scan(0, "urban", sensor=PRESETS["hdl64e"]))
+    for drop_ring in (False, True):
+        row = check_file(shipped, path, rig=hidden_rig, drop_ring=drop_ring)
+        assert row["verdict"] == "not judged", row
+        assert "otherwise than the rig" in row["reason"] or "not the rig's" in row["reason"]
+    # Fewer rings than the rig: a VLP-16 against the VLP-32C's rig, with and without a field.
+    write_points(path, simulate_scan(0, "urban", sensor=PRESETS["vlp16"]))
+    for drop_ring in (False, True):
+        row = check_file(shipped, path, rig=hidden_rig, drop_ring=drop_ring)
+        assert row["verdict"] == "not judged", row
+        assert "otherwise than the rig" in row["reason"] or "not the rig's" in row["reason"]
+
+
+def test_a_field_numbered_otherwise_than_the_rig_is_refused(shipped, hidden_rig, tmp_path):
+    cloud = simulate_scan(3, "urban", sensor=HIDDEN)
+    flipped = dataclasses.replace(cloud, ring=(31 - cloud.ring).astype(np.int32))  # top first
+    path = tmp_path / "flipped.npz"
+    write_points(path, flipped)
     row = check_file(shipped, path, rig=hidden_rig)
-    assert row["verdict"] == "not judged" and "the sweep has 64 rings, the rig 32" in row["reason"]
+    assert row["verdict"] == "not judged" and "otherwise than the rig" in row["reason"]
+    # A rig learnt from that field has no layout for ring-less sweeps, and says so.
+    rig = Rig.learn([flipped], shipped.data)
+    assert rig.layout is None
+    with pytest.raises(RigError, match="--drop-ring"):
+        rig.rings(cloud.xyz)
 
 
 def test_learning_refuses_an_empty_or_unmeasurable_sweep():
@@ -189,7 +218,13 @@ def test_a_stream_learns_its_rig_and_says_so(shipped):
         statuses.append(verifier.rig_status)
     assert statuses[0] == {"source": "learning", "frames": 1, "of": 3}
     assert statuses[-1]["source"] == "learnt" and len(statuses[-1]["frames"]) == 3
-    assert verifier.rig is not None
+    assert verifier.rig is not None and verifier.rig.n_rings == 16
+    # Judged against it afterwards, with and without the ring field.
+    for frame in sim_frames(3, seed=9, sensor="vlp16"):
+        for ring in (frame.ring, None):
+            verdict = verifier.observe(frame.xyz, frame.timestamp, ring=ring)
+            assert verdict.error is None and verdict.probabilities is not None, verdict.error
+            assert 1.0 - verdict.probabilities["normal"] < C_THRESH
 
 
 @pytest.mark.parametrize("fault", ["partial_occlusion@0", "channel_failure/rings@0"])
@@ -204,3 +239,21 @@ def test_a_stream_does_not_learn_a_fault_there_from_the_first_frame(shipped, fau
         flagged.append(verdict.level.name == "ERROR")
     # Concluded after the counter, and still latched at the end: nothing learnt it away.
     assert flagged[-1] and sum(flagged) >= 6, (flagged, verifier.rig_status)
+
+
+def test_the_trust_rule_against_a_rig(hidden_rig):
+    """Rings numbered by a rig's layout are judged down to RIG_MIN_CONFIDENCE; without a rig
+    only trusted rings are; a sweep without rings never is."""
+    from jaxfault.rings import MIN_CONFIDENCE, Rings
+    from jaxfault.sweep import RIG_MIN_CONFIDENCE, may_judge
+
+    ring = np.zeros(10, np.int32)
+    layout = hidden_rig.layout
+    conf = (RIG_MIN_CONFIDENCE + MIN_CONFIDENCE) / 2
+    blurred = Rings(ring, 32, "table", conf, layout=layout)  # numbered by the rig's layout
+    assert not may_judge(blurred) and may_judge(blurred, hidden_rig)
+    alone = Rings(ring, 32, "geometry", conf)  # found on the sweep alone: the strict rule
+    assert not may_judge(alone, hidden_rig)
+    lost = Rings(ring, 32, "table", RIG_MIN_CONFIDENCE - 0.01, layout=layout)
+    assert not may_judge(lost) and not may_judge(lost, hidden_rig)
+    assert not may_judge(Rings(ring, 0, "none", 0.0), hidden_rig)

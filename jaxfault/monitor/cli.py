@@ -152,6 +152,8 @@ def main(argv=None) -> int:
             help=f"verifier {field.name} (default {field.default})",
         )  # fmt: skip
     args = parser.parse_args(argv)
+    if args.learn_rig < 0:
+        parser.error(f"--learn-rig must be 0 or more, got {args.learn_rig}")
     if args.lidar_model is not None:
         sensor = _LIDAR_MODELS[args.lidar_model]
         print(f"note: --lidar-model is now --sensor {sensor}", file=sys.stderr)

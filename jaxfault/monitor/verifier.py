@@ -16,6 +16,7 @@ import numpy as np
 
 from jaxfault import c_model
 from jaxfault.config import DataConfig, VerifierConfig
+from jaxfault.grid import returns_mask
 from jaxfault.io import PointCloud
 from jaxfault.monitor import stages
 from jaxfault.monitor.core import (
@@ -27,7 +28,7 @@ from jaxfault.monitor.core import (
     tick,
     update,
 )
-from jaxfault.rig import Rig, RigError
+from jaxfault.rig import Rig, RigError, field_layout
 from jaxfault.rings import Rings, RingTracker
 from jaxfault.ros import time_span
 from jaxfault.sweep import Sweep, check_sweep, measure, rings_of
@@ -185,9 +186,7 @@ class Verifier:
             self._started = self._model_thread.submit(model.start, points, valid)
 
         split = getattr(model, "has_point_half", False)
-        rig = self.rig
-        if rig is not None and rings.n_rings > rig.n_rings:
-            raise RigError(f"the sweep has {rings.n_rings} rings, the rig {rig.n_rings}")
+        rig = self.rig  # a sweep that does not fit it: RigError, the frame's error
         sweep = measure(
             xyz, rings, data, cells=cells, on_device=True, timings=timings,
             on_sampled=on_sampled if split else None, rig=rig,
@@ -204,7 +203,7 @@ class Verifier:
             return n_points, self._probabilities(sweep), None
         probabilities = self._probabilities(sweep) if judged else None
         if self.rig is None and self.learn_rig and probabilities is not None:
-            self._teach(sweep, rings, probabilities)
+            self._teach(sweep, rings, probabilities, xyz)
         return n_points, probabilities, sweep.cells
 
     @property
@@ -219,7 +218,7 @@ class Verifier:
             return None
         return {"source": "learning", "frames": len(self._taught), "of": self.learn_rig}
 
-    def _teach(self, sweep: Sweep, rings: Rings, probabilities) -> None:
+    def _teach(self, sweep: Sweep, rings: Rings, probabilities, xyz) -> None:
         """Keeps a frame the generic model calls clearly normal; with `learn_rig` of them,
         learns the rig (ring ids: the tracker's layout or the field, so they stay the same)."""
         if c_model(probabilities) >= LEARN_C_MODEL or sweep.cells is None:
@@ -229,14 +228,18 @@ class Verifier:
         self._taught.append((sweep.cells, self.state.frame + 1))
         if len(self._taught) < self.learn_rig:
             return
+        layout = rings.layout
+        if layout is None and rings.source == "field":  # ids for later ring-less frames
+            keep = returns_mask(xyz, self.predictor.data.grid_min_range)
+            layout = field_layout(np.asarray(xyz, np.float64), keep, rings)
         cells = [c for c, _ in self._taught]
         if len({c.counts.shape[1] for c in cells}) != 1:
             self._taught = []
             return
         try:
             self.rig = Rig.from_cells(
-                cells, layout=rings.layout, ring_field=rings.source == "field",
-                sensor=None,
+                cells, n_rings=rings.n_rings, layout=layout,
+                ring_field=rings.source == "field",
             )  # fmt: skip
         except RigError:
             self._taught = []  # the frames disagree (another rate): learn again

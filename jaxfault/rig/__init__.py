@@ -27,10 +27,8 @@ JSON; ``python -m jaxfault.rig learn`` is the command.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 
@@ -40,7 +38,7 @@ from jaxfault.io import PointCloud
 from jaxfault.rings import RingLayout, Rings, elevation_deg, recover_rings
 from jaxfault.sensors import CATALOGUE, by_name
 
-__all__ = ["FORMAT", "VERSION", "Mount", "Rig", "RigError"]
+__all__ = ["FORMAT", "VERSION", "Mount", "Rig", "RigError", "field_layout"]
 
 FORMAT = "jaxfault-rig"
 VERSION = 1
@@ -138,7 +136,7 @@ class Rig:
         if sensor is not None and sensor not in CATALOGUE:
             raise RigError(f"unknown sensor {sensor!r}; known: {', '.join(CATALOGUE)}")
         sectors = data.grid.sectors
-        measured, layout, matched = [], None, None
+        measured, layout, matched, n_rings = [], None, None, 0
         for i, cloud in enumerate(clouds):
             xyz = np.asarray(cloud.xyz, np.float64)
             keep = returns_mask(xyz, data.grid_min_range)
@@ -150,13 +148,15 @@ class Rig:
                 raise RigError(f"sweep {i}: its rings cannot be recovered ({rings.describe()})")
             if field is not None:
                 if layout is None:
-                    layout = _layout_from_field(xyz, keep, rings)
+                    layout = field_layout(xyz, keep, rings)
             elif layout is None:
                 layout = rings.layout
             matched = matched or rings.sensor or (layout.sensor if layout is not None else None)
+            n_rings = max(n_rings, rings.n_rings)
             measured.append(ring_cells(np.compress(keep, xyz, axis=0), rings.ring[keep], sectors))
         return cls.from_cells(
             measured,
+            n_rings=n_rings,
             layout=layout,
             mount=_mount(clouds[0].xyz, layout, data.grid_min_range),
             sensor=sensor or _catalogue_key(matched, max(c.n_rings for c in measured)),
@@ -168,22 +168,31 @@ class Rig:
         cls,
         measured: Sequence[RingCells],
         *,
+        n_rings: int | None = None,
         layout: RingLayout | None,
         mount: Mount | None = None,
         sensor: str | None = None,
         ring_field: bool = False,
     ) -> Rig:
         """The rig of normal sweeps already measured (their :class:`RingCells`, ring ids as
-        `layout`'s or the field's): what a stream learns from its first frames.
+        `layout`'s or the field's): what a stream learns from its first frames. `n_rings` is
+        the rings' own count (:attr:`jaxfault.rings.Rings.n_rings`: a table's lasers, a
+        layout's cones), which a top laser that saw only sky does not lower; by default the
+        highest ring id that returned, plus one.
 
         Raises:
-          RigError: a sweep whose firing step cannot be measured, or sweeps of different rates.
+          RigError: no sweep, a sweep whose firing step cannot be measured, or sweeps of
+            different rates.
         """
+        if not measured:
+            raise RigError("a rig is learnt from at least one normal sweep; none given")
         for i, cells in enumerate(measured):
             if cells.firings == 0 or cells.n_rings == 0:
                 raise RigError(f"sweep {i}: its firing step cannot be measured")
         sectors = measured[0].counts.shape[1]
-        n_rings = max(c.n_rings for c in measured)
+        if any(c.counts.shape[1] != sectors for c in measured):
+            raise RigError("the sweeps' cells have different sectors")
+        n_rings = max([c.n_rings for c in measured] + [n_rings or 0])
         occupancy = np.stack([_occupancy(c, n_rings) for c in measured])
         firings = [c.firings for c in measured]
         if max(firings) > 1.2 * min(firings):
@@ -216,11 +225,75 @@ class Rig:
         return self.mask.all(axis=1)
 
     def rings(self, xyz, ring=None) -> Rings:
-        """A sweep's rings with this rig's ids: the ring field where given, else numbered by
-        the learnt layout, else recovered from the sweep alone."""
-        if ring is not None or self.layout is None:
-            return recover_rings(xyz, ring)
-        return recover_rings(xyz, layout=self.layout)
+        """A sweep's rings with this rig's ids.
+
+        Args:
+          xyz: (N, 3) one raw sweep in the sensor frame, metres, in its source's order.
+          ring: (N,) its ring field, if any: used as it is, once checked to number the lasers
+            as the rig does (else RigError).
+
+        Returns:
+          The field's :class:`Rings`, else the sweep numbered by the learnt layout, else (a
+          rig without one, learnt without a ring field) rings recovered from the sweep alone.
+
+        Raises:
+          RigError: the field numbers the lasers otherwise than the rig; the sweep has no
+            field and the rig's ids are a field's that no layout can reproduce; the sweep's
+            lasers are not the rig's (another sensor).
+        """
+        if ring is not None:
+            found = recover_rings(xyz, ring)
+            self._check_field(xyz, found)
+            return found
+        if self.layout is None:
+            if self.ring_field:
+                raise RigError(
+                    "this rig's ring ids are a ring field's that its layout cannot reproduce "
+                    "(ids not in elevation order): learn it with --drop-ring for ring-less sweeps"
+                )
+            return recover_rings(xyz)
+        found = recover_rings(xyz, layout=self.layout)
+        if found.layout is not self.layout and found.n_rings:
+            raise RigError(
+                f"the sweep's lasers are not the rig's ({found.describe()}): another sensor?"
+            )
+        return found
+
+    def _check_field(self, xyz, rings: Rings) -> None:
+        """RigError unless the field's rings lie, in order, on the layout's cones: more than a
+        fifth of the field's rings off their cone (by more than a third of the local gap) is
+        another numbering (top first, laser ids) or another sensor."""
+        if self.layout is None or rings.n_rings == 0:
+            return
+        centres = np.asarray(self.layout.centres, np.float64)
+        xyz = np.asarray(xyz, np.float64)
+        if self.layout.rotation is not None:
+            xyz = xyz @ np.asarray(self.layout.rotation).T
+        if self.layout.origin_z:  # the cones' apex, where the layout measured one
+            xyz = xyz - np.array([0.0, 0.0, self.layout.origin_z])
+        far = np.hypot(xyz[:, 0], xyz[:, 1]) > 3.0
+        ring = rings.ring[far]
+        inside = ring < len(centres)
+        if np.count_nonzero(inside) < 32:
+            return
+        elevation = elevation_deg(xyz[far][inside])
+        ring = ring[inside]
+        counts = np.bincount(ring, minlength=len(centres))
+        mean = np.bincount(ring, elevation, minlength=len(centres)) / np.maximum(counts, 1)
+        seen = (counts >= 20) & ~np.isnan(centres)
+        alive = np.sort(centres[~np.isnan(centres)])
+        if np.count_nonzero(seen) < 4 or len(alive) < 2:
+            return
+        gaps = np.diff(alive)
+        local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
+        local = np.interp(centres[seen], alive, local)
+        off = np.abs(mean[seen] - centres[seen]) > np.maximum(local / 3.0, 0.2)
+        if np.mean(off) > 0.2:
+            raise RigError(
+                f"the sweep's ring field numbers the lasers otherwise than the rig "
+                f"({np.count_nonzero(off)} of {np.count_nonzero(seen)} rings off the rig's "
+                "cones): another sensor, or a rig learnt with --drop-ring for a field's ids?"
+            )
 
     def check(self, cells: RingCells) -> None:
         """RigError unless `cells` can be judged against this rig (ring ids and sectors)."""
@@ -331,103 +404,27 @@ class Rig:
             f"cells, learnt from {s['sweeps']} sweep{'s' * (s['sweeps'] != 1)}",
         ])  # fmt: skip
 
-    # --- files ----------------------------------------------------------------------------
+    # --- files (jaxfault.rig.store) -----------------------------------------------------
 
     def to_json(self) -> dict:
-        layout = None
-        if self.layout is not None:
-            lay = self.layout
-            layout = {
-                "source": lay.source,
-                "centres": _floats(lay.centres),
-                "period": int(lay.period),
-                "slot_ring": None if lay.slot_ring is None else [int(v) for v in lay.slot_ring],
-                "sensor": lay.sensor,
-                "rotation": None if lay.rotation is None else _floats(lay.rotation),
-                "origin_z": lay.origin_z,
-            }
-        mount = self.mount
-        return {
-            "format": FORMAT,
-            "version": VERSION,
-            "sensor": self.sensor,
-            "n_rings": self.n_rings,
-            "sectors": self.sectors,
-            "firings": self.firings,
-            "sweeps": self.sweeps,
-            "ring_field": self.ring_field,
-            "layout": layout,
-            "mount": {
-                "rotation": None if mount.rotation is None else _floats(mount.rotation),
-                "tilt_deg": mount.tilt_deg,
-                "upside_down": mount.upside_down,
-                "height": mount.height,
-            },
-            "mask": [[int(v) for v in row] for row in self.mask],
-            "baseline": _floats(self.baseline),
-            "spread": _floats(self.spread),
-            "level": _floats(self.level),
-        }
+        """The rig as a JSON-ready dict (format :data:`FORMAT`, version :data:`VERSION`)."""
+        from jaxfault.rig.store import to_json
 
-    def save(self, path: str | os.PathLike) -> None:
-        """Writes the rig as JSON (atomically: a half-written file never replaces a rig)."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_json()))
-        os.replace(tmp, path)
+        return to_json(self)
 
     @classmethod
     def from_json(cls, doc: dict) -> Rig:
-        """The rig of :meth:`to_json`'s dict. Raises RigError for another format or version."""
-        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-            raise RigError("not a jaxfault rig file")
-        version = doc.get("version")
-        if not isinstance(version, int) or version > VERSION:
-            raise RigError(
-                f"rig format version {version}, this jaxfault reads up to {VERSION}: upgrade"
-            )
-        try:
-            lay = doc["layout"]
-            layout = None
-            if lay is not None:
-                layout = RingLayout(
-                    source=str(lay["source"]),
-                    centres=_array(lay["centres"]),
-                    period=int(lay["period"]),
-                    slot_ring=None
-                    if lay["slot_ring"] is None
-                    else np.asarray(lay["slot_ring"], np.int32),
-                    sensor=lay["sensor"],
-                    rotation=None if lay["rotation"] is None else _array(lay["rotation"]),
-                    origin_z=lay["origin_z"],
-                )
-            m = doc["mount"]
-            mount = Mount(
-                None if m["rotation"] is None else _array(m["rotation"]),
-                float(m["tilt_deg"]),
-                bool(m["upside_down"]),
-                None if m["height"] is None else float(m["height"]),
-            )
-            n, s = int(doc["n_rings"]), int(doc["sectors"])
-            rig = cls(
-                sensor=doc["sensor"],
-                n_rings=n,
-                sectors=s,
-                firings=int(doc["firings"]),
-                layout=layout,
-                mount=mount,
-                mask=np.asarray(doc["mask"], bool).reshape(n, s),
-                baseline=_array(doc["baseline"], np.float32).reshape(n, s),
-                spread=_array(doc["spread"], np.float32).reshape(n, s),
-                level=_array(doc["level"], np.float32).reshape(n),
-                sweeps=int(doc["sweeps"]),
-                ring_field=bool(doc["ring_field"]),
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise RigError(f"a corrupt rig file ({type(exc).__name__}: {exc})") from None
-        if rig.sensor is not None and rig.sensor not in CATALOGUE:
-            raise RigError(f"the rig names an unknown sensor {rig.sensor!r}")
-        return rig
+        """The rig of :meth:`to_json`'s dict. Raises RigError for another format, a newer
+        version or a corrupt document."""
+        from jaxfault.rig.store import from_json
+
+        return from_json(doc)
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Writes the rig as JSON (atomically: a half-written file never replaces a rig)."""
+        from jaxfault.rig.store import save
+
+        save(self, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike, *, sensor: str | None = None) -> Rig:
@@ -437,19 +434,9 @@ class Rig:
           RigError: a missing, unreadable or corrupt file, another format, a newer version,
             or a rig of another sensor than `sensor`.
         """
-        try:
-            doc = json.loads(Path(path).read_text())
-        except OSError as exc:
-            raise RigError(f"cannot read the rig {path}: {exc.strerror or exc}") from None
-        except (UnicodeDecodeError, json.JSONDecodeError):
-            raise RigError(f"{path}: a corrupt rig file (not JSON)") from None
-        try:
-            rig = cls.from_json(doc)
-        except RigError as exc:
-            raise RigError(f"{path}: {exc}") from None
-        if sensor is not None and rig.sensor is not None and sensor != rig.sensor:
-            raise RigError(f"{path} is a rig of {rig.sensor}, not of {sensor}")
-        return rig
+        from jaxfault.rig.store import load
+
+        return load(path, sensor=sensor)
 
 
 def _live_median(values: np.ndarray, masked: np.ndarray) -> np.ndarray:
@@ -474,10 +461,15 @@ def _rings_for_learning(xyz, field, layout) -> Rings:
     return recover_rings(xyz) if layout is None else recover_rings(xyz, layout=layout)
 
 
-def _layout_from_field(xyz: np.ndarray, keep: np.ndarray, rings: Rings) -> RingLayout | None:
+def field_layout(xyz: np.ndarray, keep: np.ndarray, rings: Rings) -> RingLayout | None:
     """A layout with the ring field's ids, for later sweeps of the rig that come without the
     field: the cones are the field's rings' median elevations (after the tilt that ring
-    recovery finds on the sweep alone, where it finds one)."""
+    recovery finds on the sweep alone, where it finds one); None where the field's ids do not
+    ascend with elevation.
+
+    Args:
+      xyz: (N, 3) the sweep, metres; keep: bool (N,) its returns; rings: its field's Rings.
+    """
     alone = recover_rings(xyz)
     rotation = None if alone.layout is None else alone.layout.rotation
     turned = xyz if rotation is None else xyz @ np.asarray(rotation).T
@@ -490,7 +482,9 @@ def _layout_from_field(xyz: np.ndarray, keep: np.ndarray, rings: Rings) -> RingL
     for r in np.unique(ring):
         centres[r] = np.median(elevation[ring == r])
     alive = centres[~np.isnan(centres)]
-    if len(alive) < 4 or np.any(np.diff(np.sort(alive)) <= 0):
+    # A layout's cones ascend with their ids (ring 0 the lowest); a field that numbers its
+    # lasers otherwise (top first, laser ids) gives none.
+    if len(alive) < 4 or np.any(np.diff(alive) <= 0):
         return None
     return RingLayout("table", centres, sensor=rings.sensor or alone.sensor, rotation=rotation,
                       origin_z=None if alone.layout is None else alone.layout.origin_z)  # fmt: skip
@@ -547,19 +541,3 @@ def _pad(values: np.ndarray, n_rings: int) -> np.ndarray:
     out = np.zeros((n_rings, values.shape[1]), np.float64)
     out[: len(values)] = values
     return out
-
-
-def _floats(values) -> list:
-    """A float array as nested lists, NaN as None (JSON has no NaN)."""
-    array = np.asarray(values, np.float64)
-    return [None if np.isnan(v) else round(float(v), 6) for v in array.ravel()] if array.ndim == 1 \
-        else [_floats(row) for row in array]  # fmt: skip
-
-
-def _array(values, dtype=np.float64) -> np.ndarray:
-    return np.asarray(
-        np.vectorize(lambda v: np.nan if v is None else v, otypes=[np.float64])(
-            np.asarray(values, dtype=object)
-        ),
-        dtype,
-    )
