@@ -35,7 +35,9 @@ import numpy as np
 from jaxfault.config import DataConfig
 from jaxfault.grid import RingCells, returns_mask, ring_cells
 from jaxfault.io import PointCloud
-from jaxfault.rings import RingLayout, Rings, elevation_deg, recover_rings
+from jaxfault.rig.errors import RigError
+from jaxfault.rig.layout import check_field, field_layout, rings_for_learning
+from jaxfault.rings import RingLayout, Rings, recover_rings
 from jaxfault.sensors import CATALOGUE, by_name
 
 __all__ = ["FORMAT", "VERSION", "Mount", "Rig", "RigError", "field_layout"]
@@ -49,10 +51,6 @@ MASK_OCCUPANCY = 0.05
 # normal, which the model learnt); a ring of the rig that returns less on its normal sweeps is
 # scaled up to it (a sparse 128-beam unit's weak lasers, an open scene's upper rings).
 DENSE_LEVEL = 0.8
-
-
-class RigError(ValueError):
-    """A rig that cannot be learnt, read or used with a sweep; the message is one line."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,7 +141,7 @@ class Rig:
             if np.count_nonzero(keep) < 32:
                 raise RigError(f"sweep {i} holds {np.count_nonzero(keep)} returns: no rig in it")
             field = None if drop_ring else cloud.ring
-            rings = _rings_for_learning(xyz, field, layout)
+            rings = rings_for_learning(xyz, field, layout)
             if not rings.trusted:
                 raise RigError(f"sweep {i}: its rings cannot be recovered ({rings.describe()})")
             if field is not None:
@@ -243,7 +241,7 @@ class Rig:
         """
         if ring is not None:
             found = recover_rings(xyz, ring)
-            self._check_field(xyz, found)
+            check_field(xyz, found, self.layout)
             return found
         if self.layout is None:
             if self.ring_field:
@@ -258,42 +256,6 @@ class Rig:
                 f"the sweep's lasers are not the rig's ({found.describe()}): another sensor?"
             )
         return found
-
-    def _check_field(self, xyz, rings: Rings) -> None:
-        """RigError unless the field's rings lie, in order, on the layout's cones: more than a
-        fifth of the field's rings off their cone (by more than a third of the local gap) is
-        another numbering (top first, laser ids) or another sensor."""
-        if self.layout is None or rings.n_rings == 0:
-            return
-        centres = np.asarray(self.layout.centres, np.float64)
-        xyz = np.asarray(xyz, np.float64)
-        if self.layout.rotation is not None:
-            xyz = xyz @ np.asarray(self.layout.rotation).T
-        if self.layout.origin_z:  # the cones' apex, where the layout measured one
-            xyz = xyz - np.array([0.0, 0.0, self.layout.origin_z])
-        far = np.hypot(xyz[:, 0], xyz[:, 1]) > 3.0
-        ring = rings.ring[far]
-        inside = ring < len(centres)
-        if np.count_nonzero(inside) < 32:
-            return
-        elevation = elevation_deg(xyz[far][inside])
-        ring = ring[inside]
-        counts = np.bincount(ring, minlength=len(centres))
-        mean = np.bincount(ring, elevation, minlength=len(centres)) / np.maximum(counts, 1)
-        seen = (counts >= 20) & ~np.isnan(centres)
-        alive = np.sort(centres[~np.isnan(centres)])
-        if np.count_nonzero(seen) < 4 or len(alive) < 2:
-            return
-        gaps = np.diff(alive)
-        local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
-        local = np.interp(centres[seen], alive, local)
-        off = np.abs(mean[seen] - centres[seen]) > np.maximum(local / 3.0, 0.2)
-        if np.mean(off) > 0.2:
-            raise RigError(
-                f"the sweep's ring field numbers the lasers otherwise than the rig "
-                f"({np.count_nonzero(off)} of {np.count_nonzero(seen)} rings off the rig's "
-                "cones): another sensor, or a rig learnt with --drop-ring for a field's ids?"
-            )
 
     def check(self, cells: RingCells) -> None:
         """RigError unless `cells` can be judged against this rig (ring ids and sectors)."""
@@ -453,41 +415,6 @@ def _live_median(values: np.ndarray, masked: np.ndarray) -> np.ndarray:
 def _gain(level: np.ndarray) -> np.ndarray:
     """Each ring's scale: sparse rings (level below :data:`DENSE_LEVEL`) up to it, others 1."""
     return np.maximum(1.0, DENSE_LEVEL / np.maximum(np.asarray(level, np.float64), 1e-3))
-
-
-def _rings_for_learning(xyz, field, layout) -> Rings:
-    if field is not None:
-        return recover_rings(xyz, field)
-    return recover_rings(xyz) if layout is None else recover_rings(xyz, layout=layout)
-
-
-def field_layout(xyz: np.ndarray, keep: np.ndarray, rings: Rings) -> RingLayout | None:
-    """A layout with the ring field's ids, for later sweeps of the rig that come without the
-    field: the cones are the field's rings' median elevations (after the tilt that ring
-    recovery finds on the sweep alone, where it finds one); None where the field's ids do not
-    ascend with elevation.
-
-    Args:
-      xyz: (N, 3) the sweep, metres; keep: bool (N,) its returns; rings: its field's Rings.
-    """
-    alone = recover_rings(xyz)
-    rotation = None if alone.layout is None else alone.layout.rotation
-    turned = xyz if rotation is None else xyz @ np.asarray(rotation).T
-    far = keep & (np.hypot(turned[:, 0], turned[:, 1]) > 3.0)
-    if np.count_nonzero(far) < 32:
-        return None
-    elevation = elevation_deg(turned[far])
-    ring = rings.ring[far]
-    centres = np.full(rings.n_rings, np.nan)
-    for r in np.unique(ring):
-        centres[r] = np.median(elevation[ring == r])
-    alive = centres[~np.isnan(centres)]
-    # A layout's cones ascend with their ids (ring 0 the lowest); a field that numbers its
-    # lasers otherwise (top first, laser ids) gives none.
-    if len(alive) < 4 or np.any(np.diff(alive) <= 0):
-        return None
-    return RingLayout("table", centres, sensor=rings.sensor or alone.sensor, rotation=rotation,
-                      origin_z=None if alone.layout is None else alone.layout.origin_z)  # fmt: skip
 
 
 def _catalogue_key(name: str | None, n_rings: int) -> str | None:

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxfault.rig import FORMAT, VERSION, Mount, Rig, RigError
+from jaxfault.rig import FORMAT, VERSION, Mount, Rig
+from jaxfault.rig.errors import RigError
 from jaxfault.rings import RingLayout
 from jaxfault.sensors import CATALOGUE
 
