@@ -257,3 +257,13 @@ def test_the_trust_rule_against_a_rig(hidden_rig):
     lost = Rings(ring, 32, "table", RIG_MIN_CONFIDENCE - 0.01, layout=layout)
     assert not may_judge(lost) and not may_judge(lost, hidden_rig)
     assert not may_judge(Rings(ring, 0, "none", 0.0), hidden_rig)
+
+
+def test_kitti_sweeps_are_judged_against_the_other_kitti_sweeps_rig(shipped, realdata, tmp_path):
+    """One car's HDL-64E: a rig learnt from one KITTI sweep judges the other, ring-less (its
+    scan lines' cones move with the scene, so its rings are found afresh, as many as the rig's)."""
+    from jaxfault.io import read_points
+
+    rig = Rig.learn([read_points(realdata / "kitti_hdl64e_2.npz")], shipped.data)
+    row = check_file(shipped, realdata / "kitti_hdl64e.bin", rig=rig)
+    assert row["verdict"] == "normal", row

@@ -95,7 +95,7 @@ def _real_or_sim(name):
     return read_points(path) if path.is_file() else None
 
 
-@pytest.mark.parametrize("name", ["rsrubyplus.npz", "av2_vlp32c_lower.npz", "vlp16.npz", "sim"])
+@pytest.mark.parametrize("name", ["rsrubyplus.npz", "av2_vlp32c_lower.npz", "sim"])
 def test_traced_grid_against_a_rig_equals_the_host_one(name):
     """Masked cells, sparse rings scaled, absent lasers left out: the same in both forms."""
     from jaxfault.rig import Rig

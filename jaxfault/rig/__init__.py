@@ -251,7 +251,10 @@ class Rig:
                 )
             return recover_rings(xyz)
         found = recover_rings(xyz, layout=self.layout)
-        if found.layout is not self.layout and found.n_rings:
+        # Cones off the layout's (a two-block unit's scan lines bend with the scene) are still
+        # the rig's when as many rings are found, in elevation order; a different count is
+        # another sensor. Such rings are judged by the strict rule only (may_judge).
+        if found.layout is not self.layout and found.n_rings not in (0, self.n_rings):
             raise RigError(
                 f"the sweep's lasers are not the rig's ({found.describe()}): another sensor?"
             )
