@@ -267,3 +267,25 @@ def test_kitti_sweeps_are_judged_against_the_other_kitti_sweeps_rig(shipped, rea
     rig = Rig.learn([read_points(realdata / "kitti_hdl64e_2.npz")], shipped.data)
     row = check_file(shipped, realdata / "kitti_hdl64e.bin", rig=rig)
     assert row["verdict"] == "normal", row
+
+
+def test_the_command_learns_from_a_directory_and_a_pcap(tmp_path, capsys):
+    from jaxfault.sim import HDL32E_20HZ, simulate_sequence
+    from jaxfault.sim.pcap import write_pcap
+
+    folder = tmp_path / "sweeps"
+    folder.mkdir()
+    for seed in (1, 2):
+        write_points(folder / f"{seed}.npz", simulate_scan(seed, "urban", sensor=HIDDEN))
+    out = tmp_path / "dir.json"
+    assert rig_main(["learn", str(folder), "--out", str(out), "--model", "none"]) == 0
+    assert "rig learnt from 2 sweeps" in capsys.readouterr().out
+    assert Rig.load(out).sweeps == 2
+    frames = simulate_sequence(4, 4, "urban", sensor=HDL32E_20HZ, returns_only=False)
+    pcap = tmp_path / "drive.pcap"
+    write_pcap(pcap, frames, HDL32E_20HZ, epoch=1_700_000_000.0)
+    out = tmp_path / "pcap.json"
+    argv = ["learn", str(pcap), "--sensor", "hdl32e_20hz", "--frames", "2", "--out", str(out)]
+    assert rig_main([*argv, "--model", "none", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["sweeps"] == 2 and summary["rings"] == 32 and summary["ring_field"]
