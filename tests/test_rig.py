@@ -289,3 +289,15 @@ def test_the_command_learns_from_a_directory_and_a_pcap(tmp_path, capsys):
     assert rig_main([*argv, "--model", "none", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["sweeps"] == 2 and summary["rings"] == 32 and summary["ring_field"]
+
+
+def test_dead_lasers_on_a_ringless_sweep_are_judged_against_its_rig(shipped, tmp_path):
+    """A fault must not make a sweep unjudged: dead lasers leave fewer cones than the rig's
+    layout, and the sweep is still judged (and flagged), ring-less."""
+    reference = simulate_scan(7, "urban", sensor=HIDDEN)
+    rig = Rig.learn([reference], shipped.data, drop_ring=True)
+    dead = np.isin(reference.ring, np.arange(0, 32, 2))
+    path = tmp_path / "dead.npz"
+    write_points(path, PointCloud(reference.xyz[~dead]))
+    row = check_file(shipped, path, rig=rig)
+    assert row["verdict"] == "channel_failure", row

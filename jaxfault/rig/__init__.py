@@ -251,10 +251,13 @@ class Rig:
                 )
             return recover_rings(xyz)
         found = recover_rings(xyz, layout=self.layout)
-        # Cones off the layout's (a two-block unit's scan lines bend with the scene) are still
-        # the rig's when as many rings are found, in elevation order; a different count is
-        # another sensor. Such rings are judged by the strict rule only (may_judge).
-        if found.layout is not self.layout and found.n_rings not in (0, self.n_rings):
+        # Cones off the layout's (a two-block unit's scan lines bend with the scene; dead
+        # lasers, a fault, leave fewer) are still judged, by the strict rule only (may_judge):
+        # a fault must not make a sweep unjudged. More rings than the rig, or a catalogue
+        # match of another model, is another sensor.
+        mine = CATALOGUE[self.sensor].name if self.sensor in CATALOGUE else None
+        other = found.sensor is not None and mine is not None and found.sensor != mine
+        if found.layout is not self.layout and (found.n_rings > self.n_rings or other):
             raise RigError(
                 f"the sweep's lasers are not the rig's ({found.describe()}): another sensor?"
             )
