@@ -1001,3 +1001,18 @@ def table_rings(xyz, elevations_deg, sensor: str | None = None) -> Rings:
     on_cone = np.abs(sweep.elevation[far] - table[ring[far]]) <= local[ring[far]] / 3.0
     conf = float(np.mean(on_cone)) if on_cone.size else 0.0
     return Rings(ring, len(table), "table", conf, sensor)
+
+
+def follow_layout(xyz, layout: RingLayout) -> Rings | None:
+    """Each return of a sweep numbered by the nearest live cone of `layout` (after the
+    layout's turn and this sweep's sector offsets), whatever its confidence: the ids stay the
+    layout's when a fault (dead lasers, removed structures) makes the sweep's own cones
+    disagree with it. None for a layout with fewer than four live cones or a sweep without
+    returns."""
+    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+    if layout.rotation is not None:
+        xyz = xyz @ np.asarray(layout.rotation).T
+    sweep = _Sweep(xyz, origin_z=layout.origin_z)
+    if sweep.n_returns < 32:
+        return None
+    return _follow(sweep, layout)

@@ -37,7 +37,7 @@ from jaxfault.grid import RingCells, returns_mask, ring_cells
 from jaxfault.io import PointCloud
 from jaxfault.rig.errors import RigError
 from jaxfault.rig.layout import check_field, field_layout, rings_for_learning
-from jaxfault.rings import RingLayout, Rings, recover_rings
+from jaxfault.rings import RingLayout, Rings, follow_layout, recover_rings
 from jaxfault.sensors import CATALOGUE, by_name
 
 __all__ = ["FORMAT", "VERSION", "Mount", "Rig", "RigError", "field_layout"]
@@ -251,17 +251,24 @@ class Rig:
                 )
             return recover_rings(xyz)
         found = recover_rings(xyz, layout=self.layout)
-        # Cones off the layout's (a two-block unit's scan lines bend with the scene; dead
-        # lasers, a fault, leave fewer) are still judged, by the strict rule only (may_judge):
-        # a fault must not make a sweep unjudged. More rings than the rig, or a catalogue
-        # match of another model, is another sensor.
+        if found.layout is self.layout or found.n_rings == 0:
+            return found
+        # The sweep's own cones disagree with the layout's. A catalogue match of another model
+        # is another sensor; as many trusted rings, in elevation order, are the rig's (a
+        # two-block unit's scan lines bend with the scene); else (a fault: dead lasers,
+        # removed structures, split cones) each return takes the layout's nearest cone, so
+        # that the ids stay the rig's and the fault is judged, not refused. More cones than
+        # the rig's that its layout does not hold either are another sensor.
         mine = CATALOGUE[self.sensor].name if self.sensor in CATALOGUE else None
-        other = found.sensor is not None and mine is not None and found.sensor != mine
-        if found.layout is not self.layout and (found.n_rings > self.n_rings or other):
+        followed = None
+        if found.n_rings != self.n_rings or not found.trusted:
+            followed = follow_layout(xyz, self.layout)
+        more = found.n_rings > self.n_rings and (followed is None or not followed.trusted)
+        if more or (found.sensor is not None and mine is not None and found.sensor != mine):
             raise RigError(
                 f"the sweep's lasers are not the rig's ({found.describe()}): another sensor?"
             )
-        return found
+        return found if followed is None else followed
 
     def check(self, cells: RingCells) -> None:
         """RigError unless `cells` can be judged against this rig (ring ids and sectors)."""
