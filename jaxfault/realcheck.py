@@ -35,7 +35,9 @@ class SweepResult:
 
     Attributes:
       sweep: name of the real sweep; variant: ``normal`` or a :data:`FAULT_VARIANTS` entry;
-      seed: the fault draw (-1 for normal); label, predicted: class ids; probabilities: (4,).
+      seed: the fault draw (-1 for normal); label, predicted: class ids (predicted -1: not
+        judged, the sweep did not fit its rig; a miss); probabilities: (4,), NaN when not
+        judged.
     """
 
     sweep: str
@@ -82,22 +84,32 @@ def check_sweeps(
             cloud = dataclasses.replace(cloud, ring=rig.rings(cloud.xyz).ring)
         cloud = returns(cloud, data)
         probs = _judge(predictor, cloud, rig, ringless)
-        results.append(SweepResult(name, "normal", -1, 0, int(np.argmax(probs)), _tuple(probs)))
+        results.append(SweepResult(name, "normal", -1, 0, _predicted(probs), _tuple(probs)))
         for v, (variant, class_id, config) in enumerate(fault_variants(data.faults)):
             for i in range(draws):
                 key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, s), v), i)
                 faulted, _ = apply_fault(class_id, cloud, key, config)
                 probs = _judge(predictor, faulted, rig, ringless)
                 results.append(
-                    SweepResult(name, variant, i, class_id, int(np.argmax(probs)), _tuple(probs))
+                    SweepResult(name, variant, i, class_id, _predicted(probs), _tuple(probs))
                 )
     return results
 
 
 def _judge(predictor, cloud: PointCloud, rig, ringless: bool) -> np.ndarray:
-    if ringless:
-        return predictor.predict_sweep(cloud.xyz, None, rig=rig)[0]
-    return predictor.predict_cloud(cloud, rig=rig)
+    """The probabilities, or NaN where the sweep does not fit its rig (not judged)."""
+    from jaxfault.rig import RigError
+
+    try:
+        if ringless:
+            return predictor.predict_sweep(cloud.xyz, None, rig=rig)[0]
+        return predictor.predict_cloud(cloud, rig=rig)
+    except RigError:
+        return np.full(len(CLASSES), np.nan, np.float32)
+
+
+def _predicted(probs) -> int:
+    return -1 if np.isnan(probs).any() else int(np.argmax(probs))
 
 
 def _tuple(probs) -> tuple[float, ...]:
@@ -125,6 +137,6 @@ def summarise(results: list[SweepResult], c_thresh: float = C_THRESH) -> dict:
             "recall": recall,
             "variants": variants,
             "normal_c_model": normal.c_model,
-            "normal_ok": not flags_fault(normal.probabilities, c_thresh),
+            "normal_ok": normal.predicted >= 0 and not flags_fault(normal.probabilities, c_thresh),
         }
     return out
