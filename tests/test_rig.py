@@ -148,10 +148,8 @@ def test_bad_rig_files_give_one_clear_line(hidden_rig, tmp_path):
 def test_a_sweep_of_another_sensor_does_not_fit_the_rig(shipped, hidden_rig, tmp_path):
     path = tmp_path / "hdl64e.npz"
     write_points(path, simulate_scan(0, "urban", sensor=PRESETS["hdl64e"]))
-    for drop_ring in (False, True):
-        row = check_file(shipped, path, rig=hidden_rig, drop_ring=drop_ring)
-        assert row["verdict"] == "not judged", row
-        assert "otherwise than the rig" in row["reason"] or "not the rig's" in row["reason"]
+    row = check_file(shipped, path, rig=hidden_rig)  # its field: off the rig's cones
+    assert row["verdict"] == "not judged" and "otherwise than the rig" in row["reason"], row
     # Fewer rings than the rig: a VLP-16 against the VLP-32C's rig, with and without a field.
     write_points(path, simulate_scan(0, "urban", sensor=PRESETS["vlp16"]))
     for drop_ring in (False, True):

@@ -256,15 +256,15 @@ class Rig:
         # The sweep's own cones disagree with the layout's. A catalogue match of another model
         # is another sensor; as many trusted rings, in elevation order, are the rig's (a
         # two-block unit's scan lines bend with the scene); else (a fault: dead lasers,
-        # removed structures, split cones) each return takes the layout's nearest cone, so
-        # that the ids stay the rig's and the fault is judged, not refused. More cones than
-        # the rig's that its layout does not hold either are another sensor.
+        # removed structures, thinning that splits a near-range unit's cones) each return
+        # takes the layout's nearest cone, so that the ids stay the rig's and the fault is
+        # judged, not refused. (A count of cones, or how many returns lie on the layout's, is
+        # no test of the sensor here: thinning a dome unit's sweep shifts both.)
         mine = CATALOGUE[self.sensor].name if self.sensor in CATALOGUE else None
         followed = None
         if found.n_rings != self.n_rings or not found.trusted:
             followed = follow_layout(xyz, self.layout)
-        more = found.n_rings > self.n_rings and (followed is None or not followed.trusted)
-        if more or (found.sensor is not None and mine is not None and found.sensor != mine):
+        if found.sensor is not None and mine is not None and found.sensor != mine:
             raise RigError(
                 f"the sweep's lasers are not the rig's ({found.describe()}): another sensor?"
             )
