@@ -15,28 +15,34 @@ from jaxfault.rings import RingLayout, Rings, elevation_deg, recover_rings
 
 __all__ = ["check_field", "field_layout", "rings_for_learning"]
 
+_CHECKED = 16384  # returns sampled (evenly, in the source's order) to check a ring field
+
 
 def check_field(xyz, rings: Rings, layout: RingLayout | None) -> None:
     """RigError unless a sweep's field rings (`xyz` (N, 3) metres) lie, in order, on the
-    rig's `layout` cones: more than a
-    fifth of the field's rings off their cone (by more than a third of the local gap) is
-    another numbering (top first, laser ids) or another sensor."""
+    rig's `layout` cones: more than a fifth of the field's rings off their cone (by more than
+    a third of the local gap, at least 0.2 degree) is another numbering (top first, laser ids)
+    or another sensor."""
     if layout is None or rings.n_rings == 0:
         return
     centres = np.asarray(layout.centres, np.float64)
-    xyz = np.asarray(xyz, np.float64)
+    # A fixed sample of the returns is plenty for a per-ring mean, and keeps the check a
+    # fraction of a millisecond on a 200,000-point sweep (every point: 15 ms).
+    step = max(1, len(rings.ring) // _CHECKED)
+    xyz = np.asarray(xyz, np.float64)[::step]
+    ring_ids = rings.ring[::step]
     if layout.rotation is not None:
         xyz = xyz @ np.asarray(layout.rotation).T
     if layout.origin_z:  # the cones' apex, where the layout measured one
         xyz = xyz - np.array([0.0, 0.0, layout.origin_z])
     far = np.hypot(xyz[:, 0], xyz[:, 1]) > 3.0
-    ring = rings.ring[far]
+    ring = ring_ids[far]
     inside = ring < len(centres)
     if np.count_nonzero(inside) < 32:
         return
     elevation = elevation_deg(xyz[far][inside])
     ring = ring[inside]
-    counts = np.bincount(ring, minlength=len(centres))
+    counts = np.bincount(ring, minlength=len(centres))  # rings with 20 sampled returns count
     mean = np.bincount(ring, elevation, minlength=len(centres)) / np.maximum(counts, 1)
     seen = (counts >= 20) & ~np.isnan(centres)
     alive = np.sort(centres[~np.isnan(centres)])
