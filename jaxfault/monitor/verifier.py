@@ -8,6 +8,7 @@ delivers concluded faults to callbacks.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -85,6 +86,7 @@ class Verifier:
         self.learn_rig = 0 if rig is not None or predictor is None else int(learn_rig)
         self._taught: list = []  # (cells, frame) of the frames that teach the rig
         self._learnt_from: list[int] = []
+        self._field_reference = None  # (xyz, Rings) of a learnt rig's last ring-field frame
         self.elevations_deg = None if elevations_deg is None else tuple(map(float, elevations_deg))
         self.config = config
         self.on_fault = on_fault
@@ -168,6 +170,11 @@ class Verifier:
         self._started = None
         start = time.perf_counter()
         xyz = check_sweep(xyz)
+        if ring is None and self._field_reference is not None and self.rig is not None:
+            reference, field = self._field_reference
+            keep = returns_mask(reference, self.predictor.data.grid_min_range)
+            layout = field_layout(np.asarray(reference, np.float64), keep, field)
+            self.rig, self._field_reference = dataclasses.replace(self.rig, layout=layout), None
         rings = rings_of(
             xyz, ring, self.rig, tracker=self.rings, elevations_deg=self.elevations_deg
         )
@@ -229,9 +236,9 @@ class Verifier:
         if len(self._taught) < self.learn_rig:
             return
         layout = rings.layout
-        if layout is None and rings.source == "field":  # ids for later ring-less frames
-            keep = returns_mask(xyz, self.predictor.data.grid_min_range)
-            layout = field_layout(np.asarray(xyz, np.float64), keep, rings)
+        # A field's ids for later ring-less frames: the layout is made when the first such
+        # frame comes (it recovers the rings once, 0.1-1 s), not in a frame of a field stream.
+        self._field_reference = (xyz, rings) if layout is None and rings.source == "field" else None
         cells = [c for c, _ in self._taught]
         if len({c.counts.shape[1] for c in cells}) != 1:
             self._taught = []

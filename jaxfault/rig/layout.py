@@ -29,7 +29,7 @@ def check_field(xyz, rings: Rings, layout: RingLayout | None) -> None:
     # A fixed sample of the returns is plenty for a per-ring mean, and keeps the check a
     # fraction of a millisecond on a 200,000-point sweep (every point: 15 ms).
     step = max(1, len(rings.ring) // _CHECKED)
-    xyz = np.asarray(xyz, np.float64)[::step]
+    xyz = np.asarray(np.asarray(xyz)[::step], np.float64)  # the sample, not the sweep, cast
     ring_ids = rings.ring[::step]
     if layout.rotation is not None:
         xyz = xyz @ np.asarray(layout.rotation).T
