@@ -19,6 +19,7 @@ import numpy as np
 from jaxfault import C_THRESH, CLASSES, c_model, flags_fault
 from jaxfault.faults import FAULT_VARIANTS, FaultConfig, apply_fault, fault_variant
 from jaxfault.io import PointCloud
+from jaxfault.rig import RigError
 from jaxfault.sweep import returns
 
 __all__ = ["FAULT_VARIANTS", "SweepResult", "check_sweeps", "fault_variants", "summarise"]
@@ -98,8 +99,6 @@ def check_sweeps(
 
 def _judge(predictor, cloud: PointCloud, rig, ringless: bool) -> np.ndarray:
     """The probabilities, or NaN where the sweep does not fit its rig (not judged)."""
-    from jaxfault.rig import RigError
-
     try:
         if ringless:
             return predictor.predict_sweep(cloud.xyz, None, rig=rig)[0]

@@ -240,16 +240,13 @@ class Verifier:
         # frame comes (it recovers the rings once, 0.1-1 s), not in a frame of a field stream.
         self._field_reference = (xyz, rings) if layout is None and rings.source == "field" else None
         cells = [c for c, _ in self._taught]
-        if len({c.counts.shape[1] for c in cells}) != 1:
-            self._taught = []
-            return
         try:
             self.rig = Rig.from_cells(
                 cells, n_rings=rings.n_rings, layout=layout,
                 ring_field=rings.source == "field",
             )  # fmt: skip
         except RigError:
-            self._taught = []  # the frames disagree (another rate): learn again
+            self._taught = []  # the frames disagree (another rate or grid): learn again
             return
         self.rig_source = "learnt"
         self._learnt_from = [f for _, f in self._taught]
