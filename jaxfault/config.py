@@ -224,6 +224,14 @@ class SourceConfig:
       shuffle_share: with `randomize`, the share of the scans that lose their ``ring`` field
         whose points are also shuffled, so that rings recovered from geometry alone are seen
         in training (the others keep the firing order a driver gives).
+      rig_share: with `randomize`, the share of the units that are rigs with a profile: each
+        gets its rig's own static occlusions drawn (a second unit above or below, a mast,
+        brackets, the vehicle's body in some sectors; :func:`jaxfault.sources.rig_blocks`)
+        and, on some, a laser or two that the unit lacks, and its examples are measured
+        against a :class:`jaxfault.rig.Rig` learnt from ANOTHER normal sweep of the same unit
+        (another scene of its family), as a user's rig is; the other units go without a
+        profile, as before.
+      rig_sensors: the presets the rig units draw from (empty: `sensors`).
     """
 
     kind: str = "sim"
@@ -237,10 +245,16 @@ class SourceConfig:
     tilt_deg: float = 3.0
     mounts: bool = False
     shuffle_share: float = 0.0
+    rig_share: float = 0.0
+    rig_sensors: tuple[str, ...] = ()
 
     def __post_init__(self):
         if not 0.0 <= self.shuffle_share <= 1.0:
             raise ValueError(f"shuffle_share must lie in [0, 1], got {self.shuffle_share}")
+        if not 0.0 <= self.rig_share <= 1.0:
+            raise ValueError(f"rig_share must lie in [0, 1], got {self.rig_share}")
+        if self.rig_share and not (self.kind == "sim" and self.randomize):
+            raise ValueError("rig_share needs the simulator source with randomize=True")
         if self.kind not in KINDS:
             raise ValueError(f"source kind must be one of {KINDS}, got {self.kind!r}")
         if self.kind == "directory" and not self.path:
@@ -249,7 +263,7 @@ class SourceConfig:
         if unknown:
             raise ValueError(f"unknown scene families {sorted(unknown)}; known: {SCENE_FAMILIES}")
         known = sensor_presets()
-        unknown = set(self.sensors) - set(known)
+        unknown = (set(self.sensors) | set(self.rig_sensors)) - set(known)
         if unknown or not self.sensors:
             raise ValueError(f"unknown sensors {sorted(unknown)}; known: {known}")
 

@@ -82,7 +82,20 @@ def assign_splits(scan_ids: list[str], config: DataConfig) -> dict[str, list[str
 
 def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
     """The four examples (normal + each fault) of one source scan, measured as the predictor
-    measures a sweep (:func:`jaxfault.sweep.measure`)."""
+    measures a sweep (:func:`jaxfault.sweep.measure`); a rig scan's against its profile
+    (:func:`rig_profile`)."""
+    from jaxfault.rig import RigError
+
+    rig = rig_profile(scan_id, config)
+    if rig is not None:
+        try:
+            return _examples(scan_id, cloud, config, rig)
+        except RigError as error:
+            logger.info("scan %s does not fit its rig profile, goes without: %s", scan_id, error)
+    return _examples(scan_id, cloud, config, None)
+
+
+def _examples(scan_id: str, cloud, config: DataConfig, rig) -> list[dict]:
     # Imported here, where the work is: `python -m jaxfault.data build --help` and the
     # loading of a built split need neither JAX nor the fault generators.
     import jax
@@ -90,6 +103,11 @@ def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
     from jaxfault.faults import apply_fault
     from jaxfault.sweep import measure, returns
 
+    ringless = rig is not None and cloud.ring is None
+    if ringless:
+        # A ring-less sweep judged against a rig is numbered by its layout, as a user's is
+        # (check --drop-ring --rig): the faults act on those rings.
+        cloud = dataclasses.replace(cloud, ring=rig.rings(cloud.xyz).ring)
     # A fault of the sensor acts on every return it gives (a dirty window does not know the
     # range filter), with the rings they came with or were recovered with.
     cloud = returns(cloud, config)
@@ -98,7 +116,13 @@ def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
         key = jax.random.fold_in(jax.random.key(config.seed), scan_seed(scan_id))
         key = jax.random.fold_in(key, class_id)
         faulted, info = apply_fault(class_id, cloud, key, config.faults)
-        sweep = measure(faulted.xyz, faulted.ring, config, key=jax.random.fold_in(key, 99))
+        sweep = measure(
+            faulted.xyz,
+            None if ringless else faulted.ring,
+            config,
+            key=jax.random.fold_in(key, 99),
+            rig=rig,
+        )
         examples.append(
             {
                 "points": np.asarray(sweep.points),
@@ -111,6 +135,23 @@ def make_examples(scan_id: str, cloud, config: DataConfig) -> list[dict]:
             }
         )
     return examples
+
+
+def rig_profile(scan_id: str, config: DataConfig):
+    """The :class:`jaxfault.rig.Rig` a simulated rig scan is measured against
+    (``SourceConfig.rig_share``): learnt from another normal sweep of its unit, read as the
+    scan is (with its ring field or without). None for other scans, and where that sweep
+    gives no rig (its rings not recoverable): the scan then goes without a profile."""
+    from jaxfault.rig import Rig, RigError
+    from jaxfault.sources import is_rig, load_sibling
+
+    if not is_rig(config.source, scan_id):
+        return None
+    try:
+        return Rig.learn([load_sibling(config.source, scan_id)], config)
+    except RigError as error:
+        logger.info("scan %s goes without a rig profile: %s", scan_id, error)
+        return None
 
 
 def _write_npz_atomic(path: Path, arrays: dict) -> None:

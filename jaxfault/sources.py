@@ -28,9 +28,12 @@ from jaxfault.io import SUFFIX_TEXT, PointCloud, PointCloudError, infer_format, 
 __all__ = [
     "SkippedScan",
     "SourceConfig",
+    "is_rig",
     "iter_scans",
     "list_scans",
     "load_scan",
+    "load_sibling",
+    "rig_blocks",
     "scan_seed",
     "scan_sensor",
 ]
@@ -82,27 +85,41 @@ def load_scan(config: SourceConfig, scan_id: str) -> PointCloud:
       PointCloudError: the file is malformed or holds no finite point.
     """
     if config.kind == "sim":
-        from jaxfault.sim import simulate_scan
-
-        _, family, index = scan_id.split("/")
-        sensor, keep_ring = scan_sensor(config, scan_id)
-        cloud = simulate_scan(int(index), family, sensor=sensor)
-        if keep_ring:
-            return cloud
-        if shuffles_points(config, scan_id):
-            order = np.random.default_rng(scan_seed(scan_id)).permutation(len(cloud))
-            fields = {f: getattr(cloud, f) for f in ("intensity", "time")}
-            cloud = dataclasses.replace(
-                cloud,
-                xyz=cloud.xyz[order],
-                **{f: None if v is None else v[order] for f, v in fields.items()},
-            )
-        return dataclasses.replace(cloud, ring=None)
+        _, _, index = scan_id.split("/")
+        return _simulated(config, scan_id, int(index), scan_seed(scan_id))
     path = Path(config.path) / scan_id
     cloud = read_points(path)
     if len(cloud) == 0:
         raise PointCloudError(path, "no finite points")
     return cloud
+
+
+def load_sibling(config: SourceConfig, scan_id: str) -> PointCloud:
+    """Another normal sweep of a simulated scan's unit, as the scan is read (ring field or
+    not, shuffled or not): the same unit on the same rig in another scene of its family, the
+    sweep a rig profile (``SourceConfig.rig_share``) is learnt from."""
+    seed = scan_seed(f"{scan_id}/sibling")
+    return _simulated(config, scan_id, seed % 2**31, seed)
+
+
+def _simulated(config: SourceConfig, scan_id: str, seed: int, order_seed: int) -> PointCloud:
+    """Scene `seed` seen by the scan's unit; `order_seed` shuffles a shuffled scan."""
+    from jaxfault.sim import simulate_scan
+
+    family = scan_id.split("/")[1]
+    sensor, keep_ring = scan_sensor(config, scan_id)
+    cloud = simulate_scan(seed, family, sensor=sensor)
+    if keep_ring:
+        return cloud
+    if shuffles_points(config, scan_id):
+        order = np.random.default_rng(order_seed).permutation(len(cloud))
+        fields = {f: getattr(cloud, f) for f in ("intensity", "time")}
+        cloud = dataclasses.replace(
+            cloud,
+            xyz=cloud.xyz[order],
+            **{f: None if v is None else v[order] for f, v in fields.items()},
+        )
+    return dataclasses.replace(cloud, ring=None)
 
 
 def iter_scans(
@@ -144,6 +161,12 @@ def scan_sensor(config: SourceConfig, scan_id: str):
 
     rng = np.random.default_rng(np.random.SeedSequence([scan_seed(scan_id), 23]))
     base = PRESETS[config.sensors[int(rng.integers(len(config.sensors)))]]
+    rig = is_rig(config, scan_id)
+    # The rig's own draws come from their own stream, so that every other draw stays as it
+    # was without rigs.
+    rig_rng = np.random.default_rng(np.random.SeedSequence([scan_seed(scan_id), 31]))
+    if rig and config.rig_sensors:
+        base = PRESETS[config.rig_sensors[int(rig_rng.integers(len(config.rig_sensors)))]]
     if not config.randomize:
         if config.rotation_hz != base.rotation_hz:
             base = at_rate(base, config.rotation_hz)
@@ -175,7 +198,46 @@ def scan_sensor(config: SourceConfig, scan_id: str):
             sensor = dataclasses.replace(sensor, pitch_deg=float(tilt[0]), roll_deg=float(tilt[1]))
         elif kind < 0.3:  # high on a truck
             sensor = dataclasses.replace(sensor, height=float(rng.uniform(2.5, 4.0)))
+    if rig:
+        absent = rig_rng.permutation(sensor.n_lasers)[: rig_rng.choice([0, 0, 1, 2])]
+        sensor = dataclasses.replace(
+            sensor,
+            blocks=rig_blocks(sensor.elevations_deg, rig_rng),
+            absent_lasers=tuple(int(i) for i in sorted(absent)),
+        )
     return sensor, keeps_ring
+
+
+def is_rig(config: SourceConfig, scan_id: str) -> bool:
+    """Whether a simulated scan's unit is a rig with a profile (``SourceConfig.rig_share``)."""
+    if not (config.kind == "sim" and config.randomize and config.rig_share):
+        return False
+    rng = np.random.default_rng(np.random.SeedSequence([scan_seed(scan_id), 37]))
+    return bool(rng.random() < config.rig_share)
+
+
+# What hides part of a rig's view in every sweep, as (share of the field of view from its
+# bottom, to share, azimuth width range in degrees): a second unit or a roof edge over the
+# upper lasers, a mast over all of them, a bracket or the vehicle's body over the lower ones.
+_RIG_PARTS = {
+    "unit": ((0.5, 0.85), (1.0, 1.0), (30.0, 120.0)),
+    "mast": ((0.0, 0.0), (1.0, 1.0), (2.0, 8.0)),
+    "bracket": ((0.0, 0.0), (0.1, 0.6), (5.0, 30.0)),
+    "body": ((0.0, 0.0), (0.3, 0.8), (40.0, 150.0)),
+}
+
+
+def rig_blocks(elevations_deg, rng: np.random.Generator) -> tuple:
+    """One to three of a rig's static occlusions (``SensorConfig.blocks``) for a unit with
+    these lasers' elevations: parts of :data:`_RIG_PARTS` at random azimuths."""
+    low = min(elevations_deg)
+    span = max(elevations_deg) - low
+    blocks = []
+    for _ in range(int(rng.integers(1, 4))):
+        bottom, top, width = _RIG_PARTS[str(rng.choice(list(_RIG_PARTS)))]
+        band = (low + rng.uniform(*bottom) * span, low + rng.uniform(*top) * span)
+        blocks.append((*map(float, band), float(rng.uniform(0, 360)), float(rng.uniform(*width))))
+    return tuple(blocks)
 
 
 def shuffles_points(config: SourceConfig, scan_id: str) -> bool:

@@ -168,6 +168,37 @@ def test_example_grids_count_every_return_of_the_sweep():
     assert examples[2]["grid"][..., 0].mean() < examples[0]["grid"][..., 0].mean()
 
 
+def test_a_rig_scans_examples_are_measured_against_a_rig_of_another_sweep():
+    import dataclasses
+
+    from jaxfault.data import make_examples, rig_profile
+    from jaxfault.sources import list_scans, load_scan, load_sibling, scan_sensor
+    from jaxfault.sweep import measure
+
+    source = SourceConfig(sensors=("vlp16",), randomize=True, rig_share=1.0)
+    config = DataConfig(source=source, n_input=128)
+    scan_id = next(
+        i for i in list_scans(source, 20) if any(b[3] >= 20 for b in scan_sensor(source, i)[0].blocks)
+    )
+    cloud = load_scan(source, scan_id)
+    rig = rig_profile(scan_id, config)
+    assert rig is not None and rig.sweeps == 1 and rig.mask.any()
+    # Learnt from the unit's other sweep: its mask is the rig's blocks, not this scene's.
+    sibling = load_sibling(source, scan_id)
+    assert not np.array_equal(sibling.xyz[:100], cloud.xyz[:100])
+    examples = make_examples(scan_id, cloud, config)
+    normal = examples[0]["grid"][..., 0]
+    # Without the profile the rig's own blocked cells read as empty; against it, they read as
+    # their ring's typical occupancy, and the faults still lower the grid.
+    plain = measure(cloud.xyz, cloud.ring, config)
+    blocked = plain.grid[..., 0] < 0.05
+    assert blocked.any() and normal[blocked].mean() > 0.3
+    assert examples[2]["grid"][..., 0].mean() < normal.mean()  # global occlusion
+    # Without rig_share the same scan goes without a profile.
+    plainer = dataclasses.replace(config, source=dataclasses.replace(source, rig_share=0.0))
+    assert rig_profile(scan_id, plainer) is None
+
+
 def _children(pid: int) -> set[int]:
     """Live (not zombie) child processes of `pid`, from /proc."""
     found = set()

@@ -299,3 +299,17 @@ def test_dead_lasers_on_a_ringless_sweep_are_judged_against_its_rig(shipped, tmp
     write_points(path, PointCloud(reference.xyz[~dead]))
     row = check_file(shipped, path, rig=rig)
     assert row["verdict"] == "channel_failure", row
+
+
+def test_a_rig_keeps_the_lasers_that_saw_nothing_on_its_reference(shipped):
+    from jaxfault.sweep import measure
+
+    # The reference saw nothing on its two top lasers (an open sky); a later sweep where they
+    # return is still the rig's, not "another sensor".
+    full = simulate_scan(3, "urban", sensor=PRESETS["vlp16"])
+    sky = full.select(full.ring < 14)
+    rig = Rig.learn([sky], shipped.data)
+    assert rig.sensor == "vlp16" and rig.n_rings == 16
+    assert not rig.level[14:].any()
+    sweep = measure(full.xyz, full.ring, shipped.data, rig=rig)
+    assert sweep.grid.shape == measure(full.xyz, full.ring, shipped.data).grid.shape

@@ -448,3 +448,31 @@ def test_ground_height_broadcasts_its_coordinates():
     assert grid.shape == (5, 7)
     np.testing.assert_array_equal(grid[2], ground.height(x, np.full(7, y[2])))
     assert ground.height(np.float64(1.0), y).shape == (5,)
+
+
+def test_a_rigs_blocks_and_absent_lasers_never_return():
+    # A mast over every laser at 90 degrees and a bracket under the lowest third at 270; the
+    # unit lacks laser 5 (firing order).
+    low, high = min(HDL32E_20HZ.elevations_deg), max(HDL32E_20HZ.elevations_deg)
+    rig = dataclasses.replace(
+        HDL32E_20HZ,
+        ego_body=False,
+        blocks=((low, high, 90.0, 10.0), (low, low + (high - low) / 3, 270.0, 30.0)),
+        absent_lasers=(5,),
+    )
+    free = dataclasses.replace(rig, blocks=(), absent_lasers=())
+    cloud, reference = simulate_scan(4, sensor=rig), simulate_scan(4, sensor=free)
+    az = np.degrees(np.arctan2(cloud.xyz[:, 1], cloud.xyz[:, 0])) % 360.0
+    az_free = np.degrees(np.arctan2(reference.xyz[:, 1], reference.xyz[:, 0])) % 360.0
+    assert not np.any(np.abs(az - 90.0) < 4.0)
+    assert np.count_nonzero(np.abs(az_free - 90.0) < 4.0) > 100
+    bottom = np.argsort(HDL32E_20HZ.elevations_deg)[:10]  # the lowest third's lasers
+    low_ring = np.isin(cloud.ring, HDL32E_20HZ.laser_ring[bottom])
+    assert not np.any(low_ring & (np.abs(az - 270.0) < 12.0))
+    assert np.count_nonzero(~low_ring & (np.abs(az - 270.0) < 12.0)) > 100  # above the bracket
+    assert not np.any(cloud.ring == HDL32E_20HZ.laser_ring[5])
+    assert np.count_nonzero(reference.ring == HDL32E_20HZ.laser_ring[5]) > 100
+    with pytest.raises(ValueError, match="absent_lasers"):
+        dataclasses.replace(rig, absent_lasers=(32,))
+    with pytest.raises(ValueError, match="block"):
+        dataclasses.replace(rig, blocks=((3.0, 1.0, 0.0, 10.0),))

@@ -1,5 +1,6 @@
 """Normal-scan sources: simulator ids, directory listing, bad files skipped and reported."""
 
+import dataclasses
 import logging
 
 import numpy as np
@@ -9,9 +10,12 @@ from jaxfault.io import PointCloud, write_points
 from jaxfault.sim import PRESETS, simulate_scan
 from jaxfault.sources import (
     SourceConfig,
+    is_rig,
     iter_scans,
     list_scans,
     load_scan,
+    load_sibling,
+    rig_blocks,
     scan_seed,
     scan_sensor,
 )
@@ -107,3 +111,41 @@ def test_scan_seed_stable():
     assert scan_seed("sim/urban/000001") == scan_seed("sim/urban/000001")
     assert scan_seed("a") != scan_seed("b")
     assert 0 <= scan_seed("x") < 2**32
+
+
+def test_rig_units_get_blocks_and_a_sibling_sweep_of_the_same_unit():
+    plain = SourceConfig(sensors=("hdl32e", "vlp16"), randomize=True, shuffle_share=0.5)
+    rigs = dataclasses.replace(plain, rig_share=0.5, rig_sensors=("os1_128",))
+    ids = list_scans(rigs, 40)
+    flags = [is_rig(rigs, i) for i in ids]
+    assert 8 < sum(flags) < 32 and not any(is_rig(plain, i) for i in ids)
+    for scan_id, rig in zip(ids, flags, strict=True):
+        sensor, keep = scan_sensor(rigs, scan_id)
+        before, keep_before = scan_sensor(plain, scan_id)
+        if not rig:  # a unit that is no rig is drawn as without rigs
+            assert (sensor, keep) == (before, keep_before)
+            continue
+        assert sensor.name == "OS1-128" and 1 <= len(sensor.blocks) <= 3
+        assert keep == keep_before and sensor.rotation_hz == before.rotation_hz
+        assert len(sensor.absent_lasers) <= 2
+    scan_id = ids[flags.index(True)]
+    cloud, sibling = load_scan(rigs, scan_id), load_sibling(rigs, scan_id)
+    assert (cloud.ring is None) == (sibling.ring is None)
+    assert len(cloud) != len(sibling)  # another scene, the same unit
+    again = load_sibling(rigs, scan_id)
+    np.testing.assert_array_equal(sibling.xyz, again.xyz)
+    with pytest.raises(ValueError, match="rig_share"):
+        SourceConfig(rig_share=0.5)  # without randomize
+    with pytest.raises(ValueError, match="rig_share"):
+        SourceConfig(randomize=True, rig_share=1.5)
+
+
+def test_rig_blocks_lie_in_the_units_field_of_view():
+    rng = np.random.default_rng(0)
+    elevations = PRESETS["vlp16"].elevations_deg
+    for _ in range(50):
+        blocks = rig_blocks(elevations, rng)
+        assert 1 <= len(blocks) <= 3
+        for low, high, centre, width in blocks:
+            assert min(elevations) <= low < high <= max(elevations) + 1e-9
+            assert 0.0 <= centre < 360.0 and 2.0 <= width <= 150.0

@@ -152,12 +152,17 @@ class Rig:
             matched = matched or rings.sensor or (layout.sensor if layout is not None else None)
             n_rings = max(n_rings, rings.n_rings)
             measured.append(ring_cells(np.compress(keep, xyz, axis=0), rings.ring[keep], sectors))
+        key = sensor or _catalogue_key(matched, max(c.n_rings for c in measured))
+        if key is not None:
+            # The unit's lasers, also those that saw nothing on the reference (an open scene's
+            # upper rings): a later sweep where they return is still this rig's.
+            n_rings = max(n_rings, CATALOGUE[key].n_lasers)
         return cls.from_cells(
             measured,
             n_rings=n_rings,
             layout=layout,
             mount=_mount(clouds[0].xyz, layout, data.grid_min_range),
-            sensor=sensor or _catalogue_key(matched, max(c.n_rings for c in measured)),
+            sensor=key,
             ring_field=not drop_ring and all(c.ring is not None for c in clouds),
         )
 

@@ -138,14 +138,19 @@ def _imperfect_losses(sensor, rng, signal, reflectivity, measured) -> np.ndarray
 
 
 def _mount_blocked(sensor: SensorConfig) -> np.ndarray:
-    """(F, L) rays that hit the sensor's own mount (see ``SensorConfig.mount_block_deg``)."""
+    """(F, L) rays that hit the sensor's own mount or rig (``SensorConfig.mount_block_deg``,
+    ``blocks``) or come from a laser the unit lacks (``absent_lasers``)."""
     _, azimuth, _ = ray_directions(sensor)
-    if sensor.mount_block_deg is None:
-        return np.zeros((len(azimuth), sensor.n_lasers), bool)
-    low = np.asarray(sensor.elevations_deg) <= sensor.mount_block_deg
-    centre, width = sensor.mount_block_azimuth
-    offset = np.abs((np.degrees(azimuth) - centre + 180.0) % 360.0 - 180.0)
-    return (offset <= width / 2.0)[:, None] & low[None, :]
+    blocked = np.zeros((len(azimuth), sensor.n_lasers), bool)
+    elevation = np.asarray(sensor.elevations_deg)
+    windows = list(sensor.blocks)
+    if sensor.mount_block_deg is not None:
+        windows.append((-np.inf, sensor.mount_block_deg, *sensor.mount_block_azimuth))
+    for low, high, centre, width in windows:
+        offset = np.abs((np.degrees(azimuth) - centre + 180.0) % 360.0 - 180.0)
+        blocked |= (offset <= width / 2.0)[:, None] & ((elevation >= low) & (elevation <= high))
+    blocked[:, list(sensor.absent_lasers)] = True
+    return blocked
 
 
 def _is_night(seed: int, night: bool | None) -> bool:

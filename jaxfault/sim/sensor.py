@@ -66,6 +66,11 @@ class SensorConfig:
         (a table, tripod, roof rack or bracket) closer than the minimum range, within the
         azimuth window `mount_block_azimuth`: no return. None for a free view.
       mount_block_azimuth: (centre, width) of that window, degrees (360 = all round).
+      blocks: the rig's own static occlusions, each ``(low, high, centre, width)``: lasers
+        whose elevation lies in [low, high] degrees hit something of the rig closer than the
+        minimum range within ``width`` degrees of azimuth around ``centre`` (a second unit, a
+        mast, a bracket, the vehicle's body beside a low unit): no return there, every sweep.
+      absent_lasers: lasers (firing-order indices) that never return on this unit.
       returns: the return mode, 1 (single) or 2 (dual: strongest and last, both reported for
         every firing, the same point twice where one surface took the beam, as Hesai and
         Velodyne units in dual mode do).
@@ -92,6 +97,8 @@ class SensorConfig:
     unit_seed: int = 0
     mount_block_deg: float | None = None
     mount_block_azimuth: tuple[float, float] = (0.0, 360.0)
+    blocks: tuple[tuple[float, float, float, float], ...] = ()
+    absent_lasers: tuple[int, ...] = ()
     returns: int = 1
 
     def __post_init__(self):
@@ -105,6 +112,10 @@ class SensorConfig:
             raise ValueError("a sensor needs at least one laser")
         if self.returns not in (1, 2):
             raise ValueError(f"returns must be 1 (single) or 2 (dual), got {self.returns}")
+        if any(not 0 <= i < len(self.elevations_deg) for i in self.absent_lasers):
+            raise ValueError(f"absent_lasers must be laser indices in [0, {self.n_lasers})")
+        if any(len(b) != 4 or b[0] > b[1] for b in self.blocks):
+            raise ValueError("each block is (low, high, centre, width) with low <= high")
         if not 0 <= self.weak_beams <= len(self.elevations_deg):
             raise ValueError(f"weak_beams must be in [0, {len(self.elevations_deg)}]")
         for name in ("beam_dropout", "gap_rate", "near_loss"):
