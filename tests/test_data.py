@@ -177,9 +177,12 @@ def test_a_rig_scans_examples_are_measured_against_a_rig_of_another_sweep():
 
     source = SourceConfig(sensors=("vlp16",), randomize=True, rig_share=1.0)
     config = DataConfig(source=source, n_input=128)
-    scan_id = next(
-        i for i in list_scans(source, 20) if any(b[3] >= 20 for b in scan_sensor(source, i)[0].blocks)
-    )
+    wide = [
+        i
+        for i in list_scans(source, 20)
+        if max(b[3] for b in scan_sensor(source, i)[0].blocks) >= 20
+    ]
+    scan_id = wide[0]
     cloud = load_scan(source, scan_id)
     rig = rig_profile(scan_id, config)
     assert rig is not None and rig.sweeps == 1 and rig.mask.any()
