@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from jaxfault.cli import log_to_stderr
-from jaxfault.config import load_config, overrides_help
+from jaxfault.config import TrainConfig, load_config, overrides_help
 from jaxfault.memory import keep_freed_memory
 
 
@@ -53,7 +53,7 @@ def main(argv=None):
     if args.init is not None:
         overrides.append(f"init={args.init}")
     try:
-        config = load_config(args.config, overrides)
+        config = load_config(args.config, overrides, kind=TrainConfig)
         result = train_and_evaluate(config, args.workdir, progress=not args.no_progress)
     except (FileNotFoundError, ValueError) as exc:
         if os.environ.get("JAXFAULT_DEBUG"):

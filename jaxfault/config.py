@@ -603,14 +603,18 @@ def _tuples(value):
 # --- config files and overrides -----------------------------------------------------------
 
 
-def load_config(path: str | os.PathLike, overrides: list[str] = ()) -> TrainConfig:
+def load_config(
+    path: str | os.PathLike, overrides: list[str] = (), *, kind: type | None = None
+) -> TrainConfig:
     """Runs ``get_config()`` of a config file, then applies ``key.sub=value`` overrides; all
-    overrides of one section are applied together.
+    overrides of one section are applied together. With `kind`, the config must be one
+    (:class:`TrainConfig` for training, :class:`VerifierConfig` for the stream).
 
     Raises:
       FileNotFoundError: no such config file (the message lists ``configs/``).
       ValueError: not a Python file, not valid Python, no ``get_config()`` or one that returns
-        no config; a malformed override, an unknown field or a value of the wrong type.
+        no config or one of another kind; a malformed override, an unknown field or a value of
+        the wrong type.
     """
     path = Path(path)
     if not path.is_file():
@@ -632,6 +636,11 @@ def load_config(path: str | os.PathLike, overrides: list[str] = ()) -> TrainConf
         raise ValueError(
             f"get_config() of {path} returned a value of type {type(config).__name__}, not a "
             "config dataclass"
+        )
+    if kind is not None and not isinstance(config, kind):
+        raise ValueError(
+            f"config file {path} gives a {type(config).__name__}; a {kind.__name__} was expected "
+            f"here"
         )
     return apply_overrides(config, overrides)
 

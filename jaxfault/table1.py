@@ -376,7 +376,7 @@ def main(argv=None) -> int:
     if unknown:
         parser.error(f"unrecognised arguments {unknown}")
     try:
-        config = load_config(args.config, [r[len("--config.") :] for r in rest])
+        config = load_config(args.config, [r[len("--config.") :] for r in rest], kind=TrainConfig)
         run_table1(
             config,
             args.workdir,

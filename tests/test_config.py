@@ -14,6 +14,7 @@ from jaxfault.config import (
     ModelConfig,
     SourceConfig,
     TrainConfig,
+    VerifierConfig,
     from_json,
     load_config,
     parse_value,
@@ -67,6 +68,20 @@ def test_overrides_of_one_section_apply_together():
 def test_missing_config_file_names_the_configs():
     with pytest.raises(FileNotFoundError, match="default.py"):
         load_config(ROOT / "configs" / "nonexistent.py")
+
+
+def test_a_config_of_another_kind_is_one_line_naming_the_kind_expected(capsys):
+    sys.path.insert(0, str(ROOT))
+    try:
+        from train import main as train_main
+    finally:
+        sys.path.remove(str(ROOT))
+    assert train_main(["--config", str(ROOT / "configs" / "verifier.py"), "--workdir", "/x"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "gives a VerifierConfig; a TrainConfig was expected" in err
+    with pytest.raises(ValueError, match="gives a TrainConfig; a VerifierConfig"):
+        load_config(DEFAULT, kind=VerifierConfig)
+    assert isinstance(load_config(DEFAULT, kind=TrainConfig), TrainConfig)
 
 
 def test_table1_config_is_the_main_job_at_7_epochs_with_a_half_width_cnn():

@@ -472,3 +472,18 @@ def test_cli_help_needs_no_jax(module):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "False", out.stdout[-500:] + out.stderr
+
+
+def test_the_monitor_and_its_alias_name_themselves_in_their_usage(capsys):
+    import subprocess
+    import sys
+
+    from jaxfault.monitor.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert capsys.readouterr().out.startswith("usage: python -m jaxfault.monitor ")
+    alias = subprocess.run(
+        [sys.executable, "-m", "jaxfault.stream", "--help"], capture_output=True, text=True
+    )
+    assert alias.returncode == 0 and alias.stdout.startswith("usage: python -m jaxfault.stream ")

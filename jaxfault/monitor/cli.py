@@ -84,18 +84,18 @@ def _verifier_config(args):
     then every threshold flag given on the command line."""
     from jaxfault.config import VerifierConfig, load_config
 
-    base = VerifierConfig() if args.config is None else load_config(args.config)
-    if not isinstance(base, VerifierConfig):
-        raise ValueError(f"{args.config}: get_config() must return a VerifierConfig")
+    base = (
+        VerifierConfig() if args.config is None else load_config(args.config, kind=VerifierConfig)
+    )
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(VerifierConfig)}
     return dataclasses.replace(base, **{k: v for k, v in given.items() if v is not None})
 
 
-def main(argv=None) -> int:
+def main(argv=None, prog: str = "python -m jaxfault.monitor") -> int:
     from jaxfault.config import VerifierConfig
 
     parser = argparse.ArgumentParser(
-        prog="python -m jaxfault.stream",
+        prog=prog,
         description="Run the stepwise lidar fault verifier on a stream; one JSON line a frame.",
     )
     parser.add_argument("--source", required=True, choices=("directory", "rosbag", "pcap", "sim"))
