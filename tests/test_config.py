@@ -127,3 +127,22 @@ def test_config_files_import_no_training_stack():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT
     )
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_readme_names_the_dependencies_pyproject_installs():
+    import re
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    runtime = readme[readme.index("This installs the runtime dependencies (") :]
+    runtime, test = runtime.split(" and the `test` extra (", 1)
+    test = test.split(")", 1)[0]
+
+    def names(requirements):
+        return {re.split(r"[<>=\[ ]", r, maxsplit=1)[0] for r in requirements}
+
+    for name in names(project["dependencies"]):
+        assert name in runtime and name not in test, name
+    for name in names(project["optional-dependencies"]["test"]):
+        assert name in test, name
