@@ -594,6 +594,25 @@ def from_json(cls, data: dict):
     return cls(**kwargs)
 
 
+def differing_fields(found: dict, wanted: dict, prefix: str = "") -> list[str]:
+    """The dotted names of the fields where two :func:`to_json` dicts differ."""
+    names = []
+    for key in sorted(set(found) | set(wanted)):
+        a, b = found.get(key), wanted.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            names.extend(differing_fields(a, b, f"{prefix}{key}."))
+        elif a != b:
+            names.append(f"{prefix}{key}")
+    return names
+
+
+def differing_text(found: dict, wanted: dict, shown: int = 6) -> str:
+    """The first `shown` of :func:`differing_fields`, and how many more; "" where equal."""
+    fields = differing_fields(found, wanted)
+    more = f" and {len(fields) - shown} more" if len(fields) > shown else ""
+    return ", ".join(fields[:shown]) + more
+
+
 def _tuples(value):
     if isinstance(value, list):
         return tuple(_tuples(v) for v in value)

@@ -46,7 +46,7 @@ from tqdm import tqdm
 import jaxfault
 from jaxfault import CLASSES
 from jaxfault.cli import log_to_stderr
-from jaxfault.config import DataConfig, SourceConfig
+from jaxfault.config import DataConfig, SourceConfig, differing_text
 from jaxfault.io import SUFFIX_TEXT, is_scan_file
 from jaxfault.memory import keep_freed_memory
 from jaxfault.sources import SkippedScan, iter_scans, list_scans, scan_seed
@@ -189,8 +189,7 @@ def _build_shard(path: str, scan_ids: list[str], config: DataConfig) -> int:
     return len(scan_ids) - len(skipped)
 
 
-def _shard_tasks(out: Path, config: DataConfig) -> list[tuple[str, list[str]]]:
-    ids = list_scans(config.source, config.num_scans)
+def _shard_tasks(out: Path, config: DataConfig, ids: list[str]) -> list[tuple[str, list[str]]]:
     tasks = []
     for split, members in assign_splits(ids, config).items():
         (out / split).mkdir(parents=True, exist_ok=True)
@@ -207,8 +206,9 @@ def _check_build_config(out: Path, config: DataConfig) -> None:
         found = json.loads(record.read_text())
         if found != wanted:
             raise ValueError(
-                f"{out} holds a build of a different configuration or version; use another "
-                f"--out or delete it (found {found}, wanted {wanted})"
+                f"{out} holds a build of a different configuration or version (differing: "
+                f"{differing_text(found, wanted)}); "
+                f"use another --out or delete it"
             )
         return
     out.mkdir(parents=True, exist_ok=True)
@@ -233,8 +233,9 @@ def build_dataset(
       progress: show a progress bar with ETA on stderr.
     """
     out = Path(out)
+    ids = list_scans(config.source, config.num_scans)  # a bad source is refused before a write
     _check_build_config(out, config)
-    tasks = _shard_tasks(out, config)
+    tasks = _shard_tasks(out, config, ids)
     todo = [t for t in tasks if not Path(t[0]).exists()]
     total_scans = sum(len(ids) for _, ids in tasks)
     bar = tqdm(

@@ -34,7 +34,13 @@ from tqdm import tqdm
 
 import jaxfault
 from jaxfault.checkpoint import locate_checkpoint, restore_weights
-from jaxfault.config import RESUMABLE_FIELDS, AugmentConfig, TrainConfig, load_config
+from jaxfault.config import (
+    RESUMABLE_FIELDS,
+    AugmentConfig,
+    TrainConfig,
+    differing_text,
+    load_config,
+)
 from jaxfault.data import build_dataset, load_split
 from jaxfault.models import create_model, param_count, split_model
 
@@ -134,20 +140,26 @@ def predict_split(logits_fn, params, rest, data: dict, batch_size: int, sharding
 
 
 def _check_workdir(workdir: Path, config: TrainConfig) -> None:
+    """ValueError where `workdir` holds a run of another configuration; writes nothing."""
     record = workdir / "config.json"
-    wanted = config.to_json()
     if record.exists():
         found = json.loads(record.read_text())
         strip = lambda c: {k: v for k, v in c.items() if k not in RESUMABLE_FIELDS}  # noqa: E731
-        if strip(found) != strip(wanted):
+        shown = differing_text(strip(found), strip(config.to_json()))
+        if shown:
             raise ValueError(
-                f"{workdir} holds a run with a different configuration; resume it with the same "
-                f"config (only {', '.join(RESUMABLE_FIELDS)} may change) or use another "
-                f"--workdir"
+                f"{workdir} holds a run with a different configuration (differing: {shown}); "
+                f"resume it with the same config (only {', '.join(RESUMABLE_FIELDS)} may "
+                f"change) or use another --workdir"
             )
+
+
+def _record_config(workdir: Path, config: TrainConfig) -> None:
+    """Writes the run's config.json, once its inputs are known good."""
     workdir.mkdir(parents=True, exist_ok=True)
+    record = workdir / "config.json"
     tmp = record.with_suffix(".tmp")
-    tmp.write_text(json.dumps(wanted, indent=2, sort_keys=True))
+    tmp.write_text(json.dumps(config.to_json(), indent=2, sort_keys=True))
     os.replace(tmp, record)
 
 
@@ -301,8 +313,9 @@ def train_and_evaluate(
 ) -> dict:
     """Trains (or resumes) a run in `workdir`; returns the final validation metrics.
 
-    Phases: check the workdir, build (or resume) the dataset, restore or initialise the state,
-    then per epoch: train, evaluate on the validation split, record, checkpoint.
+    Phases: check the workdir, build (or resume) the dataset, record the config once the
+    inputs are validated, restore or initialise the state, then per epoch: train, evaluate on
+    the validation split, record, checkpoint.
     """
     if config.distributed:
         jax.distributed.initialize()
@@ -319,6 +332,7 @@ def train_and_evaluate(
 
     mesh = _mesh()
     steps_per_epoch = _check_batches(config, mesh, len(train["label"]))
+    _record_config(workdir, config)  # after the inputs are validated: a failed start leaves none
     batch_sharding = NamedSharding(mesh, P("data"))
     tx = make_optimizer(config, -(-len(train["label"]) // config.batch_size))
     latest, best = checkpoint_managers(workdir)

@@ -107,10 +107,19 @@ def test_two_workers_same_result(built, tmp_path):
 
 def test_incompatible_config_refused(built):
     out, _ = built
-    with pytest.raises(ValueError, match="different configuration"):
+    with pytest.raises(ValueError, match="different configuration") as refused:
         build_dataset(
             out, DataConfig(num_scans=10, n_input=128, scans_per_shard=2), workers=1, progress=False
         )
+    # One short line that names what differs.
+    assert "config.n_input" in str(refused.value) and len(str(refused.value)) < 400
+
+
+def test_a_bad_source_writes_nothing(tmp_path):
+    bad = DataConfig(source=SourceConfig(kind="directory", path=str(tmp_path / "missing")))
+    with pytest.raises(ValueError, match="does not exist"):
+        build_dataset(tmp_path / "out", bad, workers=1, progress=False)
+    assert not (tmp_path / "out").exists()
 
 
 def test_directory_source_with_bad_files(tmp_path):

@@ -15,6 +15,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from jaxfault import CLASSES
+from jaxfault.config import DataConfig, SourceConfig
 from jaxfault.data import build_dataset, load_split
 from jaxfault.evaluation import evaluate_predictor
 from jaxfault.predict import load_predictor
@@ -120,8 +121,21 @@ def test_resume_after_kill_reproduces_metrics(trained, tmp_path):
 def test_incompatible_workdir_refused(trained):
     config, workdir, _ = trained
     other = dataclasses.replace(config, learning_rate=0.5)
-    with pytest.raises(ValueError, match="different configuration"):
+    with pytest.raises(ValueError, match="different configuration") as refused:
         train_and_evaluate(other, workdir, progress=False)
+    assert "(differing: learning_rate)" in str(refused.value)
+
+
+def test_a_failed_first_run_leaves_no_config_behind(tmp_path):
+    # A bad source path: refused before anything is written, so that the corrected command
+    # is not then refused as "a different configuration".
+    bad = TrainConfig(
+        data=DataConfig(source=SourceConfig(kind="directory", path=str(tmp_path / "nowhere")))
+    )
+    with pytest.raises(ValueError, match="does not exist"):
+        train_and_evaluate(bad, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run" / "config.json").exists()
+    assert not (tmp_path / "run" / "data" / "build.json").exists()
 
 
 def test_evaluate_and_predictor(trained, data_dir, tmp_path):
