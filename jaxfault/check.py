@@ -22,6 +22,16 @@ from jaxfault import C_THRESH, CLASSES, DEFAULT_MODEL, c_model, flags_fault
 from jaxfault.io import SUFFIX_TEXT, PointCloudError, read_points
 from jaxfault.memory import keep_freed_memory
 
+# Where a sweep's rings came from (:class:`jaxfault.rings.Rings`), for people.
+RING_SOURCES = {
+    "field": "ring field",
+    "blocks": "point order (firing blocks)",
+    "scanlines": "point order (scan lines)",
+    "firings": "firing order",
+    "table": "sensor's published table",
+    "geometry": "sweep's geometry",
+}
+
 __all__ = ["check_file", "main"]
 
 
@@ -49,7 +59,7 @@ def check_file(
     except RigError as exc:
         return {**out, "verdict": "not judged", "reason": f"the rig does not fit: {exc}"}
     rings = sweep.rings
-    out["rings"] = rings.to_dict()
+    out["rings"] = {**rings.to_dict(), **_lasers(cloud.xyz, rings)}
     if rig is not None:
         out["rig"] = rig.sensor or "given"
     if not sweep.judged:
@@ -67,6 +77,19 @@ def check_file(
     }
 
 
+def _lasers(xyz, rings) -> dict:
+    """The lasers the sensor has (its published table's, where one matched: on a ring field
+    too) and the ones seen (rings with a return)."""
+    from jaxfault.rings import field_table
+
+    returns = np.linalg.norm(xyz, axis=1) > 0
+    seen = len(np.unique(rings.ring[returns]))
+    if rings.source == "field":
+        sensor, lasers = field_table(xyz, rings.ring)
+        return {"sensor": sensor, "lasers": lasers, "seen": seen}
+    return {"lasers": rings.n_rings if rings.sensor else None, "seen": seen}
+
+
 def _text(row: dict) -> str:
     lines = [f"{row['file']}: {row['verdict'].upper()}"]
     if "probabilities" in row:
@@ -74,9 +97,13 @@ def _text(row: dict) -> str:
         lines.append(f"  probabilities: {probs}  (c_model {row['c_model']:.3f})")
     if "rings" in row:
         r = row["rings"]
-        text = f"  rings: {r['n_rings']} from {r['source']}, confidence {r['confidence']:.2f}"
+        of = f" of the sensor's {r['lasers']}" if r.get("lasers") else ""
+        text = (
+            f"  rings: {r['seen']} seen{of}, from the {RING_SOURCES.get(r['source'], r['source'])}"
+        )
+        text += f", confidence {r['confidence']:.2f}" if r["source"] != "field" else ""
         lines.append(text + ("" if r["trusted"] else " (not trusted)"))
-        lines.append(f"  sensor: {r['sensor'] or 'no published table matched'}")
+        lines.append(f"  sensor: {r['sensor'] or 'no published elevation table matched'}")
     if "rig" in row:
         lines.append(f"  judged against the rig ({row['rig']})")
     if row.get("reason"):

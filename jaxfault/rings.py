@@ -825,16 +825,11 @@ def _firings(sweep: _Sweep, geometry: Rings) -> Rings | None:
 # --------------------------------------------------------------------------- table, stream
 
 
-def _match_table(sweep: _Sweep, found: Rings) -> Rings | None:
-    """The found cones matched to a preset's elevation table: every found cone within a
-    third of the table's local gap of one table laser (a tenth on average), one to one, and
-    at least a quarter of the table's lasers seen. Returns rings numbered by the table (which
-    names the sensor)."""
-    if found.layout is None:
-        return None
-    centres = found.layout.centres
-    alive = ~np.isnan(centres)
-    seen = centres[alive]
+def _table_for(seen: np.ndarray):
+    """The preset whose elevation table `seen` (live cones' elevations, degrees) fits: every
+    cone within a third of the table's local gap of one table laser (a tenth on average), one
+    to one, and at least a quarter of the table's lasers seen. Returns (catalogue key, each
+    cone's table index, the sorted table) or None."""
     if len(seen) < 4:
         return None
     best = None
@@ -852,11 +847,44 @@ def _match_table(sweep: _Sweep, found: Rings) -> Rings | None:
         # a dense table (128 lasers) must not "match" a sparse unit's cones by chance.
         if np.all(err <= 1.0 / 3.0) and np.mean(err) <= 0.1:
             score = float(np.mean(err))
-            if best is None or score < best[0] or (score == best[0] and len(table) < best[3]):
-                best = (score, name, match, len(table), table)
+            if best is None or score < best[0] or (score == best[0] and len(table) < len(best[3])):
+                best = (score, name, match, table)
+    return None if best is None else best[1:]
+
+
+def field_table(xyz, ring) -> tuple[str | None, int | None]:
+    """The published table that a ring field's rings fit (each ring's median elevation over
+    its far returns), for a report: (the sensor's name, its number of lasers) or
+    (None, None). The field's ids are kept as they are: a report names the lasers the sensor
+    has beside the ones seen."""
+    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+    ring = np.asarray(ring).astype(np.int64).reshape(-1)
+    dist = np.linalg.norm(xyz, axis=1)
+    far = dist > 5.0  # beyond a unit's own laser offsets (a few cm of parallax)
+    if np.count_nonzero(far) < 0.2 * np.count_nonzero(dist > 0):
+        far = dist > 0
+    ids, label = np.unique(ring[far], return_inverse=True)
+    if len(ids) < 4:
+        return None, None
+    found = _table_for(_medians(elevation_deg(xyz[far]), label, len(ids)))
+    if found is None:
+        return None, None
+    key, _, table = found
+    return CATALOGUE[key].name, len(table)
+
+
+def _match_table(sweep: _Sweep, found: Rings) -> Rings | None:
+    """The found cones matched to a preset's elevation table (:func:`_table_for`). Returns
+    rings numbered by the table (which names the sensor)."""
+    if found.layout is None:
+        return None
+    centres = found.layout.centres
+    alive = ~np.isnan(centres)
+    best = _table_for(centres[alive])
     if best is None:
         return None
-    _, name, match, n_table, table = best
+    name, match, table = best
+    n_table = len(table)
     remap = np.zeros(len(centres), np.int64)
     remap[np.flatnonzero(alive)] = match
     if (~alive).any():  # dead lasers of the found layout: nearest free table entry

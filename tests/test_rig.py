@@ -172,6 +172,21 @@ def test_a_field_numbered_otherwise_than_the_rig_is_refused(shipped, hidden_rig,
         rig.rings(cloud.xyz)
 
 
+def test_check_names_the_lasers_the_sensor_has_and_the_ones_seen(shipped, tmp_path):
+    from jaxfault.check import _text
+
+    cloud = simulate_scan(0, "urban", sensor=PRESETS["vlp16"])
+    top = int(np.argmax(PRESETS["vlp16"].elevations_deg))
+    path = tmp_path / "vlp16.npz"
+    write_points(path, cloud.select(cloud.ring != top))
+    rings = check_file(shipped, path)["rings"]
+    assert (rings["seen"], rings["lasers"], rings["sensor"]) == (15, 16, PRESETS["vlp16"].name)
+    text = _text(check_file(shipped, path))
+    assert "rings: 15 seen of the sensor's 16, from the ring field" in text
+    ringless = check_file(shipped, path, drop_ring=True)["rings"]
+    assert ringless["seen"] == 15 and ringless["source"] != "field"
+
+
 def test_learning_refuses_an_empty_or_unmeasurable_sweep():
     with pytest.raises(RigError, match="returns: no rig in it"):
         Rig.learn([PointCloud(np.zeros((100, 3), np.float32))])

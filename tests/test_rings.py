@@ -10,7 +10,7 @@ from conftest import REALDATA
 
 from jaxfault.grid import returns_mask
 from jaxfault.io import read_points
-from jaxfault.rings import NO_RETURN, RingTracker, recover_rings, ring_accuracy
+from jaxfault.rings import NO_RETURN, RingTracker, field_table, recover_rings, ring_accuracy
 from jaxfault.sim import PRESETS, simulate_scan
 
 # Measured by benchmarks/real.py and stated in benchmarks/README.md: strict xfails, so that a
@@ -52,6 +52,20 @@ def test_ring_field_is_used_as_it_is():
     np.testing.assert_array_equal(found.ring, cloud.ring)
     with pytest.raises(ValueError, match="like the sweep"):
         recover_rings(cloud.xyz, cloud.ring[:-1])
+
+
+def test_a_ring_field_names_the_table_it_fits_and_its_lasers():
+    # A VLP-16 whose top laser never returns: 15 rings seen, the sensor's 16 named.
+    cloud = simulate_scan(0, "urban", sensor=PRESETS["vlp16"])
+    top = np.argmax(PRESETS["vlp16"].elevations_deg)
+    keep = cloud.ring != top
+    assert field_table(cloud.xyz[keep], cloud.ring[keep]) == (PRESETS["vlp16"].name, 16)
+    cloud = simulate_scan(1, "urban", sensor=PRESETS["hdl32e"])
+    assert field_table(cloud.xyz, cloud.ring) == (PRESETS["hdl32e"].name, 32)
+    # Rings that fit no published table: none named.
+    bent = cloud.xyz.copy()
+    bent[:, 2] *= 1.0 + 0.05 * cloud.ring / 31  # each ring's elevation off by up to 5 %
+    assert field_table(bent, cloud.ring) == (None, None)
 
 
 @pytest.mark.parametrize(
