@@ -44,11 +44,13 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxfault import stream
 from jaxfault.faults import FAULT_VARIANTS
 from jaxfault.grid import RingCells
 from jaxfault.memory import keep_freed_memory
 from jaxfault.monitor import Verifier, VerifierConfig, init, scoring, update
+from jaxfault.monitor import cli as stream_cli
+from jaxfault.monitor.frames import pcap_frames, sim_frames
+from jaxfault.monitor.inject import inject_faults
 from jaxfault.predict import DEFAULT_MODEL, load_predictor
 
 FAMILIES = ("urban", "highway", "rural")
@@ -65,7 +67,7 @@ PCAP = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "vlp16_velo
 def _segment(args):
     """Frames of one simulated segment as plain tuples (picklable)."""
     seed, count, family, faults, hz = args
-    frames = stream.sim_frames(
+    frames = sim_frames(
         count, faults=faults, seed=seed, scene=family, segment=count, rotation_hz=hz
     )
     return [(f.xyz, f.ring, f.duration, f.label, f.fault) for f in frames]
@@ -317,7 +319,7 @@ def bench_pcap(model, path, config):
             for field in dataclasses.fields(config):
                 if getattr(config, field.name) != field.default:
                     argv += [f"--{field.name.replace('_', '-')}", str(getattr(config, field.name))]
-            if stream.main(argv) != 0:
+            if stream_cli.main(argv) != 0:
                 raise SystemExit(f"the stream CLI failed on {path}")
             summary = json.loads(out.read_text().splitlines()[-1])["summary"]
         lidar = [f for f in summary["faults"] if f["kind"] == "lidar_fault"]
@@ -326,8 +328,8 @@ def bench_pcap(model, path, config):
         first = lidar[0] if lidar else {}
         where = "-"
         if fault != "none" and first:
-            injected = stream.inject_faults(
-                stream.pcap_frames(str(path), sensor="vlp16"), ((fault, ONSET, None),)
+            injected = inject_faults(
+                pcap_frames(str(path), sensor="vlp16"), ((fault, ONSET, None),)
             )
             params = next(f.fault for f in injected if f.fault is not None)
             where = localised(fault, params, first.get("location"))

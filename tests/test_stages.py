@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from jaxfault import verifier as v
+from jaxfault import monitor as v
 from jaxfault.grid import RingCells
 from jaxfault.monitor import stages, to_diagnostic
 
@@ -230,11 +230,12 @@ def test_every_preset_holds_when_normal_and_locates_dead_rings(preset):
     """Twenty 20 Hz sweeps of an urban drive with traffic, dead lasers from frame 12 (no model:
     the occupancy stage alone). Rings come from the sweep's ring field, then from the preset's
     elevation table as for data without one."""
-    from jaxfault import stream
+    from jaxfault.monitor.frames import sim_frames
+    from jaxfault.monitor.inject import parse_fault
     from jaxfault.sim import PRESETS
 
-    faults = (stream.parse_fault("channel_failure/rings@12"),)
-    frames = list(stream.sim_frames(20, faults=faults, seed=3, rotation_hz=20.0, sensor=preset))
+    faults = (parse_fault("channel_failure/rings@12"),)
+    frames = list(sim_frames(20, faults=faults, seed=3, rotation_hz=20.0, sensor=preset))
     dead = np.flatnonzero(frames[-1].fault["dropped_rings"]).tolist()
     for use_ring in (True, False):
         verifier = v.Verifier(None, CONFIG, elevations_deg=PRESETS[preset].elevations_deg)

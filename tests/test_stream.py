@@ -12,10 +12,20 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from jaxfault import stream
 from jaxfault.config import DataConfig
 from jaxfault.io import PointCloud, PointCloudError, write_points
 from jaxfault.monitor import Verifier, VerifierConfig
+from jaxfault.monitor.cli import main
+from jaxfault.monitor.frames import (
+    StreamFrame,
+    directory_frames,
+    pcap_frames,
+    pointcloud2_xyz,
+    rosbag_frames,
+    sim_frames,
+)
+from jaxfault.monitor.inject import inject_faults, parse_fault
+from jaxfault.monitor.run import run_stream
 from jaxfault.sim import simulate_scan, simulate_sequence
 from jaxfault.sim.pcap import write_pcap
 from jaxfault.sim.sensor import HDL32E_20HZ
@@ -43,7 +53,7 @@ def test_directory_frames_with_side_file_and_a_broken_file(tmp_path):
     (tmp_path / "003.bin").write_bytes(b"\x00" * 10)  # not a whole number of records
     (tmp_path / "004.npy").write_bytes(b"")
     (tmp_path / "times.txt").write_text("# stamp duration\n0.0 0.1\n0.1\n0.2 0.3\n0.3\n0.4\n")
-    frames = list(stream.directory_frames(str(tmp_path)))
+    frames = list(directory_frames(str(tmp_path)))
     assert [f.index for f in frames] == [0, 1, 2, 3, 4]
     assert [f.timestamp for f in frames] == [0.0, 0.1, 0.2, 0.3, 0.4]
     assert frames[0].duration == 0.1 and frames[1].duration is None
@@ -55,14 +65,14 @@ def test_directory_frames_with_side_file_and_a_broken_file(tmp_path):
 def test_directory_frames_rate_and_bad_side_file(tmp_path):
     for i in range(2):
         small_file(tmp_path / f"{i}.bin", i)
-    frames = list(stream.directory_frames(str(tmp_path), rate=20.0))
+    frames = list(directory_frames(str(tmp_path), rate=20.0))
     assert [f.timestamp for f in frames] == [0.0, 0.05]
     (tmp_path / "t.txt").write_text("0.0\n")
     with pytest.raises(ValueError, match="1 timestamps for 2 scans"):
-        list(stream.directory_frames(str(tmp_path), timestamps=str(tmp_path / "t.txt")))
+        list(directory_frames(str(tmp_path), timestamps=str(tmp_path / "t.txt")))
     (tmp_path / "t.txt").write_text("0.0\nabc\n")
     with pytest.raises(ValueError, match="t.txt:2"):
-        list(stream.directory_frames(str(tmp_path), timestamps=str(tmp_path / "t.txt")))
+        list(directory_frames(str(tmp_path), timestamps=str(tmp_path / "t.txt")))
 
 
 # --- ROS bags ----------------------------------------------------------------------------
@@ -130,7 +140,7 @@ def test_rosbag_frames(tmp_path, ros1):
     ]
     path = tmp_path / ("drive.bag" if ros1 else "drive")
     _write_bag(path, ros1, messages)
-    frames = list(stream.rosbag_frames(str(path)))
+    frames = list(rosbag_frames(str(path)))
     assert len(frames) == 7
     stamps = [f.timestamp for f in frames]
     np.testing.assert_allclose(stamps[:6], [5.25, 5.35, 5.45, 5.55, 5.65, 5.75])
@@ -143,13 +153,13 @@ def test_rosbag_frames(tmp_path, ros1):
     assert frames[4].error == "empty sweep (no points)" and len(frames[4].xyz) == 0
     assert frames[5].error is None
     with pytest.raises(ValueError, match="no PointCloud2 topic '/other'"):
-        list(stream.rosbag_frames(str(path), topic="/other"))
+        list(rosbag_frames(str(path), topic="/other"))
 
 
 def test_rosbag_not_a_bag(tmp_path):
     (tmp_path / "x.bag").write_bytes(b"not a bag")
     with pytest.raises(ValueError, match="cannot open the bag"):
-        list(stream.rosbag_frames(str(tmp_path / "x.bag")))
+        list(rosbag_frames(str(tmp_path / "x.bag")))
 
 
 def _fields(*specs):
@@ -167,11 +177,11 @@ def _msg(fields, n=2, step=12, data=None, height=1):
 def test_pointcloud2_errors_and_layouts():
     xyz_f = _fields(("x", 0, 7), ("y", 4, 7), ("z", 8, 7))
     with pytest.raises(PointCloudError, match="unknown datatype 9"):
-        stream.pointcloud2_xyz(_msg(_fields(("x", 0, 9), ("y", 4, 7), ("z", 8, 7))))
+        pointcloud2_xyz(_msg(_fields(("x", 0, 9), ("y", 4, 7), ("z", 8, 7))))
     with pytest.raises(PointCloudError, match="ends beyond point_step 8"):
-        stream.pointcloud2_xyz(_msg(xyz_f, step=8))
+        pointcloud2_xyz(_msg(xyz_f, step=8))
     with pytest.raises(PointCloudError, match="not a float"):
-        stream.pointcloud2_xyz(_msg(_fields(("x", 0, 7), ("y", 4, 7), ("z", 8, 5))))
+        pointcloud2_xyz(_msg(_fields(("x", 0, 7), ("y", 4, 7), ("z", 8, 5))))
     # Big-endian float64 organised cloud (2 rows) with NaN placeholders and a ns time field.
     rec = np.dtype([("x", ">f8"), ("y", ">f8"), ("z", ">f8"), ("t", ">u4")])
     values = np.zeros(4, rec)
@@ -181,7 +191,7 @@ def test_pointcloud2_errors_and_layouts():
     fields = _fields(("x", 0, 8), ("y", 8, 8), ("z", 16, 8), ("t", 24, 6))
     msg = _msg(fields, n=4, step=28, data=values.view(np.uint8).reshape(-1), height=2)
     msg.is_bigendian = True
-    xyz, duration = stream.pointcloud2_xyz(msg)
+    xyz, duration = pointcloud2_xyz(msg)
     np.testing.assert_array_equal(xyz[:, 0], [1, 2, 4])
     assert duration == pytest.approx(0.04)
 
@@ -194,7 +204,7 @@ def test_pcap_frames_roundtrip_and_truncated_packet(tmp_path):
     path = tmp_path / "drive.pcap"
     packets = write_pcap(path, frames, HDL32E_20HZ, epoch=1_700_000_000.0)
     assert packets == 3 * 1084 // 12
-    decoded = list(stream.pcap_frames(str(path)))
+    decoded = list(pcap_frames(str(path)))
     assert len(decoded) >= 2
     first = decoded[0]
     assert first.error is None
@@ -219,7 +229,7 @@ def test_pcap_frames_roundtrip_and_truncated_packet(tmp_path):
                 eth.data.data.data = eth.data.data.data[:600]
                 buf = bytes(eth)
             writer.writepkt(buf, ts=stamp)
-    again = list(stream.pcap_frames(str(broken)))
+    again = list(pcap_frames(str(broken)))
     assert len(again) == len(decoded)
     assert again[0].error is None and "1 truncated data packet(s)" in again[1].error
     assert len(again[1].xyz) < len(decoded[1].xyz)
@@ -227,18 +237,18 @@ def test_pcap_frames_roundtrip_and_truncated_packet(tmp_path):
 
 def test_real_vlp16_pcap_decodes_with_rings_and_raises_no_alarm(realdata, tmp_path, capsys):
     path = realdata / "vlp16_veloview.pcap"
-    frames = list(stream.pcap_frames(str(path), sensor="vlp16"))
+    frames = list(pcap_frames(str(path), sensor="vlp16"))
     assert len(frames) >= 50
     whole = [f for f in frames if f.error is None and len(f.xyz) > 10_000]
     assert len(whole) >= 49
     assert all(f.ring is not None and set(np.unique(f.ring)) <= set(range(16)) for f in whole)
     assert whole[1].duration == pytest.approx(0.05, abs=0.005)  # 20 Hz
     with pytest.raises(ValueError, match="pcap.s sensor"):
-        list(stream.pcap_frames(str(path), sensor="hdl99"))
+        list(pcap_frames(str(path), sensor="hdl99"))
     # The shipped model through the CLI: a real normal recording raises no fault.
     out = tmp_path / "lines.jsonl"
     args = ["--source", "pcap", "--path", str(path), "--sensor", "vlp16"]
-    assert stream.main([*args, "--output", str(out)]) == 0
+    assert main([*args, "--output", str(out)]) == 0
     summary = json.loads(out.read_text().splitlines()[-1])["summary"]
     assert summary["frames"] >= 50 and summary["faults"] == [], summary["faults"]
     assert summary["levels"]["ERROR"] == 0
@@ -248,16 +258,16 @@ def test_pcap_not_a_pcap(tmp_path):
     path = tmp_path / "x.pcap"
     path.write_bytes(b"not a pcap at all")
     with pytest.raises(ValueError, match="not a pcap"):
-        list(stream.pcap_frames(str(path)))
+        list(pcap_frames(str(path)))
 
 
 # --- simulated drive ----------------------------------------------------------------------
 
 
 def test_sim_frames_faults_and_determinism():
-    faults = (stream.parse_fault("global_occlusion@2:4"),)
-    a = list(stream.sim_frames(5, faults=faults, seed=3, rotation_hz=20.0, segment=3))
-    b = list(stream.sim_frames(5, faults=faults, seed=3, rotation_hz=20.0, segment=3))
+    faults = (parse_fault("global_occlusion@2:4"),)
+    a = list(sim_frames(5, faults=faults, seed=3, rotation_hz=20.0, segment=3))
+    b = list(sim_frames(5, faults=faults, seed=3, rotation_hz=20.0, segment=3))
     assert [f.label for f in a] == ["normal", "normal"] + ["global_occlusion"] * 2 + ["normal"]
     assert [f.index for f in a] == list(range(5))
     np.testing.assert_allclose([f.timestamp for f in a], np.arange(5) * 0.05)
@@ -274,21 +284,21 @@ def test_sim_frames_faults_and_determinism():
 )  # fmt: skip
 def test_parse_fault_errors(spec):
     with pytest.raises(ValueError):
-        stream.parse_fault(spec)
+        parse_fault(spec)
 
 
 def test_faults_are_injected_into_any_source_with_their_parameters():
-    assert stream.parse_fault("channel_failure/rings@10") == ("channel_failure/rings", 10, None)
-    frames = list(stream.sim_frames(4, seed=2, rotation_hz=20.0))
-    faults = (stream.parse_fault("channel_failure/rings@2"),)
-    injected = list(stream.inject_faults(iter(frames), faults, seed=5))
+    assert parse_fault("channel_failure/rings@10") == ("channel_failure/rings", 10, None)
+    frames = list(sim_frames(4, seed=2, rotation_hz=20.0))
+    faults = (parse_fault("channel_failure/rings@2"),)
+    injected = list(inject_faults(iter(frames), faults, seed=5))
     assert [f.label for f in injected] == ["normal", "normal", "channel_failure", "channel_failure"]
     assert injected[0].fault is None and injected[1].xyz is frames[1].xyz
     dead = np.flatnonzero(injected[2].fault["dropped_rings"])
     assert dead.size and np.array_equal(dead, np.flatnonzero(injected[3].fault["dropped_rings"]))
     assert not np.isin(injected[2].ring, dead).any() and np.isin(frames[2].ring, dead).any()
-    broken = stream.StreamFrame(7, 0.7, None, error="unreadable")
-    assert list(stream.inject_faults([broken], faults)) == [broken]
+    broken = StreamFrame(7, 0.7, None, error="unreadable")
+    assert list(inject_faults([broken], faults)) == [broken]
 
 
 @pytest.mark.parametrize(
@@ -302,13 +312,13 @@ def test_real_vlp16_pcap_with_a_fault_from_frame_10_is_concluded_and_located(
     out = tmp_path / "lines.jsonl"
     argv = ["--source", "pcap", "--path", path, "--sensor", "vlp16", "--fault",
             f"{fault}@10", "--output", str(out)]  # fmt: skip
-    assert stream.main(argv) == 0
+    assert main(argv) == 0
     summary = json.loads(out.read_text().splitlines()[-1])["summary"]
     (onset,) = summary["onsets"]
     assert onset["onset"] == 10 and onset["frames_to_alarm"] <= 5, onset
     (concluded,) = [f for f in summary["faults"] if f["kind"] == "lidar_fault"]
-    truth = next(f for f in stream.inject_faults(
-        stream.pcap_frames(path, sensor="vlp16"), (stream.parse_fault(f"{fault}@10"),)
+    truth = next(f for f in inject_faults(
+        pcap_frames(path, sensor="vlp16"), (parse_fault(f"{fault}@10"),)
     ) if f.fault is not None).fault  # fmt: skip
     location = concluded["location"]
     if fault == "channel_failure/rings":
@@ -328,11 +338,11 @@ def test_boolean_verifier_options_on_the_command_line(tmp_path):
     out = tmp_path / "lines.jsonl"
     argv = ["--source", "sim", "--frames", "3", "--model", "none", "--occupancy", "false",
             "--output", str(out)]  # fmt: skip
-    assert stream.main(argv) == 0
+    assert main(argv) == 0
     line = json.loads(out.read_text().splitlines()[0])
     assert line["stages"]["occupancy"]["flag"] is None
     with pytest.raises(SystemExit):
-        stream.main(["--source", "sim", "--occupancy", "maybe"])
+        main(["--source", "sim", "--occupancy", "maybe"])
 
 
 # --- detector loop and CLI -----------------------------------------------------------------
@@ -361,10 +371,10 @@ def test_run_stream_counts_onsets_and_stale(tmp_path):
             fault = [0.1, 0.1, 0.1, 0.7]
             predictor.probs = np.array([fault if label != "normal" else [0.9, 0.05, 0.03, 0.02]])
             stamp = 0.1 * i + (1.0 if i == 7 else 0.0)  # a gap before the last frame
-            yield stream.StreamFrame(i, stamp, xyz, 0.1, label=label)
+            yield StreamFrame(i, stamp, xyz, 0.1, label=label)
 
     out = io.StringIO()
-    summary = stream.run_stream(frames(), Verifier(predictor, SMALL), out=out)
+    summary = run_stream(frames(), Verifier(predictor, SMALL), out=out)
     lines = [json.loads(line) for line in out.getvalue().splitlines()]
     assert summary["frames"] == 8 and summary["levels"]["STALE"] == 1
     assert [line["level"] for line in lines].count("STALE") == 1
@@ -385,7 +395,7 @@ def test_run_stream_counts_onsets_and_stale(tmp_path):
 def test_cli_directory_without_model(tmp_path, capsys):
     for i in range(3):
         small_file(tmp_path / f"{i}.bin", i, n=50 if i == 2 else 300)
-    code = stream.main(
+    code = main(
         ["--source", "directory", "--path", str(tmp_path), "--model", "none", "--n-thresh", "100"]
     )
     assert code == 0
@@ -396,14 +406,14 @@ def test_cli_directory_without_model(tmp_path, capsys):
 
 
 def test_cli_reports_bad_arguments(tmp_path, capsys):
-    assert stream.main(["--source", "pcap", "--model", "none"]) == 2
+    assert main(["--source", "pcap", "--model", "none"]) == 2
     assert "needs --path" in capsys.readouterr().err
-    assert stream.main(["--source", "sim", "--model", "none", "--c-thresh", "2"]) == 2
+    assert main(["--source", "sim", "--model", "none", "--c-thresh", "2"]) == 2
     assert "c_thresh" in capsys.readouterr().err
 
 
 def test_cli_sim_with_shipped_model_diagnostics(capsys):
-    code = stream.main(
+    code = main(
         ["--source", "sim", "--frames", "3", "--rotation-hz", "20", "--diagnostic", "--seed", "1"]
     )
     assert code == 0
@@ -433,7 +443,7 @@ def test_cli_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
         (["--source", "directory", "--path", str(tmp_path / "a.bin")], "is a file"),
     ]
     for argv, message in cases:
-        assert stream.main([*argv, "--model", "none"]) == 2
+        assert main([*argv, "--model", "none"]) == 2
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err and err.count("\n") == 1
 
@@ -448,12 +458,12 @@ def test_cli_reads_a_verifier_config_file_and_flags_override_it(tmp_path):
     out = tmp_path / "out.jsonl"
     argv = ["--source", "sim", "--frames", "2", "--model", "none", "--diagnostic"]
     argv += ["--config", str(config), "--name", "front lidar", "--output", str(out)]
-    assert stream.main(argv) == 0
+    assert main(argv) == 0
     lines = [json.loads(line) for line in out.read_text().splitlines()]
     assert {(d["hardware_id"], d["name"]) for d in lines[:-1]} == {("front_lidar", "front lidar")}
     not_a_config = tmp_path / "notes.py"
     not_a_config.write_text("def get_config():\n    return 3\n")
-    assert stream.main(["--source", "sim", "--model", "none", "--config", str(not_a_config)]) == 2
+    assert main(["--source", "sim", "--model", "none", "--config", str(not_a_config)]) == 2
 
 
 @pytest.mark.parametrize("module", ["jaxfault.stream", "jaxfault.monitor", "jaxfault.export"])

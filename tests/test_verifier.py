@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from jaxfault import verifier as v
+from jaxfault import monitor as v
 from jaxfault.config import DataConfig
 from jaxfault.monitor import stages
 
