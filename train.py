@@ -13,15 +13,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
-from jaxfault.cli import log_to_stderr
+from jaxfault.cli import entry_point, log_to_stderr
 from jaxfault.config import TrainConfig, load_config, overrides_help
 from jaxfault.memory import keep_freed_memory
 
 
+@entry_point
 def main(argv=None):
     parser = argparse.ArgumentParser(
         description="Train a lidar fault detector: build (or reuse) the dataset, train with "
@@ -52,14 +52,8 @@ def main(argv=None):
 
     if args.init is not None:
         overrides.append(f"init={args.init}")
-    try:
-        config = load_config(args.config, overrides, kind=TrainConfig)
-        result = train_and_evaluate(config, args.workdir, progress=not args.no_progress)
-    except (FileNotFoundError, ValueError) as exc:
-        if os.environ.get("JAXFAULT_DEBUG"):
-            raise
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    config = load_config(args.config, overrides, kind=TrainConfig)
+    result = train_and_evaluate(config, args.workdir, progress=not args.no_progress)
     print(json.dumps(result, indent=2))
     return 0
 

@@ -19,6 +19,7 @@ import sys
 import numpy as np
 
 from jaxfault import C_THRESH, CLASSES, DEFAULT_MODEL, c_model, flags_fault
+from jaxfault.cli import entry_point
 from jaxfault.io import SUFFIX_TEXT, PointCloudError, read_points
 from jaxfault.memory import keep_freed_memory
 
@@ -111,6 +112,7 @@ def _text(row: dict) -> str:
     return "\n".join(lines)
 
 
+@entry_point
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m jaxfault.check", description=__doc__.split("\n\n")[0]
@@ -135,17 +137,12 @@ def main(argv=None) -> int:
     try:
         predictor = load_predictor(args.model)
     except (OSError, ValueError) as exc:
-        print(f"error: cannot load the model {args.model}: {exc}", file=sys.stderr)
-        return 2
+        raise ValueError(f"cannot load the model {args.model}: {exc}") from exc
     rig = None
     if args.rig is not None:
-        from jaxfault.rig import Rig, RigError
+        from jaxfault.rig import Rig
 
-        try:
-            rig = Rig.load(args.rig)
-        except RigError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
+        rig = Rig.load(args.rig)
     failed = 0
     for path in args.files:
         row = check_file(predictor, path, drop_ring=args.drop_ring, c_thresh=args.c_thresh, rig=rig)

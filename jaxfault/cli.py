@@ -1,15 +1,51 @@
 """What the command-line entry points share (train.py, evaluate.py, ``python -m jaxfault.*``).
 
-:func:`log_to_stderr` is their logging: this package's INFO messages (what is being built,
-resumed or skipped, and where) on stderr, other libraries' warnings and errors only.
+:func:`entry_point` is their error handling: an error the user can act on (a missing or
+malformed file, a bad value: ``OSError``, ``ValueError`` and the project's errors built on it)
+is one line on stderr and exit code 2; ``JAXFAULT_DEBUG=1`` raises it with its traceback
+instead; Ctrl-C is one line and exit code 130. :func:`log_to_stderr` is their logging: this
+package's INFO messages (what is being built, resumed or skipped, and where) on stderr, other
+libraries' warnings and errors only.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
+import os
 import sys
+from collections.abc import Callable
 
-__all__ = ["LOG_FORMAT", "log_to_stderr"]
+__all__ = ["LOG_FORMAT", "entry_point", "log_to_stderr"]
+
+# The errors an entry point reports in one line: the user's to fix, not a bug of ours.
+USER_ERRORS = (OSError, ValueError)
+
+
+def entry_point(main: Callable[..., int | None]) -> Callable[..., int]:
+    """Wraps a command's ``main(argv)``: its return code (0 for None), or 2 with one
+    ``error: ...`` line on stderr for a :data:`USER_ERRORS` (``JAXFAULT_DEBUG=1``: raised,
+    with its traceback), or 130 with one line for Ctrl-C. argparse's own usage errors
+    (``SystemExit``) pass through."""
+
+    @functools.wraps(main)
+    def wrapped(*args, **kwargs) -> int:
+        try:
+            code = main(*args, **kwargs)
+        except USER_ERRORS as exc:
+            if os.environ.get("JAXFAULT_DEBUG"):
+                raise
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            if os.environ.get("JAXFAULT_DEBUG"):
+                raise
+            print("interrupted", file=sys.stderr)
+            return 130
+        return 0 if code is None else int(code)
+
+    return wrapped
+
 
 LOG_FORMAT = "%(levelname)s %(name)s: %(message)s"
 

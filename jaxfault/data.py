@@ -45,7 +45,7 @@ from tqdm import tqdm
 
 import jaxfault
 from jaxfault import CLASSES
-from jaxfault.cli import log_to_stderr
+from jaxfault.cli import entry_point, log_to_stderr
 from jaxfault.config import DataConfig, SourceConfig, differing_text
 from jaxfault.io import SUFFIX_TEXT, is_scan_file
 from jaxfault.memory import keep_freed_memory
@@ -455,6 +455,7 @@ def _build_config(args, rest: list[str]) -> DataConfig:
     return apply_overrides(base, overrides).data
 
 
+@entry_point
 def main(argv: list[str] | None = None) -> int:
     from jaxfault.config import overrides_help
 
@@ -481,11 +482,7 @@ def main(argv: list[str] | None = None) -> int:
     args, rest = parser.parse_known_args(argv)
     log_to_stderr()
     keep_freed_memory()
-    try:
-        config = _build_config(args, rest)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    config = _build_config(args, rest)
     manifest = build_dataset(args.out, config, workers=args.workers, progress=not args.no_progress)
     print(
         json.dumps(

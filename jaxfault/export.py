@@ -39,6 +39,7 @@ import sys
 from pathlib import Path
 
 from jaxfault import CLASSES, DEFAULT_MODEL, __version__
+from jaxfault.cli import entry_point
 from jaxfault.memory import keep_freed_memory
 
 __all__ = ["export_predictor", "sampling_window"]
@@ -138,6 +139,7 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda"), rig=None) -> 
     return artifact
 
 
+@entry_point
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m jaxfault.export",
@@ -156,13 +158,9 @@ def main(argv=None) -> int:
     from jaxfault.predict import load_predictor
     from jaxfault.rig import Rig
 
-    try:
-        rig = None if args.rig is None else Rig.load(args.rig)
-        predictor = load_predictor(args.model)
-        path = export_predictor(predictor, args.out, platforms=args.platforms.split(","), rig=rig)
-    except (ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    rig = None if args.rig is None else Rig.load(args.rig)
+    predictor = load_predictor(args.model)
+    path = export_predictor(predictor, args.out, platforms=args.platforms.split(","), rig=rig)
     print(f"wrote {path} ({path.stat().st_size / 1e3:.0f} kB) and {path.with_suffix('.json')}")
     return 0
 

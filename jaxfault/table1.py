@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxfault import C_THRESH, CLASSES
+from jaxfault.cli import entry_point
 from jaxfault.config import TrainConfig
 from jaxfault.io import is_scan_file
 
@@ -335,6 +336,7 @@ def run_table1(
     return results
 
 
+@entry_point
 def main(argv=None) -> int:
     from jaxfault.cli import log_to_stderr
     from jaxfault.config import load_config, overrides_help
@@ -375,22 +377,16 @@ def main(argv=None) -> int:
     unknown = [r for r in rest if not r.startswith("--config.")]
     if unknown:
         parser.error(f"unrecognised arguments {unknown}")
-    try:
-        config = load_config(args.config, [r[len("--config.") :] for r in rest], kind=TrainConfig)
-        run_table1(
-            config,
-            args.workdir,
-            parse_rows(args.rows),
-            realdata=args.realdata,
-            real_draws=args.real_draws,
-            progress=not args.no_progress,
-            data_root=args.data_root,
-        )
-    except (FileNotFoundError, ValueError) as exc:
-        if os.environ.get("JAXFAULT_DEBUG"):
-            raise
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    config = load_config(args.config, [r[len("--config.") :] for r in rest], kind=TrainConfig)
+    run_table1(
+        config,
+        args.workdir,
+        parse_rows(args.rows),
+        realdata=args.realdata,
+        real_draws=args.real_draws,
+        progress=not args.no_progress,
+        data_root=args.data_root,
+    )
     print((Path(args.workdir) / "table1.md").read_text())
     return 0
 

@@ -17,7 +17,7 @@ import sys
 from collections.abc import Iterator
 
 from jaxfault import DEFAULT_MODEL
-from jaxfault.cli import log_to_stderr
+from jaxfault.cli import entry_point, log_to_stderr
 from jaxfault.memory import keep_freed_memory
 from jaxfault.monitor.frames import (
     PCAP_MODELS,
@@ -91,6 +91,7 @@ def _verifier_config(args):
     return dataclasses.replace(base, **{k: v for k, v in given.items() if v is not None})
 
 
+@entry_point
 def main(argv=None, prog: str = "python -m jaxfault.monitor") -> int:
     from jaxfault.config import VerifierConfig
 
@@ -160,39 +161,35 @@ def main(argv=None, prog: str = "python -m jaxfault.monitor") -> int:
         args.sensor = args.sensor or sensor
     log_to_stderr()
     keep_freed_memory()
+    config = _verifier_config(args)
+    predictor = None
+    if args.model.lower() != "none":
+        from jaxfault.predict import load_predictor
+
+        predictor = load_predictor(args.model)
+    frames = _frames_from_args(args)
+    out = open(args.output, "w") if args.output else sys.stdout  # noqa: SIM115
     try:
-        config = _verifier_config(args)
-        predictor = None
-        if args.model.lower() != "none":
-            from jaxfault.predict import load_predictor
+        from jaxfault.monitor.verifier import Verifier
 
-            predictor = load_predictor(args.model)
-        frames = _frames_from_args(args)
-        out = open(args.output, "w") if args.output else sys.stdout  # noqa: SIM115
-        try:
-            from jaxfault.monitor.verifier import Verifier
+        rig = None
+        if args.rig is not None:
+            from jaxfault.rig import Rig
 
-            rig = None
-            if args.rig is not None:
-                from jaxfault.rig import Rig
-
-                sensor = args.sensor if args.source == "pcap" else None
-                rig = Rig.load(args.rig, sensor=sensor)
-            verifier = Verifier(
-                predictor, config, elevations_deg=_elevations(args), rig=rig,
-                learn_rig=args.learn_rig,
-            )  # fmt: skip
-            verifier.warmup()
-            summary = run_stream(
-                frames, verifier, out=out, diagnostic=args.diagnostic, drop_ring=args.drop_ring
-            )
-            out.write(json.dumps({"summary": summary}) + "\n")
-        finally:
-            if out is not sys.stdout:
-                out.close()
-    except (ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+            sensor = args.sensor if args.source == "pcap" else None
+            rig = Rig.load(args.rig, sensor=sensor)
+        verifier = Verifier(
+            predictor, config, elevations_deg=_elevations(args), rig=rig,
+            learn_rig=args.learn_rig,
+        )  # fmt: skip
+        verifier.warmup()
+        summary = run_stream(
+            frames, verifier, out=out, diagnostic=args.diagnostic, drop_ring=args.drop_ring
+        )
+        out.write(json.dumps({"summary": summary}) + "\n")
+    finally:
+        if out is not sys.stdout:
+            out.close()
     return 0
 
 

@@ -18,7 +18,8 @@ import sys
 from pathlib import Path
 
 from jaxfault import C_THRESH, CLASSES, DEFAULT_MODEL, c_model
-from jaxfault.io import PointCloud, PointCloudError, is_scan_file, read_points
+from jaxfault.cli import entry_point
+from jaxfault.io import PointCloud, is_scan_file, read_points
 from jaxfault.memory import keep_freed_memory
 
 
@@ -57,6 +58,7 @@ def read_references(inputs, *, frames: int = 10, sensor=None, topic=None):
     return clouds
 
 
+@entry_point
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m jaxfault.rig", description=__doc__.split("\n\n")[0]
@@ -79,37 +81,31 @@ def main(argv=None) -> int:
         parser.error("--frames must be at least 1")
     keep_freed_memory()
     from jaxfault.config import DataConfig
-    from jaxfault.rig import Rig, RigError
+    from jaxfault.rig import Rig
 
-    try:
-        named = read_references(
-            args.inputs, frames=args.frames, sensor=args.sensor, topic=args.topic
-        )
-        predictor = None
-        if args.model.lower() != "none":
-            from jaxfault.predict import load_predictor
+    named = read_references(args.inputs, frames=args.frames, sensor=args.sensor, topic=args.topic)
+    predictor = None
+    if args.model.lower() != "none":
+        from jaxfault.predict import load_predictor
 
-            predictor = load_predictor(args.model)
-        data = DataConfig() if predictor is None else predictor.data
-        clouds = [cloud for _, cloud in named]
-        if args.drop_ring:
-            clouds = [dataclasses.replace(c, ring=None) for c in clouds]
-        rig = Rig.learn(clouds, data, sensor=args.sensor)
-        warnings = []
-        if predictor is not None:
-            for (name, _), cloud in zip(named, clouds, strict=True):
-                probs = predictor.predict_cloud(cloud)
-                if c_model(probs) >= C_THRESH:
-                    called = CLASSES[int(probs[1:].argmax()) + 1]
-                    warnings.append(
-                        f"warning: the generic model calls {name} {called} (c_model "
-                        f"{c_model(probs):.3f}): learn only from sweeps known to be normal, "
-                        "or the rig takes a fault for its own nature"
-                    )
-        rig.save(args.out)
-    except (PointCloudError, RigError, ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        predictor = load_predictor(args.model)
+    data = DataConfig() if predictor is None else predictor.data
+    clouds = [cloud for _, cloud in named]
+    if args.drop_ring:
+        clouds = [dataclasses.replace(c, ring=None) for c in clouds]
+    rig = Rig.learn(clouds, data, sensor=args.sensor)
+    warnings = []
+    if predictor is not None:
+        for (name, _), cloud in zip(named, clouds, strict=True):
+            probs = predictor.predict_cloud(cloud)
+            if c_model(probs) >= C_THRESH:
+                called = CLASSES[int(probs[1:].argmax()) + 1]
+                warnings.append(
+                    f"warning: the generic model calls {name} {called} (c_model "
+                    f"{c_model(probs):.3f}): learn only from sweeps known to be normal, "
+                    "or the rig takes a fault for its own nature"
+                )
+    rig.save(args.out)
     for line in warnings:
         print(line, file=sys.stderr)
     if args.json:
