@@ -14,7 +14,7 @@ CLASSES = ("normal", "channel_failure", "global_occlusion", "partial_occlusion")
 
 # The model's rule, in the verifier and every report: c_model = 1 - p(normal) is its
 # confidence that a sweep is faulty, and c_model >= c_thresh flags the sweep (the verifier's
-# c_thresh, C_THRESH by default; README: how it was chosen).
+# c_thresh, C_THRESH by default; docs/verifier.md: how it was chosen).
 C_THRESH = 0.9
 
 

@@ -33,8 +33,8 @@ KNOWN_FAULTY_NORMAL = {
     "hide the same sectors every sweep; partial occlusion, c_model 0.994",
 }
 # Channel failure by clusters on the fast_gicp sweep (a campus without a ring field, its
-# ground band taken on a wall, README): 1 of benchmarks/real.py's 4 draws caught, 1 of the 3
-# here (the two others called partial occlusion).
+# ground band taken on a wall, benchmarks/README.md): 1 of benchmarks/real.py's 4 draws caught,
+# 1 of the 3 here (the two others called partial occlusion).
 KNOWN_MISSED_FAULTS: dict[tuple[str, str], str] = {
     ("hdl32e_fastgicp.pcd", "channel_failure/clusters"): "fast_gicp clusters: 1 of 3 caught",
 }

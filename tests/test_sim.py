@@ -218,7 +218,8 @@ def _inside_ego(scene, start, stop):
                 strict=True,
                 reason="known: the highway median rail runs 0.75 m left of the sensor, inside "
                 "the ego's body; moving the ego into its lane made highway partial occlusion "
-                "far harder and the default model fell below its accuracy target (README)",
+                "far harder and the default model fell below its accuracy target "
+                "(benchmarks/README.md)",
             ),
         ),
     ],
@@ -243,10 +244,11 @@ def test_sequence_moves_through_one_scene():
 
 
 # --- realism against the real nuScenes HDL-32E sweep ------------------------------------------
-# Tolerances (also in README): ring elevations within 0.1 deg; ground-ring radii within 10 %;
-# total returns within 25 %; no-return fraction within 0.08; returns of every ring within 35 %;
-# range histogram of returns within 30 m at total-variation distance below 0.15. Simulated
-# figures are medians over 8 urban seeds in the nuScenes convention (20 Hz, one point per firing).
+# Tolerances (also in benchmarks/README.md): ring elevations within 0.1 deg; ground-ring radii
+# within 10 %; total returns within 25 %; no-return fraction within 0.08; returns of every ring
+# within 35 %; range histogram of returns within 30 m at total-variation distance below 0.15.
+# Simulated figures are medians over 8 urban seeds in the nuScenes convention (20 Hz, one point
+# per firing).
 
 
 @pytest.fixture(scope="module")

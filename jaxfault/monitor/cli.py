@@ -120,7 +120,7 @@ def main(argv=None, prog: str = "python -m jaxfault.monitor") -> int:
     parser.add_argument("--rotation-hz", type=float, default=10.0, help="sim: spin rate, Hz")
     parser.add_argument(
         "--sensor",
-        help="the sensor, a catalogue key (jaxfault.sensors, README's table): sim: the one "
+        help="the sensor, a catalogue key (jaxfault.sensors, docs/sensors.md): sim: the one "
         "simulated; pcap: the one decoded (" + ", ".join(PCAP_MODELS) + "); both hdl32e by "
         "default; other sources: its elevation table gives rings to sweeps that carry none",
     )
