@@ -7,20 +7,26 @@ sensor model when its published elevation table matched. A sweep whose rings can
 recovered is not judged: the model reads the firing grid, which needs them.
 
 ``--drop-ring`` withholds a file's ring field, to see what a ring-less export of the same
-sweep gives; ``--json`` prints one JSON object per sweep instead of text.
+sweep gives; ``--json`` prints one JSON object per sweep instead of text. ``--rig`` judges
+against a rig, and also names the dead rings and blocked sectors that the verifier's occupancy
+stage finds against the rig's normal sweeps. ``--plot OUT.png`` draws each sweep's firing grid
+(with those marks and the rig's static mask) beside a top view of its points
+(:func:`jaxfault.plots.sweep_figure`; docs/pictures.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
 from jaxfault import C_THRESH, CLASSES, DEFAULT_MODEL, c_model, flags_fault
 from jaxfault.cli import entry_point
-from jaxfault.io import SUFFIX_TEXT, PointCloudError, read_points
+from jaxfault.io import SUFFIX_TEXT, SUFFIXES, PointCloudError, read_points
 from jaxfault.memory import keep_freed_memory
 
 # Where a sweep's rings came from (:class:`jaxfault.rings.Rings`), for people.
@@ -33,49 +39,181 @@ RING_SOURCES = {
     "geometry": "sweep's geometry",
 }
 
-__all__ = ["check_file", "main"]
+__all__ = ["check_file", "main", "plot_paths", "rig_marks"]
 
 
 def check_file(
-    predictor, path, *, drop_ring: bool = False, c_thresh: float | None = None, rig=None
+    predictor,
+    path,
+    *,
+    drop_ring: bool = False,
+    c_thresh: float | None = None,
+    rig=None,
+    plot: str | os.PathLike | None = None,
 ) -> dict:
     """The check of one file as a dict: ``verdict`` (``normal``, a fault class, ``not judged``
     or ``unreadable``), ``probabilities``, ``c_model``, ``rings`` and ``reason``; judged
-    against `rig` (a :class:`jaxfault.rig.Rig`) where given."""
+    against `rig` (a :class:`jaxfault.rig.Rig`) where given, with ``against_rig``: the dead
+    rings and blocked sectors found against it (:func:`rig_marks`). With `plot`, the sweep's
+    picture is written there as a PNG (any file that was read; ``plot`` in the dict)."""
+    c_thresh = C_THRESH if c_thresh is None else c_thresh
+    row, cloud, sweep = _check(predictor, path, drop_ring, c_thresh, rig)
+    if plot is not None and cloud is not None:
+        from jaxfault.plots import save_png
+
+        save_png(_figure(row, cloud, sweep, rig, c_thresh), plot)
+        row["plot"] = str(plot)
+    return row
+
+
+def _check(predictor, path, drop_ring: bool, c_thresh: float, rig):
+    """``(row, cloud, sweep)``: :func:`check_file`'s dict, the cloud read (None where it
+    could not be) and its :class:`jaxfault.sweep.Sweep` (None where it was not measured)."""
     from jaxfault.rig import RigError  # here: scipy.signal is slow to import (--help)
     from jaxfault.sweep import measure
 
-    c_thresh = C_THRESH if c_thresh is None else c_thresh
     out = {"file": str(path)}
     try:
         cloud = read_points(path)
     except PointCloudError as exc:
-        return {**out, "verdict": "unreadable", "reason": exc.reason}
+        return {**out, "verdict": "unreadable", "reason": exc.reason}, None, None
     if len(cloud) == 0:
-        return {**out, "verdict": "unreadable", "reason": "no finite points"}
+        return {**out, "verdict": "unreadable", "reason": "no finite points"}, None, None
     out["points"] = len(cloud)
     try:
         # Rings and cells whatever the model reads: the trust rule needs the rings.
         sweep = measure(cloud.xyz, None if drop_ring else cloud.ring, predictor.data, rig=rig)
     except RigError as exc:
-        return {**out, "verdict": "not judged", "reason": f"the rig does not fit: {exc}"}
+        return (
+            {**out, "verdict": "not judged", "reason": f"the rig does not fit: {exc}"},
+            cloud,
+            None,
+        )
     rings = sweep.rings
     out["rings"] = {**rings.to_dict(), **_lasers(cloud.xyz, rings)}
     if rig is not None:
         out["rig"] = rig.sensor or "given"
     if not sweep.judged:
         reason = "the rings could not be recovered, and the model reads the firing grid"
-        return {**out, "verdict": "not judged", "reason": reason}
+        return {**out, "verdict": "not judged", "reason": reason}, cloud, sweep
+    if rig is not None:
+        out["against_rig"] = rig_marks(sweep.cells, rig)
     probs = predictor.predict_measured(sweep)
     # The verifier's rule: flagged or normal, and a flagged sweep's most likely fault.
     flagged = flags_fault(probs, c_thresh)
     verdict = CLASSES[int(np.argmax(probs[1:])) + 1] if flagged else "normal"
-    return {
-        **out,
-        "verdict": verdict,
-        "probabilities": {name: round(float(p), 4) for name, p in zip(CLASSES, probs, strict=True)},
-        "c_model": round(c_model(probs), 4),
-    }
+    return (
+        {
+            **out,
+            "verdict": verdict,
+            "probabilities": {
+                name: round(float(p), 4) for name, p in zip(CLASSES, probs, strict=True)
+            },
+            "c_model": round(c_model(probs), 4),
+        },
+        cloud,
+        sweep,
+    )
+
+
+def rig_marks(cells, rig, config=None) -> dict:
+    """Where a sweep lost returns against its rig: the verifier's occupancy stage
+    (:func:`jaxfault.monitor.stages.analyse_occupancy`) with the rig's baseline as its clean
+    frames.
+
+    Args:
+      cells: the sweep's :class:`jaxfault.grid.RingCells`, ring ids as the rig's.
+      rig: a :class:`jaxfault.rig.Rig`.
+      config: a :class:`jaxfault.config.VerifierConfig` (its ``occupancy_*`` thresholds;
+        default the verifier's).
+
+    Returns:
+      ``{"dead_rings": [...], "azimuth_deg": [[start, end], ...], "whole_sweep": bool,
+      "lost": share of the judged returns lost}`` (degrees counter-clockwise from +x).
+    """
+    from jaxfault.config import VerifierConfig
+    from jaxfault.monitor.stages import analyse_occupancy
+
+    config = VerifierConfig() if config is None else config
+    found = analyse_occupancy(cells.occupancy(rig.n_rings), rig.baseline, config)
+    marks = {key: found[key] for key in ("dead_rings", "azimuth_deg", "whole_sweep")}
+    return {**marks, "lost": round(float(found["lost"]), 4)}
+
+
+def _figure(row: dict, cloud, sweep, rig, c_thresh: float):
+    """The picture of one checked sweep (:func:`jaxfault.plots.sweep_figure`)."""
+    from jaxfault.plots import sweep_figure
+
+    title = f"{Path(row['file']).name}: {row['verdict'].upper()}"
+    if "probabilities" in row:
+        title += f"   c_model {row['c_model']:.3f} (flags at {c_thresh:g} or more)\n"
+        title += "   ".join(f"{k} {v:.3f}" for k, v in row["probabilities"].items())
+    elif row.get("reason"):
+        title += f"\n{row['reason']}"
+    occupancy = mask = model_grid = None
+    marks = row.get("against_rig", {})
+    if sweep is not None and sweep.cells is not None and sweep.cells.firings:
+        n_rings = rig.n_rings if rig is not None else sweep.cells.n_rings
+        occupancy = sweep.cells.occupancy(n_rings)
+        model_grid = sweep.grid[..., 0]
+        mask = None if rig is None else rig.mask
+    if rig is not None:
+        found = "; ".join(_marks_text(marks)) if marks else "not judged"
+        sweeps = f"{rig.sweeps} normal sweep{'s' * (rig.sweeps != 1)}"
+        note = f"Marked against the rig's {sweeps} (the occupancy stage): {found}"
+    else:
+        note = ("No rig: dead rings and blocked sectors are judged against a rig's normal sweeps "
+                "(--rig), so none are marked; a dark row or column is not yet a fault")  # fmt: skip
+    if "rings" in row:
+        r = row["rings"]
+        note = f"Rings from the {RING_SOURCES.get(r['source'], r['source'])}. " + note
+    return sweep_figure(
+        occupancy, cloud.xyz, title=title, mask=mask, dead_rings=marks.get("dead_rings", ()),
+        azimuth_deg=marks.get("azimuth_deg", ()), whole_sweep=marks.get("whole_sweep", False),
+        model_grid=model_grid, note=note,
+    )  # fmt: skip
+
+
+def _marks_text(marks: dict) -> list[str]:
+    parts = []
+    if marks["dead_rings"]:
+        parts.append(f"dead rings {', '.join(map(str, marks['dead_rings']))}")
+    if marks["azimuth_deg"]:
+        ranges = ", ".join(f"{a:g}-{b:g}" for a, b in marks["azimuth_deg"])
+        parts.append(f"blocked azimuth {ranges} deg")
+    if marks["whole_sweep"]:
+        parts.append("the whole sweep thinned")
+    return parts or ["nothing missing"]
+
+
+def plot_paths(out: str | os.PathLike, files) -> list[Path]:
+    """Where ``--plot OUT`` writes each file's picture: OUT itself for one file; for several,
+    ``OUT-<name>.png`` beside it, ``<name>`` the file's name without its format suffix.
+
+    Raises:
+      ValueError: two files would share a picture (the same name in two folders).
+    """
+    out = Path(out)
+    if len(files) == 1:
+        return [out]
+    suffix = out.suffix or ".png"
+    paths = [out.with_name(f"{out.stem}-{_stem(f)}{suffix}") for f in files]
+    seen = {}
+    for f, p in zip(files, paths, strict=True):
+        if p in seen:
+            raise ValueError(
+                f"--plot: {seen[p]} and {f} would both be drawn to {p}; plot them apart"
+            )
+        seen[p] = f
+    return paths
+
+
+def _stem(path) -> str:
+    name = Path(path).name
+    for suffix in SUFFIXES:  # the longer suffix first
+        if name.lower().endswith(suffix) and len(name) > len(suffix):
+            return name[: -len(suffix)]
+    return Path(path).stem
 
 
 def _lasers(xyz, rings) -> dict:
@@ -107,6 +245,10 @@ def _text(row: dict) -> str:
         lines.append(f"  sensor: {r['sensor'] or 'no published elevation table matched'}")
     if "rig" in row:
         lines.append(f"  judged against the rig ({row['rig']})")
+    if "against_rig" in row:
+        lines.append(f"  against the rig: {'; '.join(_marks_text(row['against_rig']))}")
+    if "plot" in row:
+        lines.append(f"  picture: {row['plot']}")
     if row.get("reason"):
         lines.append(f"  why: {row['reason']}")
     return "\n".join(lines)
@@ -128,9 +270,17 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--rig", help="judge against this rig (python -m jaxfault.rig learn ... --out RIG.json)"
     )
+    parser.add_argument(
+        "--plot", metavar="OUT.png",
+        help="draw each sweep's firing grid and a top view of its points to this PNG "
+        "(several files: OUT-<name>.png each, <name> the file's name without its suffix)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     if not 0.0 < args.c_thresh <= 1.0:
         parser.error(f"--c-thresh must be in (0, 1], got {args.c_thresh}")
+    plots = [None] * len(args.files)
+    if args.plot is not None:
+        plots = plot_paths(args.plot, args.files)
     keep_freed_memory()
     from jaxfault.predict import load_predictor  # once the arguments are read: JAX is slow
 
@@ -144,8 +294,10 @@ def main(argv=None) -> int:
 
         rig = Rig.load(args.rig)
     failed = 0
-    for path in args.files:
-        row = check_file(predictor, path, drop_ring=args.drop_ring, c_thresh=args.c_thresh, rig=rig)
+    for path, plot in zip(args.files, plots, strict=True):
+        row = check_file(
+            predictor, path, drop_ring=args.drop_ring, c_thresh=args.c_thresh, rig=rig, plot=plot
+        )
         failed += row["verdict"] == "unreadable"
         print(json.dumps(row) if args.json else _text(row), flush=True)
     return 1 if failed else 0

@@ -164,6 +164,21 @@ class RingCells:
     n_rings: int
     returns_per_firing: int = 1
 
+    def occupancy(self, n_rings: int | None = None) -> np.ndarray:
+        """float64 (n_rings, S): the share of each cell's firing slots that returned, at most
+        1 (rings beyond the sweep's own, up to `n_rings`, and a sweep whose firing step is
+        unknown: 0). `n_rings` defaults to the sweep's ring count; fewer than the sweep's
+        rings is a ValueError."""
+        n_rings = self.n_rings if n_rings is None else n_rings
+        if len(self.counts) > n_rings:
+            raise ValueError(f"the cells hold {len(self.counts)} rings, more than {n_rings}")
+        sectors = self.counts.shape[1] if self.counts.ndim == 2 else 0
+        out = np.zeros((n_rings, sectors))
+        if self.firings == 0:
+            return out
+        out[: len(self.counts)] = self.counts
+        return np.minimum(out / (self.firings / sectors), 1.0)
+
 
 def ring_cells(xyz, ring, sectors: int = 36) -> RingCells:
     """Returns and gap runs per ring and sector of one sweep (returns only; `ring` (N,) each

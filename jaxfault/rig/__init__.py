@@ -477,9 +477,7 @@ def _mount(xyz, layout: RingLayout | None, min_range: float) -> Mount:
 
 def _occupancy(cells: RingCells, n_rings: int) -> np.ndarray:
     """(n_rings, S) share of each cell's slots that return (rings the sweep lacks: 0)."""
-    if cells.firings == 0:
-        return np.zeros((n_rings, cells.counts.shape[1] if cells.counts.ndim == 2 else 0))
-    return np.minimum(_pad(cells.counts, n_rings) / (cells.firings / cells.counts.shape[1]), 1.0)
+    return cells.occupancy(n_rings)
 
 
 def _pad(values: np.ndarray, n_rings: int) -> np.ndarray:
