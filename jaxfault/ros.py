@@ -1,7 +1,9 @@
 """``sensor_msgs/PointCloud2`` decoding, next to :mod:`jaxfault.io`: any field layout (float32
 or float64, either endianness, organised clouds, NaN placeholders) to points, the sweep's
 duration and the per-point ring. Needs no ROS installation: the messages come from
-``rosbags`` (see :func:`jaxfault.stream.rosbag_frames`) or any object with the same fields.
+``rosbags`` (see :func:`jaxfault.monitor.frames.rosbag_frames`) or any object with the same
+fields. :func:`typestore` gives the rosbags type store that also knows the Velodyne driver's
+packet messages (``velodyne_msgs/VelodyneScan``), for bags that do not carry their definitions.
 """
 
 from __future__ import annotations
@@ -10,7 +12,15 @@ import numpy as np
 
 from jaxfault.io import PointCloudError
 
-__all__ = ["decode_pointcloud2", "pointcloud2_xyz", "time_span"]
+__all__ = ["VELODYNE_SCAN", "decode_pointcloud2", "pointcloud2_xyz", "time_span", "typestore"]
+
+VELODYNE_SCAN = "velodyne_msgs/msg/VelodyneScan"
+# The velodyne driver's message definitions (ROS 1 and ROS 2 spell them alike; ``time`` is
+# ROS 1's builtin, read as builtin_interfaces/Time).
+_VELODYNE_MSGS = {
+    "velodyne_msgs/msg/VelodynePacket": "time stamp\nuint8[1206] data\n",
+    VELODYNE_SCAN: "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n",
+}
 
 _PF_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 _TIME_FIELDS = (("time", 1.0), ("timestamp", 1.0), ("time_stamp", 1.0), ("t", 1e-9))
@@ -75,6 +85,19 @@ def decode_pointcloud2(msg) -> tuple[np.ndarray, float | None, np.ndarray | None
             ring = column(name)[finite].astype(np.int32)
             break
     return xyz[finite], duration, ring
+
+
+def typestore(ros1: bool = False):
+    """The rosbags type store of ROS 2 Humble (or ROS 1 Noetic) with the velodyne_msgs
+    packet types registered."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    types = {}
+    for name, text in _VELODYNE_MSGS.items():
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    return store
 
 
 def pointcloud2_xyz(msg) -> tuple[np.ndarray, float | None]:
