@@ -1,6 +1,7 @@
 """What the monitor reports: one JSON line per verdict, and ``diagnostic_msgs/DiagnosticStatus``.
 
-:func:`dumps` writes a verdict as strict JSON (NaN and infinite floats become null);
+:func:`dumps` writes a verdict as strict JSON (NaN and infinite floats become null, by
+:func:`finite_json`, which the audit's summary uses too);
 :func:`to_diagnostic` as a ``DiagnosticStatus`` dict (string values, as ROS carries them),
 with a latched fault's location in the keys Autoware's ``blockage_diag`` uses.
 """
@@ -15,7 +16,7 @@ import numpy as np
 from jaxfault.config import VerifierConfig
 from jaxfault.monitor.core import Verdict, describe_location
 
-__all__ = ["describe_location", "dumps", "to_diagnostic"]
+__all__ = ["describe_location", "dumps", "finite_json", "to_diagnostic"]
 
 
 def to_diagnostic(verdict: Verdict, config: VerifierConfig = VerifierConfig()) -> dict:
@@ -62,18 +63,18 @@ def _str(value) -> str:
 def dumps(verdict: Verdict, **extra) -> str:
     """One JSON line for a verdict and the `extra` fields: NaN and infinite floats become
     null (at any depth, numpy scalars included), so the line is strict JSON."""
-    return json.dumps(_finite_json({**verdict.to_dict(), **extra}), allow_nan=False)
+    return json.dumps(finite_json({**verdict.to_dict(), **extra}), allow_nan=False)
 
 
-def _finite_json(value):
+def finite_json(value):
     """`value` with dicts, lists and tuples walked, numpy scalars and arrays made Python
     values, and non-finite floats replaced by None."""
     if isinstance(value, dict):
-        return {k: _finite_json(x) for k, x in value.items()}
+        return {k: finite_json(x) for k, x in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_finite_json(x) for x in value]
+        return [finite_json(x) for x in value]
     if isinstance(value, np.ndarray):
-        return _finite_json(value.tolist())
+        return finite_json(value.tolist())
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float) and not math.isfinite(value):
