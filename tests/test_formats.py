@@ -344,3 +344,14 @@ def test_tiny_ouster_capture_round_trips_points_and_rings(tmp_path, profile, nes
         np.testing.assert_array_equal(frame.ring, 7 - beam)  # beam 7 is the lowest
         assert frame.timestamp == pytest.approx(100.05 + 0.1 * sweep)
         assert frame.duration == pytest.approx(31e-6)
+
+
+def test_velodyne_pcap_cut_inside_a_record_header_names_the_file(tmp_path, packet_drive):
+    write_pcap(tmp_path / "drive.pcap", packet_drive, HDL32E_20HZ)
+    data = (tmp_path / "drive.pcap").read_bytes()
+    cut = tmp_path / "cut.pcap"
+    cut.write_bytes(data[: 24 + 100 * (16 + 1248) + 7])  # 100 whole records, then 7 bytes
+    frames = []
+    with pytest.raises(ValueError, match=r"cut.pcap: truncated or corrupt capture after 100 "):
+        frames.extend(pcap_frames(str(cut)))
+    assert len(frames) == 1 and frames[0].error is None  # the sweep before the cut came through
