@@ -1,10 +1,11 @@
 """The UDP datagrams of a pcap capture, for the packet decoders (Velodyne, Ouster).
 
-Ethernet captures (optionally VLAN-tagged) and Linux cooked captures are read; IPv4 fragments
-are put back together (an Ouster lidar packet is larger than a standard MTU, and a capture
-taken off the wire holds its fragments). A capture cut inside a record header, or a record
-that is not a packet at all, ends the capture with a ``ValueError`` naming the file; a record
-cut short keeps its short payload, for the decoder to count as truncated.
+pcap and pcapng files of Ethernet frames (optionally VLAN-tagged) and Linux cooked captures
+are read; IPv4 fragments are put back together (an Ouster lidar packet is larger than a
+standard MTU, and a capture taken off the wire holds its fragments). A capture cut inside a
+record header, or a record that is not a packet at all, ends the capture with a ``ValueError``
+naming the file; a record cut short keeps its short payload, for the decoder to count as
+truncated.
 """
 
 from __future__ import annotations
@@ -26,8 +27,10 @@ def udp_datagrams(
     import dpkt
 
     with open(path, "rb") as fh:
+        pcapng = fh.read(4) == b"\x0a\x0d\x0d\x0a"  # a pcapng section header block
+        fh.seek(0)
         try:
-            reader = dpkt.pcap.Reader(fh)
+            reader = dpkt.pcapng.Reader(fh) if pcapng else dpkt.pcap.Reader(fh)
         except (ValueError, dpkt.dpkt.Error) as exc:
             raise ValueError(f"{path}: not a pcap file ({exc})") from None
         link = reader.datalink()

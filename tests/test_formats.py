@@ -226,11 +226,18 @@ def test_real_ouster_capture_gives_the_published_sweep(realdata, tmp_path):
     np.testing.assert_array_equal(first.ring, truth["ring"][nearest])
     assert first.duration == pytest.approx(0.1, abs=0.001)  # 1024x10: 10 Hz
     np.testing.assert_allclose(np.diff([f.timestamp for f in frames]), 0.1, atol=0.001)
-    # The metadata given explicitly, from elsewhere: the same sweeps.
-    (tmp_path / "capture.pcap").write_bytes((realdata / "ouster_os1_128.pcap").read_bytes())
+    # The same packets in a pcapng file, the metadata given from elsewhere: the same sweeps.
+    with (
+        open(realdata / "ouster_os1_128.pcap", "rb") as fh,
+        open(tmp_path / "c.pcapng", "wb") as out,
+    ):
+        writer = dpkt.pcapng.Writer(out)
+        for stamp, buf in dpkt.pcap.Reader(fh):
+            writer.writepkt(buf, ts=stamp)
     meta = realdata / "ouster_os1_128.json"
-    again = list(pcap_frames(str(tmp_path / "capture.pcap"), metadata=str(meta)))
+    again = list(pcap_frames(str(tmp_path / "c.pcapng"), metadata=str(meta)))
     np.testing.assert_array_equal(again[2].xyz, frames[2].xyz)
+    np.testing.assert_array_equal(again[2].ring, frames[2].ring)
 
 
 def test_real_ouster_capture_cut_short_or_with_broken_metadata(realdata, tmp_path):
