@@ -94,7 +94,7 @@ def test_check_cli_prints_verdict_rings_and_sensor(tmp_path, capsys):
     path = REALDATA / "nuscenes_hdl32e.pcd.bin"
     assert check.main([str(path), "--drop-ring"]) == 0
     text = capsys.readouterr().out
-    assert "NORMAL" in text and "from blocks" in text and "sensor: HDL-32E" in text
+    assert "NORMAL" in text and "(firing blocks)" in text and "sensor: HDL-32E" in text
     assert check.main([str(path), "--json"]) == 0
     row = json.loads(capsys.readouterr().out)
     assert row["verdict"] == "normal" and row["rings"]["source"] == "field"
