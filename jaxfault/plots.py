@@ -48,7 +48,7 @@ EPISODE_COLOURS = {
 }
 _OTHER_EPISODE = "#757575"
 _MARK = "#ff1744"  # dead rings and blocked sectors
-_TOP_VIEW_POINTS = 60_000  # more points only slow the drawing; a stride keeps the pattern
+_TOP_VIEW_POINTS = 40_000  # more points only slow the drawing; a stride keeps the pattern
 
 
 def png_bytes(fig, dpi: int = 100) -> bytes:
