@@ -50,7 +50,7 @@ __all__ = [
 DEFAULT_BOX = ((-50.0, 50.0), (-50.0, 50.0), (-3.0, 3.0))
 # The simulator's scene families, by name (jaxfault.sim.scene takes them from here).
 SCENE_FAMILIES = ("highway", "urban", "rural", "campus", "indoor")
-KINDS = ("sim", "directory")
+KINDS = ("sim", "directory", "recording")
 
 
 def sensor_presets() -> tuple[str, ...]:
@@ -199,8 +199,9 @@ class SourceConfig:
     """Where normal scans come from.
 
     Attributes:
-      kind: ``sim`` or ``directory``.
-      path: the directory for ``directory``.
+      kind: ``sim``, ``directory`` (a folder of scan files) or ``recording`` (a bag or a pcap,
+        see :mod:`jaxfault.sources`).
+      path: the directory for ``directory``, the bag or capture for ``recording``.
       families: scene families the simulator cycles through.
       sensors: simulator presets (keys of :data:`jaxfault.sensors.CATALOGUE`); each scan takes one,
         drawn from its id.
@@ -257,8 +258,8 @@ class SourceConfig:
             raise ValueError("rig_share needs the simulator source with randomize=True")
         if self.kind not in KINDS:
             raise ValueError(f"source kind must be one of {KINDS}, got {self.kind!r}")
-        if self.kind == "directory" and not self.path:
-            raise ValueError("a directory source needs a path")
+        if self.kind in ("directory", "recording") and not self.path:
+            raise ValueError(f"a {self.kind} source needs a path")
         unknown = set(self.families) - set(SCENE_FAMILIES)
         if unknown:
             raise ValueError(f"unknown scene families {sorted(unknown)}; known: {SCENE_FAMILIES}")

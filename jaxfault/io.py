@@ -43,6 +43,7 @@ __all__ = [
     "PointCloud",
     "PointCloudError",
     "infer_format",
+    "list_scan_files",
     "read_points",
     "write_points",
 ]
@@ -137,6 +138,24 @@ def is_scan_file(path: os.PathLike | str) -> bool:
     """Whether `path` is a file with one of :data:`SUFFIXES`."""
     path = Path(path)
     return path.is_file() and path.name.lower().endswith(tuple(SUFFIXES))
+
+
+def list_scan_files(root: os.PathLike | str) -> list[str]:
+    """The scan files below `root` (recursive, any suffix of :data:`SUFFIXES`), as paths
+    relative to it, sorted.
+
+    Raises:
+      ValueError: `root` is a file or missing, or holds no scan file.
+    """
+    root = Path(root)
+    if root.is_file():
+        raise ValueError(f"{root} is a file, not a scan directory")
+    if not root.is_dir():
+        raise ValueError(f"scan directory {root} does not exist")
+    ids = [p.relative_to(root).as_posix() for p in sorted(root.rglob("*")) if is_scan_file(p)]
+    if not ids:
+        raise ValueError(f"no point-cloud files ({SUFFIX_TEXT}) under {root}")
+    return ids
 
 
 def _check_format(path, format: str | None) -> str:

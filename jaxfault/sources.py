@@ -10,6 +10,13 @@ id is what the dataset split is keyed on, so every variant of a scan stays in on
 * ``SourceConfig(kind="directory", path=...)``: every file below `path` (recursive, sorted by
   relative path) whose suffix :mod:`jaxfault.io` reads; the id is the relative path. Files that
   fail to read are reported (file and reason), skipped and counted; they never stop a build.
+* ``SourceConfig(kind="recording", path=...)``: the sweeps of a bag or a capture (ROS 1 / ROS 2
+  bag incl. MCAP, Velodyne packets in a bag, Velodyne or Ouster pcap), read by
+  :func:`jaxfault.recordings.recording_frames`, the readers the stream command and the audit
+  use; the id is ``NAME/FRAME`` (``drive.mcap/000042``). A pcap's Velodyne preset is the first
+  of ``sensors``. Sweeps that fail to decode are skipped and counted as files are. The sweeps
+  carry their points and rings (the frame readers carry no intensity). Listing reads the
+  recording once and each build shard once more; :func:`load_scan` of one id reads up to it.
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxfault.config import SourceConfig
-from jaxfault.io import SUFFIX_TEXT, PointCloud, PointCloudError, infer_format, read_points
+from jaxfault.io import PointCloud, PointCloudError, list_scan_files, read_points
 
 __all__ = [
     "SkippedScan",
@@ -61,20 +68,12 @@ def list_scans(config: SourceConfig, num_scans: int | None = None) -> list[str]:
             raise ValueError("the simulator source needs num_scans")
         fams = config.families
         return [f"sim/{fams[i % len(fams)]}/{i:06d}" for i in range(num_scans)]
-    root = Path(config.path)
-    if root.is_file():
-        raise ValueError(f"{root} is a file, not a scan directory")
-    if not root.is_dir():
-        raise ValueError(f"scan directory {root} does not exist")
-    ids = []
-    for path in sorted(p for p in root.rglob("*") if p.is_file()):
-        try:
-            infer_format(path)
-        except PointCloudError:
-            continue
-        ids.append(path.relative_to(root).as_posix())
-    if not ids:
-        raise ValueError(f"no point-cloud files ({SUFFIX_TEXT}) under {root}")
+    if config.kind == "recording":
+        ids = [scan_id for scan_id, _ in _recording_scans(config)]
+        if not ids:
+            raise ValueError(f"{config.path}: holds no readable sweep")
+    else:
+        ids = list_scan_files(config.path)
     return ids if num_scans is None else ids[:num_scans]
 
 
@@ -87,6 +86,11 @@ def load_scan(config: SourceConfig, scan_id: str) -> PointCloud:
     if config.kind == "sim":
         _, _, index = scan_id.split("/")
         return _simulated(config, scan_id, int(index), scan_seed(scan_id))
+    if config.kind == "recording":
+        for found, frame in _recording_scans(config):
+            if found == scan_id:
+                return _frame_cloud(config, frame)
+        raise PointCloudError(config.path, f"no sweep {scan_id!r}")
     path = Path(config.path) / scan_id
     cloud = read_points(path)
     if len(cloud) == 0:
@@ -129,6 +133,9 @@ def iter_scans(
 
     Each skipped scan is logged at WARNING level with its reason and appended to `skipped`.
     """
+    if config.kind == "recording":
+        yield from _iter_recording(config, scan_ids, skipped)
+        return
     for scan_id in scan_ids:
         try:
             cloud = load_scan(config, scan_id)
@@ -138,6 +145,42 @@ def iter_scans(
                 skipped.append(SkippedScan(scan_id, error.reason))
             continue
         yield scan_id, cloud
+
+
+def _recording_scans(config: SourceConfig):
+    """``(scan_id, StreamFrame)`` of every frame of a recording source, in order."""
+    from jaxfault.recordings import PCAP_SUFFIXES, recording_frames
+
+    path = Path(config.path)
+    sensor = config.sensors[0] if path.suffix.lower() in PCAP_SUFFIXES else None
+    for frame in recording_frames(str(path), sensor=sensor):
+        yield f"{path.name}/{frame.index:06d}", frame
+
+
+def _frame_cloud(config: SourceConfig, frame) -> PointCloud:
+    """A frame's sweep as a cloud; PointCloudError for a frame without a usable sweep."""
+    if frame.error is not None or frame.xyz is None or len(frame.xyz) == 0:
+        raise PointCloudError(config.path, f"frame {frame.index}: {frame.error or 'no points'}")
+    return PointCloud(frame.xyz, ring=frame.ring)
+
+
+def _iter_recording(config, scan_ids, skipped) -> Iterator[tuple[str, PointCloud]]:
+    """The recording read once; its scans yielded in the order of `scan_ids`."""
+    wanted, found = set(scan_ids), {}
+    for scan_id, frame in _recording_scans(config):
+        if scan_id in wanted:
+            try:
+                found[scan_id] = _frame_cloud(config, frame)
+            except PointCloudError as error:
+                found[scan_id] = error
+    for scan_id in scan_ids:
+        result = found.get(scan_id, PointCloudError(config.path, f"no sweep {scan_id!r}"))
+        if isinstance(result, PointCloudError):
+            logger.warning("skipping scan %s: %s", scan_id, result.reason)
+            if skipped is not None:
+                skipped.append(SkippedScan(scan_id, result.reason))
+            continue
+        yield scan_id, result
 
 
 def scan_seed(scan_id: str) -> int:

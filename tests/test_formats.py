@@ -362,3 +362,28 @@ def test_velodyne_pcap_cut_inside_a_record_header_names_the_file(tmp_path, packe
     with pytest.raises(ValueError, match=r"cut.pcap: truncated or corrupt capture after 100 "):
         frames.extend(pcap_frames(str(cut)))
     assert len(frames) == 1 and frames[0].error is None  # the sweep before the cut came through
+
+
+# --- one reading layer: training's recording source ------------------------------------------
+
+
+def test_training_reads_a_recording_through_the_frame_readers(realdata, tmp_path):
+    from jaxfault.sources import SourceConfig, iter_scans, list_scans, load_scan
+
+    config = SourceConfig(kind="recording", path=str(realdata / "ouster_os1_128.pcap"))
+    ids = list_scans(config)
+    assert ids == [f"ouster_os1_128.pcap/{i:06d}" for i in range(3)]
+    frames = list(pcap_frames(config.path))
+    skipped = []
+    scans = list(iter_scans(config, [ids[2], ids[0], "ouster_os1_128.pcap/000009"], skipped))
+    assert [s for s, _ in scans] == [ids[2], ids[0]]
+    for (_, cloud), frame in zip(scans, (frames[2], frames[0]), strict=True):
+        np.testing.assert_array_equal(cloud.xyz, frame.xyz)
+        np.testing.assert_array_equal(cloud.ring, frame.ring)
+    assert [s.scan_id for s in skipped] == ["ouster_os1_128.pcap/000009"]
+    np.testing.assert_array_equal(load_scan(config, ids[1]).xyz, frames[1].xyz)
+    with pytest.raises(ValueError, match="recording source needs a path"):
+        SourceConfig(kind="recording")
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(ValueError, match="notes.txt: not a recording"):
+        list_scans(SourceConfig(kind="recording", path=str(tmp_path / "notes.txt")))

@@ -11,7 +11,7 @@ from collections.abc import Iterable, Iterator
 
 from jaxfault import CLASSES
 from jaxfault.io import PointCloud
-from jaxfault.monitor.frames import StreamFrame
+from jaxfault.recordings import StreamFrame
 
 __all__ = ["inject_faults", "parse_fault"]
 
