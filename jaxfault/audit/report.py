@@ -188,13 +188,23 @@ def _section(i, name, rows, spans, extra, c_thresh, dpi) -> str:
 
 
 def _times(rows, framed) -> tuple[np.ndarray, float | None, str]:
-    """Each frame's time from the recording's first (s), its start, and the axis label; frame
-    numbers where the frames carry no finite timestamp."""
-    stamps = [rows["timestamp"][i] for i in framed]
-    if all(_finite(t) for t in stamps):
-        t0 = float(min(stamps))
-        return np.asarray(stamps, np.float64) - t0, t0, "time from the recording's start (s)"
-    return np.asarray([rows["frame"][i] for i in framed], np.float64), None, "frame"
+    """Each frame's time from the recording's first (s), its start, and the axis label. A
+    frame without a finite timestamp is placed by its frame number between its neighbours
+    (the label says how many); with fewer than two timestamps, the axis is frame numbers."""
+    stamps = np.asarray(
+        [float(rows["timestamp"][i]) if _finite(rows["timestamp"][i]) else np.nan for i in framed]
+    )
+    numbers = np.asarray([rows["frame"][i] for i in framed], np.float64)
+    known = np.isfinite(stamps)
+    if known.sum() < 2:
+        return numbers, None, "frame"
+    label = "time from the recording's start (s)"
+    if not known.all():
+        stamps = np.interp(numbers, numbers[known], stamps[known])
+        missing = int((~known).sum())
+        label += f"; {missing} frame{'s' * (missing != 1)} without a timestamp placed by number"
+    t0 = float(stamps.min())
+    return stamps - t0, t0, label
 
 
 def _c_models(rows, framed) -> np.ndarray:
@@ -235,7 +245,8 @@ def _timeline(name, rows, framed, spans, c_thresh, dpi) -> str:
             end = float(episode["end_frame"]) if _finite(episode.get("end_frame")) else t[-1]
         else:
             continue
-        shaded.append({"start": start, "end": end, "class": episode.get("class")})
+        kind = episode.get("class") or episode.get("kind")
+        shaded.append({"start": start, "end": end, "class": kind})
     fig = timeline_figure(
         t,
         _c_models(rows, framed),
@@ -270,7 +281,8 @@ def _episode_table(spans, t0: float | None) -> str:
 
     body = [
         "<tr>"
-        f"<td>{_e(e.get('class') or '-')}</td><td>{_e(e.get('location') or '-')}</td>"
+        f"<td>{_e(e.get('class') or e.get('kind') or '-')}</td>"
+        f"<td>{_e(e.get('location') or '-')}</td>"
         f'<td class="number">{_e(e.get("start_frame"))}</td>'
         f'<td class="number">{_e(e.get("end_frame"))}</td>'
         f'<td class="number">{when(e.get("start_time"))}</td>'
@@ -320,8 +332,9 @@ def _worst_grid(name, rows, framed, extra: Mapping, dpi) -> str:
         azimuth_deg=list(location.get("azimuth_deg") or ()),
         whole_sweep=location.get("kind") == "whole_sweep",
     )
-    caption.append("ring x azimuth-sector share of firing slots returned; outlined: where the "
-                   "occupancy stage found returns missing")  # fmt: skip
+    caption.append("ring x azimuth-sector share of firing slots returned")
+    if location.get("rings") or location.get("azimuth_deg") or location.get("kind"):
+        caption.append("outlined: where the occupancy stage found the returns missing")
     return (
         f'<figure class="worst-grid" data-recording="{_e(name)}">'
         f"{_img(png_bytes(fig, dpi), f'worst frame of {name}')}"
@@ -342,13 +355,30 @@ def _totals(recordings, spans) -> str:
 
 
 def _run_table(summary: Mapping) -> str:
-    fields = [
-        (k, v) for k, v in summary.items() if isinstance(v, str | int | float | bool) or v is None
-    ]
+    """The summary's own fields: scalars, and a row per field of a mapping (``totals /
+    frames``; deeper ones in brackets); lists (the recordings, the errors) are the rest of
+    the page."""
+    fields = []
+    for key, value in summary.items():
+        if isinstance(value, Mapping):
+            fields += [(f"{key} / {k}", _plain(v)) for k, v in value.items()]
+        elif not isinstance(value, list | tuple):
+            fields.append((key, _plain(value)))
+    fields = [(k, v or "none") for k, v in fields if v is not None]
     if not fields:
         return ""
     rows = "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in fields)
     return f'<table class="run">{rows}</table>'
+
+
+def _plain(value, depth: int = 0) -> str | None:
+    if value is None or isinstance(value, str | bool) or _is_number(value):
+        return "-" if value is None else str(value)
+    if isinstance(value, Mapping) and depth < 3:
+        parts = [(k, _plain(v, depth + 1)) for k, v in value.items()]
+        text = ", ".join(f"{k}: {v}" for k, v in parts if v is not None)
+        return text if depth == 0 else f"({text})"
+    return None
 
 
 def _overview(recordings, spans) -> str:
