@@ -158,9 +158,9 @@ def _figure(row: dict, cloud, sweep, rig, c_thresh: float):
         model_grid = sweep.grid[..., 0]
         mask = None if rig is None else rig.mask
     if rig is not None:
-        found = "; ".join(_marks_text(marks)) if marks else "not judged"
         sweeps = f"{rig.sweeps} normal sweep{'s' * (rig.sweeps != 1)}"
-        note = f"Marked against the rig's {sweeps} (the occupancy stage): {found}"
+        note = f"Marked against the rig's {sweeps} (the occupancy stage): "
+        note += "; ".join(_marks_text(marks)) if marks else "nothing, the sweep is not judged"
     else:
         note = ("No rig: dead rings and blocked sectors are judged against a rig's normal sweeps "
                 "(--rig), so none are marked; a dark row or column is not yet a fault")  # fmt: skip

@@ -195,7 +195,8 @@ def sweep_figure(
 
     Args:
       occupancy: (R, S) occupancy per ring and sector in [0, 1], or None where the sweep has
-        no grid (its rings could not be numbered): the panel then says so.
+        no grid (its rings or its firing step unknown, or it does not fit the rig): the panel
+        then says so.
       xyz: (N, 3) the sweep's points in metres, or None for the grid alone.
       title: the figure's title (the verdict and probabilities).
       mask, dead_rings, azimuth_deg, whole_sweep: as :func:`draw_grid`.
@@ -216,7 +217,7 @@ def sweep_figure(
     )
     grid_ax = fig.add_subplot(rows[0] if rows is not None else columns[0])
     if occupancy is None:
-        grid_ax.text(0.5, 0.5, "no firing grid: the rings could not be numbered",
+        grid_ax.text(0.5, 0.5, "no firing grid: its rings or firing step are unknown",
                      ha="center", va="center", transform=grid_ax.transAxes)  # fmt: skip
         grid_ax.set_axis_off()
     else:

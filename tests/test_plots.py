@@ -19,7 +19,7 @@ from jaxfault import check
 from jaxfault.audit.report import write_report
 from jaxfault.geometry import azimuth
 from jaxfault.grid import RingCells
-from jaxfault.io import read_points, write_points
+from jaxfault.io import PointCloud, read_points, write_points
 from jaxfault.predict import load_predictor
 from jaxfault.rig import Rig
 
@@ -101,6 +101,26 @@ def test_plot_against_a_rig_marks_the_dead_ring_and_the_blocked_sector(
     row = check.check_file(shipped, realdata / "vlp16.npz", rig=Rig.load(rig_path))
     assert row["against_rig"]["dead_rings"] == [] and row["against_rig"]["azimuth_deg"] == []
     assert "against the rig: nothing missing" in check._text(row)
+
+
+def test_a_sweep_that_is_not_judged_still_gets_its_picture(shipped, realdata, tmp_path):
+    """Noise has no rings to recover; a KITTI sweep numbered by a VLP-16's rig has rings
+    nobody can trust. Both were read, so both are drawn, their title saying why they are not
+    judged; an unreadable file gets no picture."""
+    noise = tmp_path / "noise.npy"
+    rng = np.random.default_rng(0)
+    write_points(noise, PointCloud((rng.normal(size=(4000, 3)) * 10).astype(np.float32)))
+    rig = Rig.learn([read_points(realdata / "vlp16.npz")], shipped.data)
+    for path, against in ((noise, None), (realdata / "kitti_hdl64e.bin", rig)):
+        out = tmp_path / f"{path.stem}.png"
+        row = check.check_file(shipped, path, rig=against, plot=out)
+        assert row["verdict"] == "not judged" and row["plot"] == str(out), row
+        assert _png_size(out)[0] >= 1200
+    broken = tmp_path / "broken.bin"
+    broken.write_bytes(b"\x00" * 7)
+    row = check.check_file(shipped, broken, plot=tmp_path / "broken.png")
+    assert row["verdict"] == "unreadable" and "plot" not in row
+    assert not (tmp_path / "broken.png").exists()
 
 
 def test_plot_names_are_refused_in_one_line_when_two_files_share_one(tmp_path, capsys):
