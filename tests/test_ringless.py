@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from conftest import REALDATA
 
-from jaxfault import CLASSES, check, stream
+from jaxfault import CLASSES, check
 from jaxfault.io import is_scan_file, read_points, write_points
 from jaxfault.monitor import Verifier, VerifierConfig
+from jaxfault.monitor.frames import directory_frames
 from jaxfault.predict import DEFAULT_MODEL, load_predictor
 from jaxfault.rings import ring_accuracy
 
@@ -30,7 +31,7 @@ def _real_sweeps():
 @pytest.mark.parametrize("name", _real_sweeps())
 def test_stream_directory_verdict_equals_predict_cloud(shipped, name, tmp_path):
     shutil.copy(REALDATA / name, tmp_path / name)
-    frame = next(stream.directory_frames(str(tmp_path)))
+    frame = next(directory_frames(str(tmp_path)))
     cloud = read_points(REALDATA / name)
     assert (frame.ring is None) == (cloud.ring is None)
     verifier = Verifier(shipped, VerifierConfig(n_thresh=0))
