@@ -125,6 +125,9 @@ def test_tables_summary_and_an_injected_fault_as_an_episode(drives, shipped_loca
     assert summary["recordings"][2]["worst_frame"] >= FAULT_START
 
 
+# Ray Data's DataContext() warns of its own defaults (use_push_based_shuffle, use_polars, ...
+# in Ray 2.61).
+@pytest.mark.filterwarnings("ignore::DeprecationWarning:ray.data.context")
 def test_local_and_ray_give_the_same_frame_rows(drives, shipped_local, ray_session, tmp_path):
     out, summary = shipped_local
     settings = AuditSettings(str(DEFAULT_MODEL))

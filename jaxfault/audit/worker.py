@@ -20,6 +20,7 @@ import dataclasses
 import hashlib
 import logging
 import os
+import socket
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -161,7 +162,7 @@ class Auditor:
         from jaxfault.monitor.run import Tally, steps
 
         recording = parse_log(log)
-        start = time.perf_counter()
+        started_at, start = time.time(), time.perf_counter()
         rows, episodes, worst, tally = [], EpisodeTracker(), WorstFrame(), Tally()
         verifier, error = None, None
         try:
@@ -187,6 +188,10 @@ class Auditor:
         summary = tally.summary(verifier)
         summary.pop("faults")  # the episodes hold them
         summary["elapsed_s"] = round(elapsed, 3)
+        # Wall-clock span (Unix seconds) of the recording in its worker: what engines'
+        # throughput is measured by, start-up excluded (benchmarks/audit.py).
+        summary["started_at"], summary["finished_at"] = started_at, started_at + elapsed
+        summary["worker"] = f"{socket.gethostname()}:{os.getpid()}"
         summary.update(worst.summary())
         if error is not None:
             rows.append(error_row(error))
