@@ -387,3 +387,28 @@ def test_training_reads_a_recording_through_the_frame_readers(realdata, tmp_path
     (tmp_path / "notes.txt").write_text("x")
     with pytest.raises(ValueError, match="notes.txt: not a recording"):
         list_scans(SourceConfig(kind="recording", path=str(tmp_path / "notes.txt")))
+
+
+def test_captures_with_vlan_tags_or_linux_cooked_headers_give_the_same_datagrams(
+    realdata, tmp_path
+):
+    from jaxfault.udp import udp_datagrams
+
+    with open(realdata / "ouster_os1_128.pcap", "rb") as fh:
+        records = list(dpkt.pcap.Reader(fh))[:5]
+    plain = tmp_path / "plain.pcap"
+    tagged, cooked = tmp_path / "vlan.pcap", tmp_path / "sll.pcap"
+    with open(plain, "wb") as a, open(tagged, "wb") as b, open(cooked, "wb") as c:
+        writers = [
+            dpkt.pcap.Writer(a), dpkt.pcap.Writer(b),
+            dpkt.pcap.Writer(c, linktype=dpkt.pcap.DLT_LINUX_SLL),
+        ]  # fmt: skip
+        sll = struct.pack(">HHH8sH", 0, 1, 6, b"\x02" * 6 + b"\0\0", 0x0800)
+        for stamp, buf in records:
+            writers[0].writepkt(buf, ts=stamp)
+            writers[1].writepkt(buf[:12] + b"\x81\x00\x00\x05" + buf[12:], ts=stamp)  # 802.1Q
+            writers[2].writepkt(sll + buf[14:], ts=stamp)
+    expected = list(udp_datagrams(str(plain)))
+    assert len(expected) == 5
+    assert list(udp_datagrams(str(tagged))) == expected
+    assert list(udp_datagrams(str(cooked))) == expected
