@@ -5,10 +5,12 @@
 
 (The paper's Table I grid is ``python -m jaxfault.table1``.)
 
-Writes report.json (accuracy, per-class precision/recall/F1, confusion matrix, parameter count,
-latency per scan) and confusion.png, and prints the report. Without --data the test split is
-built from the checkpoint's own data config (same config, same split) where the run's data is
-missing; --data names a built dataset or a folder of sweeps, and nothing else.
+Writes report.json (accuracy with its 95 % interval, per-class precision/recall/F1, confusion
+matrix, parameter count, latency per scan) and confusion.png, and prints the report. Without
+--data the test split is built from the checkpoint's own data config (same config, same split)
+where the run's data is missing; --data names a built dataset or a folder of sweeps, and nothing
+else. The default output folder is the run's own for its own test split, else
+``eval/pretrained-default`` or ``eval/runs-mine-on-scans``: two evaluations never share a build.
 """
 
 from __future__ import annotations
@@ -16,37 +18,25 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
 from pathlib import Path
 
-from jaxfault.cli import log_to_stderr
-from jaxfault.config import overrides_help
+from jaxfault.cli import entry_point, log_to_stderr
 from jaxfault.data import check_data_folder
 from jaxfault.memory import keep_freed_memory
 
 logger = logging.getLogger("evaluate")
 
 
-def main(argv=None) -> int:
-    try:
-        _main(argv)
-    except (FileNotFoundError, ValueError) as exc:
-        if os.environ.get("JAXFAULT_DEBUG"):
-            raise
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
-
-
-def _main(argv=None):
+@entry_point
+def main(argv=None):
     parser = argparse.ArgumentParser(
         description="Evaluate a lidar fault detector on a test split: report.json (accuracy, "
         "per-class precision / recall / F1, confusion matrix, parameters, latency) and "
         "confusion.png. Without --data the test split is rebuilt from the model's own data "
         "config (minutes for hundreds of simulated scans; reused on the next run).",
-        epilog=overrides_help(Path(__file__).resolve().parent / "configs"),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="The model's own config decides the data and the model: evaluate takes no "
+        "--config overrides (train.py and python -m jaxfault.data do).",
     )
     parser.add_argument(
         "--workdir",
@@ -60,7 +50,11 @@ def _main(argv=None):
         help="a built dataset, or a folder of your own normal sweeps (faults are synthesised "
         "on them and their test split evaluated); default: the run's data",
     )
-    parser.add_argument("--out", help="where to write the report (default: workdir or ./eval)")
+    parser.add_argument(
+        "--out",
+        help="where to write the report and build its data (default: the workdir for its own "
+        "test split, else eval/pretrained-default or eval/runs-mine-on-scans)",
+    )
     parser.add_argument(
         "--split",
         default="test",
@@ -73,6 +67,11 @@ def _main(argv=None):
     if "--table1" in rest:
         parser.error(
             "Table I has its own command: python -m jaxfault.table1 --config ... --workdir ..."
+        )
+    if any(item.startswith("--config") for item in rest):
+        parser.error(
+            "evaluate takes no --config overrides: the model's own config decides its data "
+            "(give --data for other data)"
         )
     if rest:
         parser.error(f"unrecognised arguments {rest}")
@@ -88,12 +87,24 @@ def _main(argv=None):
 
     predictor = load_predictor(source)
     config = predictor.config
-    out = Path(args.out or (source if args.workdir else "eval"))
+    out = Path(args.out) if args.out else default_out(source, args.data, bool(args.workdir))
     own = Path(config.data_dir or (source / "data" if args.workdir else out / "data"))
     data = evaluation_data(config, args.data, own=own, sweeps=out / "data")
     report = evaluate_predictor(predictor, data, out, split=args.split)
     print(json.dumps(report, indent=2))
     print(f"wrote {out / 'report.json'} and {out / 'confusion.png'}")
+
+
+def default_out(source: Path, data: str | None, workdir: bool) -> Path:
+    """The default output folder: the run itself for its own test split, else one of
+    ``eval/`` named for the model and the data, so that two evaluations never share a build.
+    """
+    if workdir and data is None:
+        return source
+    name = "-".join(source.resolve().parts[-2:])  # pretrained-default, runs-mine
+    if data is not None:
+        name += "-on-" + Path(data).resolve().name
+    return Path("eval") / name
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ and columns = predicted class, parameter count, mean and p95 latency per scan at
 from __future__ import annotations
 
 import json
+import logging
 import os
 import statistics
 import time
@@ -16,11 +17,18 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from scipy.stats import binomtest
 from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
 
 from jaxfault import CLASSES
 from jaxfault.data import load_split
 from jaxfault.predict import Predictor
+
+logger = logging.getLogger(__name__)
+
+# Below this many examples an accuracy is too rough to quote: its 95 % interval is wider than
+# about +-0.06 even near 0.95, and a perfect score on a handful says little.
+SMALL_SPLIT = 100
 
 __all__ = ["evaluate_predictor", "plot_confusion"]
 
@@ -104,10 +112,13 @@ def evaluate_predictor(
     )
     matrix = confusion_matrix(labels, predicted, labels=classes)
     params = predictor.meta.get("params")
+    correct = int(np.sum(predicted == labels))
+    interval = binomtest(correct, len(labels)).proportion_ci(method="wilson")
     report = {
         "split": split,
         "examples": int(len(labels)),
-        "accuracy": float(np.mean(predicted == labels)),
+        "accuracy": correct / len(labels),
+        "accuracy_interval": [float(interval.low), float(interval.high)],
         "per_class": {
             name: {
                 "precision": float(precision[i]),
@@ -129,6 +140,16 @@ def evaluate_predictor(
         "latency": _latency(predictor, data, latency_samples),
         "device": jax.devices()[0].device_kind,
     }
+    if len(labels) < SMALL_SPLIT:
+        logger.warning(
+            "the %s split holds only %d examples: accuracy %.3f lies anywhere in %.2f-%.2f "
+            "(95 %% interval); evaluate on more sweeps before quoting it",
+            split,
+            len(labels),
+            report["accuracy"],
+            interval.low,
+            interval.high,
+        )
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "report.json").write_text(json.dumps(report, indent=2))

@@ -167,12 +167,14 @@ def test_unreadable_recordings_give_error_rows_and_the_others_are_complete(drive
     logs = [str(drives["drive_a"][0]), str(cut), str(not_a_bag), str(missing)]
     logs.append(str(drives["drive_b"][0]))
     out = tmp_path / "audit"
-    code = main([*logs, "--out", str(out), "--model", "none", "--no-progress"])
+    # Through the user's door, on a pool of two processes.
+    code = main([*logs, "--out", str(out), "--model", "none", "--no-progress", "--workers", "2"])
     assert code == 1  # done, and some recordings were not read to the end
     page = (out / "report.html").read_text()
     assert all(f'data-recording="{log}"' in page for log in logs)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["totals"]["recordings"] == 5 and summary["totals"]["errors"] == 3
+    assert summary["workers"] == 2
     assert [r["status"] for r in summary["recordings"]] == ["ok", "error", "error", "error", "ok"]
     errors = {e["recording"]: e["error"] for e in summary["errors"]}
     assert set(errors) == set(logs[1:4])

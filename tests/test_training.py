@@ -557,6 +557,30 @@ def test_evaluate_a_folder_of_own_sweeps(trained, tmp_path, capsys):
     manifest = json.loads((out / "data" / "manifest.json").read_text())
     assert manifest["config"]["source"] == {**manifest["config"]["source"], "kind": "directory"}
     assert sum(manifest["counts"]["test"].values()) == report["examples"] > 0
+    # Eight sweeps make a test split far too small to quote: said, with the interval.
+    low, high = report["accuracy_interval"]
+    assert low <= report["accuracy"] <= high and high - low > 0.2
+    assert f"holds only {report['examples']} examples" in capsys.readouterr().err
+
+
+def test_two_evaluations_get_folders_of_their_own(capsys):
+    evaluate = _entry_point("evaluate")
+    run, model = Path("runs/default"), Path("pretrained/default")
+    assert evaluate.default_out(run, None, workdir=True) == run
+    outs = [
+        evaluate.default_out(run, "out/scans", workdir=True),
+        evaluate.default_out(model, None, workdir=False),
+        evaluate.default_out(model, "out/scans", workdir=False),
+        evaluate.default_out(model, "runs/default/data", workdir=False),
+    ]
+    assert len(set(outs)) == len(outs) and all(out.parts[0] == "eval" for out in outs)
+    # --help offers no overrides, and one given is refused by name.
+    with pytest.raises(SystemExit):
+        evaluate.main(["--help"])
+    assert "--config." not in capsys.readouterr().out
+    with pytest.raises(SystemExit) as refused:
+        evaluate.main(["--checkpoint", str(model), "--config.batch_size=4"])
+    assert refused.value.code == 2 and "no --config overrides" in capsys.readouterr().err
 
 
 def test_plots_leave_the_matplotlib_backend_alone(tmp_path):
