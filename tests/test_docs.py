@@ -112,3 +112,19 @@ def test_a_broken_link_is_found(tmp_path):
         "other.md#its-part-2",
         "missing.md",
     ]
+
+
+def test_readmes_check_sample_is_what_check_prints(realdata, capsys):
+    """README's sample output of ``python -m jaxfault.check`` on the shared sweeps is what the
+    command prints today: a stale sample misleads the first user who compares."""
+    from jaxfault.check import main
+
+    readme = (ROOT / "README.md").read_text()
+    command = re.search(r"python -m jaxfault\.check (\.\./shared/realdata/\S+ \\\n[^\n]+)", readme)
+    argv = command.group(1).replace("\\\n", " ").split()
+    sample = readme[command.end() :].split("```text\n", 1)[1].split("```", 1)[0]
+    shared = "../shared/realdata/"
+    argv = [str(realdata / a[len(shared) :]) if a.startswith(shared) else a for a in argv]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out.replace(str(realdata) + "/", shared)
+    assert printed == sample
