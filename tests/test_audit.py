@@ -45,10 +45,21 @@ def drives(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def ray_session():
-    ray = pytest.importorskip("ray")
+    import ray  # the test extra installs it: CI runs the Ray path
+
+    # A loaded 2-core machine (xdist runs other files beside this one) starts Ray's helpers
+    # slowly: the raylet is given two minutes, and a start that times out is tried once more.
+    options = {"num_cpus": 2, "include_dashboard": False, "logging_level": "WARNING",
+               "_system_config": {"raylet_start_wait_time_s": 120}}  # fmt: skip
     with warnings.catch_warnings():  # Ray forks its helpers, then execs them: no JAX runs there
         warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
-        ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
+        try:
+            ray.init(**options)
+        except Exception as exc:  # Ray raises a bare Exception on a node start that timed out
+            if "timed out" not in str(exc):
+                raise
+            ray.shutdown()
+            ray.init(**options)
     yield ray
     ray.shutdown()
 
