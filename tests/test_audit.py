@@ -6,6 +6,7 @@ is no bag and a path that does not exist. Ray runs on one local 2-CPU session fo
 """
 
 import json
+import os
 import struct
 import warnings
 
@@ -282,6 +283,44 @@ def test_thread_limit_environment():
     assert "--xla_cpu_multi_thread_eigen=false" in env["XLA_FLAGS"]
     assert "intra_op_parallelism_threads=1" in env["XLA_FLAGS"]
     assert env["OMP_NUM_THREADS"] == env["OPENBLAS_NUM_THREADS"] == env["MKL_NUM_THREADS"] == "1"
+
+
+@pytest.mark.skipif(
+    not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+    reason="pinning two workers needs two CPUs this process may use",
+)
+def test_one_core_workers_pin_themselves_to_different_cpus(tmp_path):
+    import subprocess
+    import sys
+
+    code = (
+        "import os, sys\n"
+        "from jaxfault.audit.worker import pin_to_a_free_cpu\n"
+        "cpu = pin_to_a_free_cpu()\n"
+        "import jax, jax.numpy as jnp\n"  # threads JAX starts after the pin keep it
+        "jnp.ones(4).block_until_ready()\n"
+        "tasks = os.listdir('/proc/self/task')\n"
+        "pinned = all(os.sched_getaffinity(int(t)) == {cpu} for t in tasks)\n"
+        "print(cpu, pinned, len(tasks), flush=True)\n"
+        "sys.stdin.read()\n"  # holds its CPU until the test closes its input
+    )
+    env = {**os.environ, "TMPDIR": str(tmp_path)}  # this test's own CPU locks
+    children = []
+    try:
+        for _ in range(2):
+            child = subprocess.Popen(
+                [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                text=True, env=env,
+            )  # fmt: skip
+            children.append(child)
+            cpu, pinned, threads = child.stdout.readline().split()
+            children[-1].cpu = int(cpu)
+            assert pinned == "True" and int(threads) > 1
+    finally:
+        for child in children:
+            child.communicate("")
+    assert children[0].cpu != children[1].cpu
+    assert {c.cpu for c in children} <= os.sched_getaffinity(0)
 
 
 def test_cli_user_errors_are_one_line(tmp_path, capsys, monkeypatch):

@@ -103,6 +103,12 @@ def _settings(args):
 def main(argv=None, prog: str = "python -m jaxfault.audit") -> int:
     args = _parser(prog).parse_args(argv)
     log_to_stderr()
+    if args.one_core:
+        # Before anything here imports JAX (checking the model does): a local worker runs in
+        # this process, and a pool's spawned processes inherit the environment.
+        from jaxfault.audit.worker import apply_thread_env
+
+        apply_thread_env(True)
     from jaxfault.audit.runner import run_audit
     from jaxfault.memory import keep_freed_memory
 

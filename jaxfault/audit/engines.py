@@ -13,17 +13,29 @@ recording.
 * Ray: ``ray.data`` over the list of recordings, one block each, ``map_batches`` on a fixed
   pool of N actors (``ActorPoolStrategy(size=N)``, one CPU each); the thread limit goes in
   the actors' ``runtime_env``, so it is set before they import JAX.
+
+Held to one core (`one_core`), every worker also pins itself to a CPU no other worker holds
+(:func:`jaxfault.audit.worker.pin_to_a_free_cpu`); a one-worker local audit gives this process
+its CPUs back at the end.
 """
 
 from __future__ import annotations
 
 import inspect
 import logging
+import os
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from jaxfault.audit.worker import Auditor, AuditSettings, apply_thread_env, thread_env
+from jaxfault.audit.worker import (
+    Auditor,
+    AuditSettings,
+    apply_thread_env,
+    pin_to_a_free_cpu,
+    thread_env,
+    unpin,
+)
 
 __all__ = ["RAY_MISSING", "RayAuditor", "run_local", "run_ray"]
 
@@ -55,11 +67,18 @@ def run_local(
         return
     if workers == 1:
         apply_thread_env(one_core)
-        auditor = Auditor(settings)
-        with _bar(None, "frame", progress) as bar:
-            for number, (position, log) in enumerate(todo, 1):
-                bar.set_description(f"recording {number}/{len(todo)} {Path(log).name}")
-                on_part(position, auditor.audit(log, on_frame=bar.update))
+        cpus = os.sched_getaffinity(0) if one_core and hasattr(os, "sched_getaffinity") else None
+        if cpus is not None:
+            pin_to_a_free_cpu()  # this process, for the audit only
+        try:
+            auditor = Auditor(settings)
+            with _bar(None, "frame", progress) as bar:
+                for number, (position, log) in enumerate(todo, 1):
+                    bar.set_description(f"recording {number}/{len(todo)} {Path(log).name}")
+                    on_part(position, auditor.audit(log, on_frame=bar.update))
+        finally:
+            if cpus is not None:
+                unpin(cpus)
         return
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -83,6 +102,8 @@ _WORKER: Auditor | None = None  # a pool process's Auditor
 def _start_worker(settings: AuditSettings, one_core: bool) -> None:
     global _WORKER
     apply_thread_env(one_core)  # before the Auditor imports JAX
+    if one_core:
+        pin_to_a_free_cpu()
     _WORKER = Auditor(settings)
 
 
@@ -94,7 +115,9 @@ class RayAuditor:
     """A Ray Data actor: an :class:`Auditor` made once, then a batch of ``(position, log)``
     rows in, a batch of ``(position, part)`` rows out."""
 
-    def __init__(self, settings: AuditSettings):
+    def __init__(self, settings: AuditSettings, one_core: bool = False):
+        if one_core:  # the thread limit is in the actor's environment already
+            pin_to_a_free_cpu()
         self.auditor = Auditor(settings)
 
     def __call__(self, batch):
@@ -157,7 +180,7 @@ def run_ray(
         dataset = dataset.map_batches(
             RayAuditor, batch_size=1, batch_format="pyarrow",
             compute=ray.data.ActorPoolStrategy(size=workers), num_cpus=1,
-            fn_constructor_kwargs={"settings": settings},
+            fn_constructor_kwargs={"settings": settings, "one_core": one_core},
             runtime_env={"env_vars": thread_env(one_core)},
         )  # fmt: skip
         with _bar(len(todo), "recording", progress) as bar:

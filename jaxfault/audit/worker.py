@@ -8,10 +8,13 @@ actor: :meth:`Auditor.audit` reads one recording frame by frame, in order, throu
 frame rows (the latency aside): nothing here draws a random number, and a simulated drive
 comes from its LOG's seed.
 
-:func:`thread_env` is the environment that holds a worker to one core's threads: XLA's CPU
-client without its Eigen thread pool and one intra-op thread, and one OpenMP / OpenBLAS / MKL
-thread. XLA reads it when JAX starts its backend, so it is set before a worker imports JAX
-(a Ray actor's ``runtime_env``, a pool process's initializer).
+A worker held to one core (``--one-core``) is pinned to one CPU (:func:`pin_to_a_free_cpu`):
+JAX runs a sweep's device work on its own threads while the host measures the sweep, so
+thread counts alone leave a "one-core" worker on about 1.5 cores where one is free.
+:func:`thread_env` is the environment that keeps its thread pools from crowding that CPU: XLA's
+CPU client without its Eigen thread pool and one intra-op thread, and one OpenMP / OpenBLAS /
+MKL thread. XLA reads it when JAX starts its backend, so it is set before a worker imports JAX
+(a Ray actor's ``runtime_env``, a pool process's initializer, the audit command's start).
 """
 
 from __future__ import annotations
@@ -34,7 +37,14 @@ from jaxfault.audit.logs import (
 )
 from jaxfault.config import VerifierConfig
 
-__all__ = ["AuditSettings", "Auditor", "apply_thread_env", "thread_env"]
+__all__ = [
+    "AuditSettings",
+    "Auditor",
+    "apply_thread_env",
+    "pin_to_a_free_cpu",
+    "thread_env",
+    "unpin",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -86,8 +96,14 @@ def thread_env(one_core: bool) -> dict[str, str]:
     `one_core` is false); XLA flags already set in this process's environment are kept."""
     if not one_core:
         return {}
-    flags = " ".join(f for f in (os.environ.get("XLA_FLAGS"), ONE_CORE_XLA_FLAGS) if f)
+    flags = os.environ.get("XLA_FLAGS", "")
+    if ONE_CORE_XLA_FLAGS not in flags:
+        flags = " ".join(f for f in (flags, ONE_CORE_XLA_FLAGS) if f)
     return {"XLA_FLAGS": flags, **dict.fromkeys(BLAS_THREADS, "1")}
+
+
+def _thread_env_set() -> bool:
+    return all(os.environ.get(key) == value for key, value in thread_env(True).items())
 
 
 def apply_thread_env(one_core: bool) -> bool:
@@ -97,11 +113,59 @@ def apply_thread_env(one_core: bool) -> bool:
         return True
     import sys
 
+    if _thread_env_set():  # already, before JAX started (the audit command sets it first)
+        return True
     if "jax" in sys.modules:
         logger.warning("JAX was imported before the thread limit was set: it is not applied")
         return False
     os.environ.update(thread_env(True))
     return True
+
+
+_CPU_LOCKS: dict[int, object] = {}  # CPU -> the open lock file this process holds it by
+
+
+def pin_to_a_free_cpu() -> int | None:
+    """Pins every thread of this process (and the threads it starts later) to one CPU of
+    those it may run on: the first that no other pinned audit worker on this machine holds
+    (a lock file per CPU in the temporary folder, held while the process lives or until
+    :func:`unpin`). Returns the CPU, or None (nothing changed) where every CPU is held or the
+    platform cannot pin."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    import fcntl
+    import tempfile
+
+    for cpu in sorted(os.sched_getaffinity(0)):
+        if cpu in _CPU_LOCKS:
+            return cpu
+        handle = open(Path(tempfile.gettempdir()) / f"jaxfault-cpu-{cpu}.lock", "a")  # noqa: SIM115
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _CPU_LOCKS[cpu] = handle
+        _set_affinity({cpu})
+        return cpu
+    logger.warning("every CPU is held by another pinned worker: this one is not pinned")
+    return None
+
+
+def unpin(cpus: set[int]) -> None:
+    """Gives this process's threads `cpus` again and releases the CPUs it held."""
+    _set_affinity(cpus)
+    for handle in _CPU_LOCKS.values():
+        handle.close()  # closing the file releases its lock
+    _CPU_LOCKS.clear()
+
+
+def _set_affinity(cpus: set[int]) -> None:
+    for task in os.listdir("/proc/self/task"):  # the threads already started (JAX's pools)
+        try:
+            os.sched_setaffinity(int(task), cpus)
+        except OSError:  # a thread that ended meanwhile
+            pass
 
 
 class Auditor:
@@ -117,6 +181,7 @@ class Auditor:
         keep_freed_memory()  # as every jaxfault command does, in every worker process
         self.settings = settings
         self.fingerprint = settings.fingerprint()
+        self.one_core = _thread_env_set()  # what the summary reports of this worker's threads
         self.predictor = None
         if settings.model is not None:
             from jaxfault.predict import load_predictor
@@ -192,6 +257,9 @@ class Auditor:
         # throughput is measured by, start-up excluded (benchmarks/audit.py).
         summary["started_at"], summary["finished_at"] = started_at, started_at + elapsed
         summary["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+        summary["one_core"] = self.one_core
+        cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else ()
+        summary["cpu"] = next(iter(cpus)) if len(cpus) == 1 else None  # the CPU it is pinned to
         summary.update(worst.summary())
         if error is not None:
             rows.append(error_row(error))
