@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["azimuth", "ranges"]
+__all__ = ["SHARE_SAMPLE", "azimuth", "ranges", "sample_stride", "spread_sample"]
 
 
 def ranges(xyz) -> np.ndarray:
@@ -28,3 +28,24 @@ def azimuth(xyz) -> np.ndarray:
     np.add(a, 2 * np.pi, out=a, where=a < 0)
     a += 0.0
     return a
+
+
+# A share or a mode over a sweep's returns is measured on about this many of them at most (a
+# sampling error of a few tenths of a percent): every k-th in their order, k a prime that no
+# spinning unit's laser count (16 ... 128, 40, 80, 96) shares, so that every laser is sampled
+# alike.
+SHARE_SAMPLE = 32768
+STRIDES = (7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47, 53, 59, 61, 67, 71, 73, 79, 83, 89)
+
+
+def sample_stride(n: int) -> int:
+    """The k of :func:`spread_sample` for `n` items: 1 up to twice :data:`SHARE_SAMPLE`, else
+    the smallest of :data:`STRIDES` that leaves at most twice as many (the largest beyond)."""
+    if n <= 2 * SHARE_SAMPLE:
+        return 1
+    return next((p for p in STRIDES if n <= 2 * SHARE_SAMPLE * p), STRIDES[-1])
+
+
+def spread_sample(values: np.ndarray) -> np.ndarray:
+    """Every :func:`sample_stride`-th of `values` (all of them when they are few)."""
+    return values[:: sample_stride(len(values))]

@@ -26,8 +26,8 @@ import dataclasses
 import numpy as np
 
 from jaxfault.config import GridConfig
+from jaxfault.geometry import SHARE_SAMPLE, STRIDES, ranges, sample_stride
 from jaxfault.geometry import azimuth as azimuth_of
-from jaxfault.geometry import ranges
 from jaxfault.rings import label_order
 
 __all__ = [
@@ -68,11 +68,16 @@ def _by_ring(azimuth: np.ndarray, ring: np.ndarray) -> tuple[np.ndarray, np.ndar
     return azimuth[order], ring[order]
 
 
-def _sorted_step(a: np.ndarray, r: np.ndarray) -> float:
-    gaps = np.diff(a)[r[1:] == r[:-1]]
+def _sorted_step(a: np.ndarray, r: np.ndarray, diff=None, same=None) -> float:
+    """The firing step from azimuths `a` and rings `r` sorted by ring, then azimuth (`diff`,
+    `same`: their consecutive differences and whether they share a ring, where known)."""
+    if diff is None:
+        diff, same = np.diff(a), r[1:] == r[:-1]
+    gaps = diff[same]
     gaps = gaps[(gaps > 2 * np.pi / 40000) & (gaps < 2 * np.pi / 50)]
     if len(gaps) < 50:
         return 0.0
+    gaps = gaps[:: sample_stride(len(gaps))]  # the mode and median of a spread sample
     # Mode on a log scale (0.5 % bins), then the median of the gaps within 3 % of it.
     log_gaps = np.log(gaps)
     counts, edges = np.histogram(log_gaps, bins=int((log_gaps.max() - log_gaps.min()) / 0.005) + 1)
@@ -190,11 +195,11 @@ def ring_cells(xyz, ring, sectors: int = 36) -> RingCells:
         return RingCells(empty, empty, empty, empty, 0, 0)
     azimuth = azimuth_of(xyz)
     a, r = _by_ring(azimuth, rings)
-    step = _sorted_step(a, r)
+    gap, same = np.diff(a), r[1:] == r[:-1]  # shared by the step, the return mode, the gaps
+    step = _sorted_step(a, r, gap, same)
     if step <= 0:
         return RingCells(empty, empty, empty, empty, 0, n_rings)
     sector = np.minimum((azimuth / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
-    gap, same = np.diff(a), r[1:] == r[:-1]  # shared by the return mode and the gap runs
     per_firing = _returns_per_firing(gap, same, step)
     counts = _per_cell(rings, sector, n_rings, sectors) / per_firing
     gaps = _gap_counts(a, r, gap, same, n_rings, step, sectors)
@@ -341,6 +346,14 @@ def _grid_jnp(jnp, lax, xyz, keep, ring, config: GridConfig, rig_tables=None):
     # _sorted_step: the mode of the log gaps (numpy's histogram, bin for bin), then the median
     # of the gaps within 3 % of it.
     usable = same & (gap > two_pi / 40000) & (gap < two_pi / 50)
+    enough = jnp.sum(usable) >= 50
+    # The host's spread sample: every k-th usable gap (geometry.sample_stride).
+    n_usable = jnp.sum(usable)
+    stride = jnp.int64(STRIDES[-1])
+    for prime in reversed(STRIDES):
+        stride = jnp.where(n_usable <= 2 * SHARE_SAMPLE * prime, prime, stride)
+    stride = jnp.where(n_usable <= 2 * SHARE_SAMPLE, 1, stride)
+    usable = usable & ((jnp.cumsum(usable) - 1) % stride == 0)
     log_gap = jnp.log(jnp.where(usable, gap, 1.0))
     low = jnp.min(jnp.where(usable, log_gap, jnp.inf))
     high = jnp.max(jnp.where(usable, log_gap, -jnp.inf))
@@ -366,7 +379,7 @@ def _grid_jnp(jnp, lax, xyz, keep, ring, config: GridConfig, rig_tables=None):
     ordered = jnp.sort(jnp.where(near, gap, jnp.inf))
     median = (ordered[jnp.maximum(n_near - 1, 0) // 2] + ordered[n_near // 2]) / 2.0
     step = jnp.where(n_near > 0, median, centre)
-    step = jnp.where(jnp.sum(usable) < 50, 0.0, step)
+    step = jnp.where(enough, step, 0.0)
     measured = step > 0
     step = jnp.where(measured, step, 1.0)
 

@@ -41,7 +41,7 @@ import functools
 import numpy as np
 from scipy.signal import find_peaks
 
-from jaxfault.geometry import azimuth, ranges
+from jaxfault.geometry import azimuth, ranges, spread_sample
 from jaxfault.sensors import CATALOGUE
 
 __all__ = [
@@ -307,8 +307,7 @@ class _Sweep:
         self.far = far
         self.offsets: np.ndarray | None = None
         if origin_z is not None:  # known from an earlier sweep of the same mount
-            self.origin_z = float(origin_z)
-            self.elevation = self._elevation()
+            self.origin_z = float(origin_z)  # the elevations when first asked for
             return
         # The cone apex's height, judged on elevations already freed of the sectors' offsets
         # (a tilt smears the cones too, and a shifted apex must not be asked to undo it).
@@ -322,10 +321,20 @@ class _Sweep:
             self.elevation = self._elevation()
             self.offsets = None
 
-    def _elevation(self) -> np.ndarray:
-        """Degrees above the plane through the cone apex (``origin_z`` above the origin)."""
-        z = self.xyz[:, 2] - self.origin_z if self.origin_z else self.xyz[:, 2]
-        return np.degrees(np.arctan2(z, np.maximum(self.h, 1e-9)))
+    def _elevation(self, idx=slice(None)) -> np.ndarray:
+        """Degrees above the plane through the cone apex (``origin_z`` above the origin), of
+        the points `idx`."""
+        z = self.xyz[idx, 2] - self.origin_z if self.origin_z else self.xyz[idx, 2]
+        return np.degrees(np.arctan2(z, np.maximum(self.h[idx], 1e-9)))
+
+    @functools.cached_property
+    def elevation(self) -> np.ndarray:
+        return self._elevation()
+
+    def elevation_at(self, idx: np.ndarray) -> np.ndarray:
+        """The elevations of the points `idx` (indices), without computing the others'."""
+        known = self.__dict__.get("elevation")
+        return known[idx] if known is not None else self._elevation(idx)
 
     @functools.cached_property
     def azimuth(self) -> np.ndarray:
@@ -665,12 +674,13 @@ def _confidence_labels(sweep, ring, centres) -> float:
     bent by parallax: each ring's elevation is fitted as ``a + b / h`` (a laser whose origin
     sits off the frame's, as the HDL-64E's do), and a return is on its cone when it lies
     within a third of the local gap of that fit."""
-    pick = sweep.returns & (sweep.h > 1.0)
-    n = max(int(ring[pick].max()) + 1 if pick.any() else 0, len(centres))
-    if not pick.any() or n < 2:
+    pick = np.flatnonzero(sweep.returns & (sweep.h > 1.0))
+    n = max(int(ring[pick].max()) + 1 if len(pick) else 0, len(centres))
+    if not len(pick) or n < 2:
         return 0.0
-    x = 1.0 / np.maximum(sweep.h, 1e-3)
-    return _fit_share(ring, pick, x, sweep.elevation, n)[0]
+    pick = spread_sample(pick)
+    x = 1.0 / np.maximum(sweep.h[pick], 1e-3)
+    return _fit_share(ring[pick], slice(None), x, sweep.elevation_at(pick), n)[0]
 
 
 # --------------------------------------------------------------------------- point order
@@ -679,11 +689,14 @@ def _confidence_labels(sweep, ring, centres) -> float:
 def _repeat_share(sweep: _Sweep, period: int) -> float:
     """The share of returns whose elevation repeats (within 0.2 degrees) `period` points
     later; 0.0 where too few pairs of returns are `period` apart."""
-    el, ok = sweep.elevation, sweep.returns & (sweep.h > 1.0)
-    both = ok[:-period] & ok[period:]
-    if np.count_nonzero(both) < 0.3 * sweep.n:
+    ok = sweep.returns & (sweep.h > 1.0)
+    both = np.flatnonzero(ok[:-period] & ok[period:])
+    if len(both) < 0.3 * sweep.n:
         return 0.0
-    return float(np.mean(np.abs(el[:-period] - el[period:])[both] < 0.2))
+    both = spread_sample(both)
+    return float(
+        np.mean(np.abs(sweep.elevation_at(both) - sweep.elevation_at(both + period)) < 0.2)
+    )
 
 
 def _blocks(sweep: _Sweep, geometry: Rings) -> Rings | None:
