@@ -223,3 +223,19 @@ def test_the_grid_needs_ring_ids():
         ring_cells(xyz, None)
     with pytest.raises(ValueError, match="integers like the sweep"):
         ring_cells(xyz, np.zeros(3, np.int32))
+
+
+def test_spread_sample_is_short_and_samples_every_laser_alike():
+    from jaxfault.geometry import SHARE_SAMPLE, STRIDES, sample_stride, spread_sample
+
+    assert sample_stride(2 * SHARE_SAMPLE) == 1
+    assert sample_stride(2 * SHARE_SAMPLE + 1) == STRIDES[0]
+    for lasers in (16, 32, 40, 64, 80, 96, 128):
+        for firings in (1800, 4000):  # points in firing order: laser = index % lasers
+            idx = np.arange(lasers * firings)
+            sample = spread_sample(idx)
+            assert len(sample) <= 2 * SHARE_SAMPLE
+            per_laser = np.bincount(sample % lasers, minlength=lasers)
+            assert per_laser.min() >= 0.9 * per_laser.max(), (lasers, firings)
+    huge = np.arange(2 * SHARE_SAMPLE * STRIDES[-1] * 2)
+    assert sample_stride(len(huge)) == STRIDES[-1] and len(spread_sample(huge)) > 2 * SHARE_SAMPLE
