@@ -1,6 +1,8 @@
 """Strict test mode: rank promotion raises, two CPU devices, warnings are errors (pyproject)."""
 
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import jax
@@ -17,6 +19,26 @@ jaxfault.keep_freed_memory()
 # the first backend use.
 jax.config.update("jax_num_cpu_devices", 2)
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+# One persistent compilation cache for the run's processes: tests compile the same programs
+# (the tiny models' steps, the grid, the shipped model in every command a test starts) in both
+# xdist workers, in many tests and in subprocesses. A fresh folder per run, made by the first
+# process that loads this file (xdist's workers and the commands tests start inherit it, as
+# JAX's own variables) and removed by it at the end.
+_XLA_CACHE_VAR = "JAXFAULT_TEST_XLA_CACHE"
+_OWN_XLA_CACHE = _XLA_CACHE_VAR not in os.environ
+if _OWN_XLA_CACHE:
+    os.environ[_XLA_CACHE_VAR] = tempfile.mkdtemp(prefix="jaxfault-tests-xla-")
+os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ[_XLA_CACHE_VAR]
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.2"
+jax.config.update("jax_compilation_cache_dir", os.environ[_XLA_CACHE_VAR])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _OWN_XLA_CACHE:
+        shutil.rmtree(os.environ.pop(_XLA_CACHE_VAR), ignore_errors=True)
+
 
 settings.register_profile(
     "jaxfault",
