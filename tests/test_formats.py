@@ -277,10 +277,20 @@ def _tiny_metadata(profile, nested):
 
 
 def _ouster_packet(profile, frame_id, first_column, stamp_ns, ranges_mm):
-    """One lidar packet of 16 columns; `ranges_mm` (16, 8), in the profile's units."""
+    """One lidar packet of 16 columns; `ranges_mm` (16, returns, 8), in the profile's units
+    (two returns for the dual profile, one for the others)."""
     columns = []
     for c, column in enumerate(ranges_mm):
         measurement, stamp = first_column + c, stamp_ns + c * 1000
+        if profile == "RNG19_RFL8_SIG16_NIR16_DUAL":  # both returns' range words, then the rest
+            head = struct.pack("<QHH", stamp, measurement, 1)
+            pixels = b"".join(
+                struct.pack("<IIHHHH", int(a) | 7 << 24, int(b) | 5 << 24, 8, 6, 9, 0)
+                for a, b in column.T
+            )
+            columns.append(head + pixels)
+            continue
+        column = column[0]
         if profile == "LEGACY":
             head = struct.pack("<QHHI", stamp, measurement, frame_id, 0)
             pixels = b"".join(struct.pack("<IHHHH", int(r), 7, 8, 9, 0) for r in column)
@@ -315,16 +325,22 @@ def _fragments(payload, ident, mtu=1500):
 
 @pytest.mark.parametrize(
     "profile,nested",
-    [("LEGACY", False), ("RNG19_RFL8_SIG16_NIR16", True), ("RNG15_RFL8_NIR8", False)],
-)
+    [("LEGACY", False), ("RNG19_RFL8_SIG16_NIR16", True), ("RNG15_RFL8_NIR8", False),
+     ("RNG19_RFL8_SIG16_NIR16_DUAL", True)],
+)  # fmt: skip
 def test_tiny_ouster_capture_round_trips_points_and_rings(tmp_path, profile, nested):
     meta_path = tmp_path / "tiny.json"
     meta_path.write_text(json.dumps(_tiny_metadata(profile, nested)))
     meta = read_metadata(meta_path)
     rng = np.random.default_rng(5)
-    # Two sweeps; ranges in 8 mm steps (what every profile stores exactly); a few no-returns.
-    ranges = rng.integers(100, 5000, (2, 32, 8)) * 8
+    # Two sweeps; ranges in 8 mm steps (what every profile stores exactly); a few no-returns,
+    # and for the dual profile a second return behind the first on about a third of the pixels.
+    returns = 2 if profile.endswith("_DUAL") else 1
+    ranges = rng.integers(100, 5000, (2, 32, returns, 8)) * 8
     ranges[rng.random(ranges.shape) < 0.1] = 0
+    if returns == 2:
+        second = (rng.random((2, 32, 8)) < 0.35) & (ranges[:, :, 0] > 0)
+        ranges[:, :, 1] = np.where(second, ranges[:, :, 0] + 4000, 0)
     with open(tmp_path / "tiny.pcap", "wb") as fh:
         writer = dpkt.pcap.Writer(fh)
         for sweep in range(2):
@@ -340,8 +356,8 @@ def test_tiny_ouster_capture_round_trips_points_and_rings(tmp_path, profile, nes
     assert len(frames) == 2 and all(f.error is None for f in frames)
     altitude, azimuth = np.asarray(meta.altitude_deg), np.asarray(meta.azimuth_deg)
     for sweep, frame in enumerate(frames):
-        column, beam = np.nonzero(ranges[sweep])
-        r = ranges[sweep][column, beam] / 1000.0
+        column, _, beam = np.nonzero(ranges[sweep])  # column by column, return by return
+        r = ranges[sweep][np.nonzero(ranges[sweep])] / 1000.0
         angle = np.deg2rad(360.0 * (1 - column / 32) - azimuth[beam])
         up = np.deg2rad(altitude[beam])
         truth = np.stack(
