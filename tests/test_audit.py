@@ -5,6 +5,7 @@ dead lasers injected from its ninth frame), a simulated pcap cut inside a record
 is no bag and a path that does not exist. Ray runs on one local 2-CPU session for the module.
 """
 
+import dataclasses
 import json
 import os
 import struct
@@ -135,6 +136,39 @@ def test_tables_summary_and_an_injected_fault_as_an_episode(drives, shipped_loca
     assert levels[episode["concluded_frame"]] == "ERROR" and "ERROR" not in levels[:FAULT_START]
     assert faulty["fault_class"].to_pylist()[-1] == "channel_failure"
     assert summary["recordings"][2]["worst_frame"] >= FAULT_START
+
+
+def test_an_audit_against_a_rig_shades_its_static_mask_on_the_worst_frame(tmp_path):
+    from jaxfault.rig import Rig
+    from jaxfault.sim import PRESETS, simulate_scan
+
+    # A VLP-32C whose mount hides 170-230 degrees from every laser: its rig, learnt from two
+    # sweeps, masks those cells; the audited drive is three other sweeps of the same unit.
+    hidden = dataclasses.replace(
+        PRESETS["vlp32c"], mount_block_deg=90.0, mount_block_azimuth=(200.0, 60.0)
+    )
+    rig = Rig.learn([simulate_scan(seed, "urban", sensor=hidden) for seed in (1, 2)])
+    rig.save(tmp_path / "rig.json")
+    drive = tmp_path / "drive"
+    drive.mkdir()
+    for i, seed in enumerate((3, 4, 5)):
+        write_points(drive / f"{i:04d}.npz", simulate_scan(seed, "urban", sensor=hidden))
+    settings = AuditSettings(str(DEFAULT_MODEL), rig=str(tmp_path / "rig.json"))
+    summary = run_audit([str(drive)], tmp_path / "out", settings, progress=False)
+    recording = summary["recordings"][0]
+    grid, mask = np.array(recording["worst_grid"]), np.array(recording["worst_mask"], bool)
+    np.testing.assert_array_equal(mask, rig.mask)
+    assert grid.shape == mask.shape and mask.any()
+    hidden_sectors = slice(18, 22)  # 180-220 degrees, inside the hidden 170-230
+    assert mask[:, hidden_sectors].all()
+    assert grid[:, hidden_sectors].max() < 0.05 < np.median(grid[~mask])
+    page = (tmp_path / "out" / "report.html").read_text()
+    assert "shaded: the rig&#x27;s static mask" in page or "shaded: the rig's static mask" in page
+
+    # Without a rig (nor frames enough to learn one) there is no mask to shade.
+    bare = run_audit([str(drive)], tmp_path / "bare", AuditSettings(str(DEFAULT_MODEL)),
+                     progress=False, report=False)  # fmt: skip
+    assert bare["recordings"][0]["worst_mask"] is None
 
 
 # Ray Data's DataContext() warns of its own defaults (use_push_based_shuffle, use_polars, ...

@@ -333,6 +333,8 @@ def _worst_grid(name, rows, framed, extra: Mapping, dpi) -> str:
         whole_sweep=location.get("kind") == "whole_sweep",
     )
     caption.append("ring x azimuth-sector share of firing slots returned")
+    if mask is not None and mask.any():
+        caption.append(f"shaded: the rig's static mask ({100 * mask.mean():.1f} % of cells)")
     if location.get("rings") or location.get("azimuth_deg") or location.get("kind"):
         caption.append("outlined: where the occupancy stage found the returns missing")
     return (

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pyarrow as pa
 
 from jaxfault import CLASSES
@@ -216,38 +217,48 @@ _LEVEL_RANK = {"OK": 0, "WARN": 1, "ERROR": 2}
 
 class WorstFrame:
     """A recording's most suspect frame, followed step by step (:meth:`add`): the highest
-    ``c_model``, else (the model did not run) the first of the highest level; its firing grid
-    is kept for the report's picture."""
+    ``c_model``, else (the model did not run) the first of the highest level; its firing grid,
+    and the static mask of the rig it was judged against, are kept for the report's picture."""
 
     def __init__(self):
         self._key = None
         self._row: dict | None = None
         self._cells = None
+        self._rig = None
 
-    def add(self, row: dict, cells) -> None:
-        """Takes a :func:`frame_row` and its sweep's cells (a
-        :class:`jaxfault.grid.RingCells`, None when not measured)."""
+    def add(self, row: dict, cells, rig=None) -> None:
+        """Takes a :func:`frame_row`, its sweep's cells (a :class:`jaxfault.grid.RingCells`,
+        None when not measured) and the :class:`jaxfault.rig.Rig` it was judged against
+        (given or learnt by then; None without one)."""
         c = row["c_model"]
         key = (-1.0 if c is None else c, _LEVEL_RANK.get(row["level"], 0))
         if self._key is None or key > self._key:
-            self._key, self._row, self._cells = key, row, cells
+            self._key, self._row, self._cells, self._rig = key, row, cells, rig
 
     def summary(self) -> dict:
         """``worst_frame`` (None without frames), ``worst_location`` (the fault latched then:
-        ``kind``, ``rings``, ``azimuth_deg``) and ``worst_grid`` (rings x sectors share of
-        firing slots returned, nested lists; None when the sweep's cells are unknown)."""
+        ``kind``, ``rings``, ``azimuth_deg``), ``worst_grid`` (rings x sectors share of
+        firing slots returned, nested lists, on the rig's rings where there is a rig; None
+        when the sweep's cells are unknown) and ``worst_mask`` (the rig's static mask on the
+        same cells, 1 masked, nested lists; None without a rig)."""
         row = self._row
         if row is None:
-            return {"worst_frame": None, "worst_location": None, "worst_grid": None}
+            return {"worst_frame": None, "worst_location": None, "worst_grid": None,
+                    "worst_mask": None}  # fmt: skip
         location = None
         if row["fault_location_kind"] is not None:
             location = {"kind": row["fault_location_kind"], "rings": row["fault_rings"],
                         "azimuth_deg": row["fault_azimuth_deg"]}  # fmt: skip
-        grid = None
-        occupancy = getattr(self._cells, "occupancy", None)
-        if callable(occupancy) and self._cells.n_rings:
-            grid = [[round(float(v), 4) for v in ring] for ring in occupancy()]
-        return {"worst_frame": row["frame"], "worst_location": location, "worst_grid": grid}
+        grid = mask = None
+        cells, rig = self._cells, self._rig
+        if callable(getattr(cells, "occupancy", None)) and cells.n_rings:
+            fits = rig is not None and rig.n_rings >= len(cells.counts)
+            occupancy = cells.occupancy(rig.n_rings if fits else None)
+            grid = [[round(float(v), 4) for v in ring] for ring in occupancy]
+            if fits and np.shape(rig.mask) == occupancy.shape:
+                mask = np.asarray(rig.mask, int).tolist()
+        return {"worst_frame": row["frame"], "worst_location": location, "worst_grid": grid,
+                "worst_mask": mask}  # fmt: skip
 
 
 def frames_table(rows: list[dict]) -> pa.Table:

@@ -238,7 +238,7 @@ class Auditor:
                 rows.append(row)
                 episodes.add(row, step)
                 observation = verifier.last_observation
-                worst.add(row, None if observation is None else observation.cells)
+                worst.add(row, None if observation is None else observation.cells, verifier.rig)
                 tally.add(step)
                 if on_frame is not None:
                     on_frame()
