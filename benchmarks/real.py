@@ -13,7 +13,10 @@ with --draws keyed draws of each fault generator on it (channel failure by clust
 rings, global occlusion, partial occlusion; applied to every return of the sweep, as the dataset
 builder does). Then the real VLP-16 pcap runs through the stream CLI
 (``python -m jaxfault.stream --source pcap --sensor vlp16``) and its false alarms are
-counted. Prints one table (and the pcap's line); figures are deterministic for a model.
+counted. Prints one table (and the pcap's line); figures are deterministic for a model. Under
+each table: accuracy per sensor, the normal sweeps called normal, the examples right pooled over
+every sweep, and the paper's channel failure (clusters) caught by the share of the sweep's
+returns each draw removed (the generator's draws range from a few percent to nearly all).
 
 The rig tables (``--tables rig`` prints them alone) judge every sweep against a rig
 (:mod:`jaxfault.rig`) learnt from ANOTHER sweep of the same rig where the folder holds one
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import os
 import platform
@@ -175,8 +179,26 @@ def _model_table(predictor, clouds: dict, args, label: str, rigs=None) -> dict:
         f"{s} {np.mean(v):.3f}" for s, v in sorted(by_sensor.items())))  # fmt: skip
     normals = [row["normal_ok"] for row in table.values()]
     print(f"normal sweeps called normal: {sum(normals)} of {len(normals)}")
+    right = sum(r.predicted == r.label for r in results)
+    print(f"pooled: {right} of {len(results)} examples right ({right / len(results):.3f})")
+    _by_share_removed(results, "channel_failure/clusters")
     print()
     return table
+
+
+def _by_share_removed(results, variant: str) -> None:
+    """How often `variant` is caught, by the share of the sweep's returns its draw removed."""
+    rows = [r for r in results if r.variant == variant]
+    if not rows:
+        return
+    edges = (0.0, 0.2, 0.3, 0.4, 0.5, 1.01)
+    cells = []
+    for low, high in itertools.pairwise(edges):
+        inside = [r for r in rows if low <= r.removed < high]
+        caught = sum(r.predicted == r.label for r in inside)
+        cells.append(f"{100 * low:.0f}-{min(100, 100 * high):.0f} %: {caught} of {len(inside)}")
+    print(f"{variant} caught, by the share of the sweep's returns the draw removed: "
+          + ", ".join(cells))  # fmt: skip
 
 
 def main() -> None:

@@ -38,7 +38,7 @@ class SweepResult:
       sweep: name of the real sweep; variant: ``normal`` or a :data:`FAULT_VARIANTS` entry;
       seed: the fault draw (-1 for normal); label, predicted: class ids (predicted -1: not
         judged, the sweep did not fit its rig; a miss); probabilities: (4,), NaN when not
-        judged.
+        judged; removed: the share of the sweep's returns the fault removed (0 for normal).
     """
 
     sweep: str
@@ -47,6 +47,7 @@ class SweepResult:
     label: int
     predicted: int
     probabilities: tuple[float, ...]
+    removed: float = 0.0
 
     @property
     def c_model(self) -> float:
@@ -91,9 +92,10 @@ def check_sweeps(
                 key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, s), v), i)
                 faulted, _ = apply_fault(class_id, cloud, key, config)
                 probs = _judge(predictor, faulted, rig, ringless)
-                results.append(
-                    SweepResult(name, variant, i, class_id, _predicted(probs), _tuple(probs))
-                )
+                removed = 1.0 - len(faulted.xyz) / max(len(cloud.xyz), 1)
+                results.append(SweepResult(
+                    name, variant, i, class_id, _predicted(probs), _tuple(probs), removed
+                ))  # fmt: skip
     return results
 
 

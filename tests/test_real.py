@@ -110,6 +110,16 @@ def test_shipped_model_detects_each_fault_on_real_hdl32e_sweeps(hdl32e_results, 
     )
 
 
+def test_each_example_says_the_share_of_returns_its_fault_removed(hdl32e_results):
+    for r in hdl32e_results:
+        if r.variant == "normal":
+            assert r.removed == 0.0
+        elif r.variant == "global_occlusion":  # each return removed with p ~ U[0.3, 0.5]
+            assert 0.27 <= r.removed <= 0.53, r
+        else:
+            assert 0.0 < r.removed <= 1.0, r
+
+
 @pytest.mark.parametrize("name", ["pandar40p.npz", "pandarqt64.npz"])
 def test_shipped_model_sees_a_dirty_window_on_a_dual_return_unit(shipped, realdata, name):
     """Dual-return sweeps report every firing twice: random removal of 30-50 % of the
