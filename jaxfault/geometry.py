@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SHARE_SAMPLE", "azimuth", "ranges", "sample_stride", "spread_sample"]
+__all__ = ["SHARE_SAMPLE", "STRIDES", "azimuth", "ranges", "sample_stride", "spread_sample"]
 
 
 def ranges(xyz) -> np.ndarray:

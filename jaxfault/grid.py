@@ -26,7 +26,7 @@ import dataclasses
 import numpy as np
 
 from jaxfault.config import GridConfig
-from jaxfault.geometry import SHARE_SAMPLE, STRIDES, ranges, sample_stride
+from jaxfault.geometry import SHARE_SAMPLE, STRIDES, ranges, spread_sample
 from jaxfault.geometry import azimuth as azimuth_of
 from jaxfault.rings import label_order
 
@@ -53,7 +53,8 @@ def firing_step(azimuth: np.ndarray, ring: np.ndarray) -> float:
     Args:
       azimuth: (N,) radians; ring: (N,) int ring ids.
     """
-    return _sorted_step(*_by_ring(azimuth, ring))
+    a, r = _by_ring(azimuth, ring)
+    return _sorted_step(np.diff(a), r[1:] == r[:-1])
 
 
 def _by_ring(azimuth: np.ndarray, ring: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -68,16 +69,14 @@ def _by_ring(azimuth: np.ndarray, ring: np.ndarray) -> tuple[np.ndarray, np.ndar
     return azimuth[order], ring[order]
 
 
-def _sorted_step(a: np.ndarray, r: np.ndarray, diff=None, same=None) -> float:
-    """The firing step from azimuths `a` and rings `r` sorted by ring, then azimuth (`diff`,
-    `same`: their consecutive differences and whether they share a ring, where known)."""
-    if diff is None:
-        diff, same = np.diff(a), r[1:] == r[:-1]
+def _sorted_step(diff: np.ndarray, same: np.ndarray) -> float:
+    """The firing step from the consecutive azimuth differences `diff` of returns sorted by
+    ring, then azimuth, and whether each pair shares a ring (`same`)."""
     gaps = diff[same]
     gaps = gaps[(gaps > 2 * np.pi / 40000) & (gaps < 2 * np.pi / 50)]
     if len(gaps) < 50:
         return 0.0
-    gaps = gaps[:: sample_stride(len(gaps))]  # the mode and median of a spread sample
+    gaps = spread_sample(gaps)  # the mode and median of a spread sample
     # Mode on a log scale (0.5 % bins), then the median of the gaps within 3 % of it.
     log_gaps = np.log(gaps)
     counts, edges = np.histogram(log_gaps, bins=int((log_gaps.max() - log_gaps.min()) / 0.005) + 1)
@@ -196,7 +195,7 @@ def ring_cells(xyz, ring, sectors: int = 36) -> RingCells:
     azimuth = azimuth_of(xyz)
     a, r = _by_ring(azimuth, rings)
     gap, same = np.diff(a), r[1:] == r[:-1]  # shared by the step, the return mode, the gaps
-    step = _sorted_step(a, r, gap, same)
+    step = _sorted_step(gap, same)
     if step <= 0:
         return RingCells(empty, empty, empty, empty, 0, n_rings)
     sector = np.minimum((azimuth / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
@@ -346,9 +345,9 @@ def _grid_jnp(jnp, lax, xyz, keep, ring, config: GridConfig, rig_tables=None):
     # _sorted_step: the mode of the log gaps (numpy's histogram, bin for bin), then the median
     # of the gaps within 3 % of it.
     usable = same & (gap > two_pi / 40000) & (gap < two_pi / 50)
-    enough = jnp.sum(usable) >= 50
-    # The host's spread sample: every k-th usable gap (geometry.sample_stride).
     n_usable = jnp.sum(usable)
+    enough = n_usable >= 50
+    # The host's spread sample: every k-th usable gap (geometry.sample_stride).
     stride = jnp.int64(STRIDES[-1])
     for prime in reversed(STRIDES):
         stride = jnp.where(n_usable <= 2 * SHARE_SAMPLE * prime, prime, stride)
