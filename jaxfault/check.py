@@ -8,10 +8,12 @@ recovered is not judged: the model reads the firing grid, which needs them.
 
 ``--drop-ring`` withholds a file's ring field, to see what a ring-less export of the same
 sweep gives; ``--json`` prints one JSON object per sweep instead of text. ``--rig`` judges
-against a rig, and also names the dead rings and blocked sectors that the verifier's occupancy
-stage finds against the rig's normal sweeps. ``--plot OUT.png`` draws each sweep's firing grid
-(with those marks and the rig's static mask) beside a top view of its points
-(:func:`jaxfault.plots.sweep_figure`; docs/pictures.md).
+against a rig, and also names the dead rings, blocked sectors and whole-sweep thinning that
+the verifier's occupancy stage finds against the rig's normal sweeps; where the model calls
+the sweep normal, dead rings or a thinned sweep decide the verdict
+(:mod:`jaxfault.monitor.against`; ``decided_by: rig``). ``--plot OUT.png`` draws each
+sweep's firing grid (with those marks and the rig's static mask) beside a top view of its
+points (:func:`jaxfault.plots.sweep_figure`; docs/pictures.md).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxfault import C_THRESH, CLASSES, DEFAULT_MODEL, c_model, flags_fault
+from jaxfault import C_THRESH, CLASSES, DEFAULT_MODEL, c_model
 from jaxfault.cli import entry_point
 from jaxfault.io import SUFFIX_TEXT, SUFFIXES, PointCloudError, read_points
 from jaxfault.memory import keep_freed_memory
@@ -39,7 +41,7 @@ RING_SOURCES = {
     "geometry": "sweep's geometry",
 }
 
-__all__ = ["check_file", "main", "plot_paths", "rig_marks"]
+__all__ = ["check_file", "main", "plot_paths"]
 
 
 def check_file(
@@ -52,9 +54,11 @@ def check_file(
     plot: str | os.PathLike | None = None,
 ) -> dict:
     """The check of one file as a dict: ``verdict`` (``normal``, a fault class, ``not judged``
-    or ``unreadable``), ``probabilities``, ``c_model``, ``rings`` and ``reason``; judged
-    against `rig` (a :class:`jaxfault.rig.Rig`) where given, with ``against_rig``: the dead
-    rings and blocked sectors found against it (:func:`rig_marks`). With `plot`, the sweep's
+    or ``unreadable``), ``decided_by`` (``model`` or ``rig``), ``probabilities``, ``c_model``,
+    ``rings`` and ``reason``; judged against `rig` (a :class:`jaxfault.rig.Rig`) where given,
+    with ``against_rig``: the dead rings, blocked sectors and whole-sweep thinning found
+    against it (:func:`jaxfault.monitor.against.against_rig`), whose ``fault_class`` is the
+    verdict where the model calls the sweep normal. With `plot`, the sweep's
     picture is written there as a PNG (any file that was read; ``plot`` in the dict)."""
     c_thresh = C_THRESH if c_thresh is None else c_thresh
     row, cloud, sweep = _check(predictor, path, drop_ring, c_thresh, rig)
@@ -69,6 +73,7 @@ def check_file(
 def _check(predictor, path, drop_ring: bool, c_thresh: float, rig):
     """``(row, cloud, sweep)``: :func:`check_file`'s dict, the cloud read (None where it
     could not be) and its :class:`jaxfault.sweep.Sweep` (None where it was not measured)."""
+    from jaxfault.monitor.against import against_rig, judge
     from jaxfault.rig import RigError  # here: scipy.signal is slow to import (--help)
     from jaxfault.sweep import measure
 
@@ -96,16 +101,18 @@ def _check(predictor, path, drop_ring: bool, c_thresh: float, rig):
     if not sweep.judged:
         reason = "the rings could not be recovered, and the model reads the firing grid"
         return {**out, "verdict": "not judged", "reason": reason}, cloud, sweep
+    marks = None
     if rig is not None:
-        out["against_rig"] = rig_marks(sweep.cells, rig)
+        marks = out["against_rig"] = against_rig(sweep.cells, rig)
     probs = predictor.predict_measured(sweep)
-    # The verifier's rule: flagged or normal, and a flagged sweep's most likely fault.
-    flagged = flags_fault(probs, c_thresh)
-    verdict = CLASSES[int(np.argmax(probs[1:])) + 1] if flagged else "normal"
+    # The verifier's rule (flagged or normal, and a flagged sweep's most likely fault), then
+    # what the rig's normal sweeps alone say is missing.
+    verdict, decided_by = judge(probs, marks, c_thresh)
     return (
         {
             **out,
             "verdict": verdict,
+            "decided_by": decided_by,
             "probabilities": {
                 name: round(float(p), 4) for name, p in zip(CLASSES, probs, strict=True)
             },
@@ -114,30 +121,6 @@ def _check(predictor, path, drop_ring: bool, c_thresh: float, rig):
         cloud,
         sweep,
     )
-
-
-def rig_marks(cells, rig, config=None) -> dict:
-    """Where a sweep lost returns against its rig: the verifier's occupancy stage
-    (:func:`jaxfault.monitor.stages.analyse_occupancy`) with the rig's baseline as its clean
-    frames.
-
-    Args:
-      cells: the sweep's :class:`jaxfault.grid.RingCells`, ring ids as the rig's.
-      rig: a :class:`jaxfault.rig.Rig`.
-      config: a :class:`jaxfault.config.VerifierConfig` (its ``occupancy_*`` thresholds;
-        default the verifier's).
-
-    Returns:
-      ``{"dead_rings": [...], "azimuth_deg": [[start, end], ...], "whole_sweep": bool,
-      "lost": share of the judged returns lost}`` (degrees counter-clockwise from +x).
-    """
-    from jaxfault.config import VerifierConfig
-    from jaxfault.monitor.stages import analyse_occupancy
-
-    config = VerifierConfig() if config is None else config
-    found = analyse_occupancy(cells.occupancy(rig.n_rings), rig.baseline, config)
-    marks = {key: found[key] for key in ("dead_rings", "azimuth_deg", "whole_sweep")}
-    return {**marks, "lost": round(float(found["lost"]), 4)}
 
 
 def _figure(row: dict, cloud, sweep, rig, c_thresh: float):
@@ -182,7 +165,10 @@ def _marks_text(marks: dict) -> list[str]:
         ranges = ", ".join(f"{a:g}-{b:g}" for a, b in marks["azimuth_deg"])
         parts.append(f"blocked azimuth {ranges} deg")
     if marks["whole_sweep"]:
-        parts.append("the whole sweep thinned")
+        from jaxfault.monitor.against import EVEN_SPREAD
+
+        how = "evenly" if marks["ring_spread"] < EVEN_SPREAD else "unevenly"
+        parts.append(f"the whole sweep thinned, {how} over the rings")
     return parts or ["nothing missing"]
 
 
@@ -247,6 +233,8 @@ def _text(row: dict) -> str:
         lines.append(f"  judged against the rig ({row['rig']})")
     if "against_rig" in row:
         lines.append(f"  against the rig: {'; '.join(_marks_text(row['against_rig']))}")
+        if row.get("decided_by") == "rig":
+            lines.append("  verdict from the rig's marks: the model alone calls the sweep normal")
     if "plot" in row:
         lines.append(f"  picture: {row['plot']}")
     if row.get("reason"):

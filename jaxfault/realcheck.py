@@ -19,6 +19,7 @@ import numpy as np
 from jaxfault import C_THRESH, CLASSES, c_model, flags_fault
 from jaxfault.faults import FAULT_VARIANTS, FaultConfig, apply_fault, fault_variant
 from jaxfault.io import PointCloud
+from jaxfault.monitor.against import against_rig
 from jaxfault.rig import RigError
 from jaxfault.sweep import returns
 
@@ -36,9 +37,12 @@ class SweepResult:
 
     Attributes:
       sweep: name of the real sweep; variant: ``normal`` or a :data:`FAULT_VARIANTS` entry;
-      seed: the fault draw (-1 for normal); label, predicted: class ids (predicted -1: not
-        judged, the sweep did not fit its rig; a miss); probabilities: (4,), NaN when not
-        judged; removed: the share of the sweep's returns the fault removed (0 for normal).
+      seed: the fault draw (-1 for normal); label, predicted: class ids (predicted: the
+        model's most likely class, or, where that is normal, the fault that the marks against
+        the rig name; -1: not judged, the sweep did not fit its rig; a miss); probabilities:
+        (4,), the model's, NaN when not judged; removed: the share of the sweep's returns the
+        fault removed (0 for normal); marked: the fault the marks against the rig name
+        (:func:`jaxfault.monitor.against.against_rig`), None for none or without a rig.
     """
 
     sweep: str
@@ -48,6 +52,7 @@ class SweepResult:
     predicted: int
     probabilities: tuple[float, ...]
     removed: float = 0.0
+    marked: str | None = None
 
     @property
     def c_model(self) -> float:
@@ -85,32 +90,41 @@ def check_sweeps(
         if ringless:
             cloud = dataclasses.replace(cloud, ring=rig.rings(cloud.xyz).ring)
         cloud = returns(cloud, data)
-        probs = _judge(predictor, cloud, rig, ringless)
-        results.append(SweepResult(name, "normal", -1, 0, _predicted(probs), _tuple(probs)))
+        probs, marked = _judge(predictor, cloud, rig, ringless)
+        results.append(SweepResult(
+            name, "normal", -1, 0, _predicted(probs, marked), _tuple(probs), 0.0, marked
+        ))  # fmt: skip
         for v, (variant, class_id, config) in enumerate(fault_variants(data.faults)):
             for i in range(draws):
                 key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, s), v), i)
                 faulted, _ = apply_fault(class_id, cloud, key, config)
-                probs = _judge(predictor, faulted, rig, ringless)
+                probs, marked = _judge(predictor, faulted, rig, ringless)
                 removed = 1.0 - len(faulted.xyz) / max(len(cloud.xyz), 1)
                 results.append(SweepResult(
-                    name, variant, i, class_id, _predicted(probs), _tuple(probs), removed
+                    name, variant, i, class_id, _predicted(probs, marked), _tuple(probs),
+                    removed, marked,
                 ))  # fmt: skip
     return results
 
 
-def _judge(predictor, cloud: PointCloud, rig, ringless: bool) -> np.ndarray:
-    """The probabilities, or NaN where the sweep does not fit its rig (not judged)."""
+def _judge(predictor, cloud: PointCloud, rig, ringless: bool):
+    """``(probabilities, the fault the rig's marks name or None)``
+    (:func:`jaxfault.monitor.against.against_rig`; None without a rig); probabilities NaN
+    where the sweep does not fit its rig (not judged)."""
     try:
-        if ringless:
-            return predictor.predict_sweep(cloud.xyz, None, rig=rig)[0]
-        return predictor.predict_cloud(cloud, rig=rig)
+        sweep = predictor.measure(cloud.xyz, None if ringless else cloud.ring, rig=rig)
     except RigError:
-        return np.full(len(CLASSES), np.nan, np.float32)
+        return np.full(len(CLASSES), np.nan, np.float32), None
+    marked = None if rig is None else against_rig(sweep.cells, rig)["fault_class"]
+    return predictor.predict_measured(sweep), marked
 
 
-def _predicted(probs) -> int:
-    return -1 if np.isnan(probs).any() else int(np.argmax(probs))
+def _predicted(probs, marked: str | None = None) -> int:
+    """The model's most likely class; where that is normal, the fault the rig's marks name."""
+    if np.isnan(probs).any():
+        return -1
+    predicted = int(np.argmax(probs))
+    return CLASSES.index(marked) if predicted == 0 and marked is not None else predicted
 
 
 def _tuple(probs) -> tuple[float, ...]:
@@ -138,6 +152,8 @@ def summarise(results: list[SweepResult], c_thresh: float = C_THRESH) -> dict:
             "recall": recall,
             "variants": variants,
             "normal_c_model": normal.c_model,
-            "normal_ok": normal.predicted >= 0 and not flags_fault(normal.probabilities, c_thresh),
+            "normal_ok": normal.predicted >= 0
+            and normal.marked is None
+            and not flags_fault(normal.probabilities, c_thresh),
         }
     return out

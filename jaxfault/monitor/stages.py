@@ -43,6 +43,7 @@ __all__ = [
     "StageResult",
     "analyse_occupancy",
     "is_finite",
+    "judged_cells",
 ]
 
 FAULT_CLASSES = CLASSES[1:]
@@ -221,14 +222,8 @@ def analyse_occupancy(
       "fault_class": str | None, "location": dict | None}``.
     """
     n_rings, n_sectors = occupancy.shape
-    returning = occupancy >= 0.3
-    ring_ids = np.arange(n_rings)[:, None]
-    top = np.max(np.where(returning, ring_ids, -1), axis=0)  # highest live ring per sector
-    below_top = (ring_ids < top[None, :]) | (top[None, :] < 0)
     reliable = baseline >= config.occupancy_reliable
-    judged = reliable & below_top
-    lost = np.where(judged, np.maximum(baseline - occupancy, 0.0), 0.0)
-    expected = np.where(judged, baseline, 0.0)
+    judged, lost, expected = judged_cells(occupancy, baseline, config)
 
     # 1. Dead rings.
     dead = _dead_rings(occupancy, baseline, reliable, previous, config)
@@ -267,6 +262,22 @@ def analyse_occupancy(
         "fault_class": fault_class,
         "location": location or None,
     }
+
+
+def judged_cells(occupancy: np.ndarray, baseline: np.ndarray, config):
+    """``(judged bool (R, S), lost (R, S), expected (R, S))``: the cells
+    :func:`analyse_occupancy` judges (reliable in the baseline, and below the highest ring that
+    still returns in their sector, or any ring where nothing returns there), the share of each
+    cell's slots that returned in the baseline and not now, and the baseline's share (both 0
+    outside the judged cells)."""
+    n_rings = occupancy.shape[0]
+    returning = occupancy >= 0.3
+    ring_ids = np.arange(n_rings)[:, None]
+    top = np.max(np.where(returning, ring_ids, -1), axis=0)  # highest live ring per sector
+    below_top = (ring_ids < top[None, :]) | (top[None, :] < 0)
+    judged = (baseline >= config.occupancy_reliable) & below_top
+    lost = np.where(judged, np.maximum(baseline - occupancy, 0.0), 0.0)
+    return judged, lost, np.where(judged, baseline, 0.0)
 
 
 def _dead_rings(occupancy, baseline, reliable, previous, config) -> np.ndarray:
