@@ -151,12 +151,12 @@ def main() -> None:
     parser.add_argument("--model", default="pretrained/default")
     parser.add_argument("--realdata", default="../shared/realdata")
     args = parser.parse_args()
-    start = time.perf_counter()
+    start = time.monotonic()
     tally = Tally(load_predictor(args.model))
     _real(tally, Path(args.realdata))
     _simulated(tally)
-    print(f"\n{args.model}: normal sweeps against a rig of another sweep "
-          f"({time.perf_counter() - start:.0f} s)\n")  # fmt: skip
+    minutes = (time.monotonic() - start) / 60
+    print(f"\n{args.model}: normal sweeps against a rig of another sweep ({minutes:.1f} min)\n")
     print("| sweeps | ring field | n | " + " | ".join(MARKS) + " |")
     print("|---|---|---:|" + "---:|" * len(MARKS))
     total = dict.fromkeys(("sweeps", *MARKS), 0)

@@ -136,3 +136,25 @@ def test_shipped_model_calls_the_20hz_preset_normal(shipped):
         cloud = simulate_scan(seed, FAMILIES[seed % len(FAMILIES)], sensor=HDL32E_20HZ)
         c_model.append(1.0 - float(shipped.predict_cloud(cloud)[0]))
     assert max(c_model) < C_THRESH, np.round(c_model, 3)
+
+
+def test_the_real_check_against_a_rig_takes_the_rigs_marks_where_the_model_says_normal(
+    shipped, realdata
+):
+    """Against a rig learnt from the sweep itself: the normal sweep is normal and unmarked;
+    every example whose model class is normal but whose marks name a fault is counted as that
+    fault, and every global occlusion draw (a third of the returns and more, at random) is
+    named global occlusion, by the model or by the marks."""
+    from jaxfault.rig import Rig
+
+    name = "pandar40p.npz"
+    cloud = read_points(realdata / name)
+    rig = Rig.learn([cloud], shipped.data)
+    results = check_sweeps(shipped, {name: cloud}, draws=3, seed=2, rigs={name: rig})
+    normal = results[0]
+    assert normal.variant == "normal" and normal.predicted == 0 and normal.marked is None
+    for r in results:
+        if int(np.argmax(r.probabilities)) == 0 and r.marked is not None:
+            assert r.predicted == CLASSES.index(r.marked), r
+    rows = [r for r in results if r.variant == "global_occlusion"]
+    assert [CLASSES[r.predicted] for r in rows] == ["global_occlusion"] * 3, rows
