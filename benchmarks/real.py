@@ -46,6 +46,7 @@ from jaxfault import C_THRESH, CLASSES
 from jaxfault.grid import returns_mask
 from jaxfault.io import read_points
 from jaxfault.memory import keep_freed_memory
+from jaxfault.monitor.against import judge
 from jaxfault.predict import load_predictor
 from jaxfault.realcheck import check_sweeps, summarise
 from jaxfault.rings import NO_RETURN, recover_rings, ring_accuracy
@@ -181,9 +182,21 @@ def _model_table(predictor, clouds: dict, args, label: str, rigs=None) -> dict:
     print(f"normal sweeps called normal: {sum(normals)} of {len(normals)}")
     right = sum(r.predicted == r.label for r in results)
     print(f"pooled: {right} of {len(results)} examples right ({right / len(results):.3f})")
+    if rigs is not None:
+        checked = sum(_as_check(r, args.c_thresh) == CLASSES[r.label] for r in results)
+        share = checked / len(results)
+        print(f"as `check --rig` judges them (c_model >= {args.c_thresh:g} flags, else the "
+              f"rig's marks): {checked} of {len(results)} ({share:.4f})")  # fmt: skip
     _by_share_removed(results, "channel_failure/clusters")
     print()
     return table
+
+
+def _as_check(result, c_thresh: float) -> str:
+    """The verdict ``check --rig`` gives an example (``not judged`` where it was not)."""
+    if result.predicted < 0:
+        return "not judged"
+    return judge(result.probabilities, {"fault_class": result.marked}, c_thresh)[0]
 
 
 def _by_share_removed(results, variant: str) -> None:
