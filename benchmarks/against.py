@@ -4,7 +4,7 @@ of the occupancy stage would flag, and what the shipped model flags.
     python benchmarks/against.py [--model pretrained/default] [--realdata ../shared/realdata]
 
 A single sweep judged against its rig (``check --rig``) takes a fault from the marks of
-:func:`jaxfault.monitor.against.against_rig` where the model calls it normal. Only marks that a
+:func:`jaxfault.rig.against.against_rig` where the model calls it normal. Only marks that a
 change of scene between the rig's sweep and this one cannot make may do that. This script
 counts, on normal sweeps only, how often each candidate mark fires:
 
@@ -29,6 +29,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
+import os
+import platform
 import time
 from pathlib import Path
 
@@ -37,11 +39,11 @@ import numpy as np
 from jaxfault import C_THRESH, flags_fault
 from jaxfault.config import VerifierConfig
 from jaxfault.io import PointCloud, read_points
-from jaxfault.monitor.against import against_rig
-from jaxfault.monitor.stages import judged_cells
+from jaxfault.occupancy import judged_cells
 from jaxfault.predict import load_predictor
 from jaxfault.recordings import pcap_frames
 from jaxfault.rig import Rig, RigError
+from jaxfault.rig.against import against_rig
 
 MARKS = ("dead", "whole", "decides", "sector", "band", "model")
 DRIVES = [("hdl32e", "urban", 1), ("hdl32e", "highway", 2), ("hdl32e", "rural", 3),
@@ -65,10 +67,12 @@ def thinned_band(occupancy, baseline, config, drop: float = 0.35) -> bool:
 
 
 class Tally:
+    """Counts of each mark per source of normal sweeps (:attr:`rows`)."""
+
     def __init__(self, predictor):
         self.predictor, self.config, self.rows = predictor, VerifierConfig(), {}
 
-    def judge(self, source: str, references, clouds, drop: bool) -> None:
+    def count(self, source: str, references, clouds, drop: bool) -> None:
         """Counts the marks on each of `clouds` against a rig learnt from `references`."""
         references = [dataclasses.replace(c, ring=None) if drop else c for c in references]
         key = (source, "withheld" if drop else "field")
@@ -112,15 +116,17 @@ def _real(tally: Tally, realdata: Path) -> None:
     # The capture ends inside a turn: its last sweep is a few hundred points, not a sweep.
     vlp = [c for c in vlp if len(c) >= 0.5 * np.median([len(v) for v in vlp])]
     os1 = [
-        PointCloud(f.xyz, ring=f.ring) for f in pcap_frames(str(realdata / "ouster_os1_128.pcap"))
+        PointCloud(f.xyz, ring=f.ring)
+        for f in pcap_frames(str(realdata / "ouster_os1_128.pcap"))
+        if f.xyz is not None and f.error is None
     ]
     for drop in (False, True):
-        tally.judge("KITTI pair", [kitti[1]], [kitti[0]], drop)
-        tally.judge("KITTI pair", [kitti[0]], [kitti[1]], drop)
-        tally.judge("VLP-16 pcap, rig of frame 0", vlp[:1], vlp[1:], drop)
-        tally.judge("VLP-16 pcap, rig of frames 0-9", vlp[:10], vlp[10:], drop)
-        tally.judge("OS1-128 pcap", os1[:1], os1[1:], drop)
-        tally.judge("OS1-128 pcap", os1[-1:], os1[:-1], drop)
+        tally.count("KITTI pair", [kitti[1]], [kitti[0]], drop)
+        tally.count("KITTI pair", [kitti[0]], [kitti[1]], drop)
+        tally.count("VLP-16 pcap, rig of frame 0", vlp[:1], vlp[1:], drop)
+        tally.count("VLP-16 pcap, rig of frames 0-9", vlp[:10], vlp[10:], drop)
+        tally.count("OS1-128 pcap", os1[:1], os1[1:], drop)
+        tally.count("OS1-128 pcap", os1[-1:], os1[:-1], drop)
 
 
 def _simulated(tally: Tally) -> None:
@@ -131,7 +137,7 @@ def _simulated(tally: Tally) -> None:
         drive = sim_frames(60, seed=seed, scene=place, sensor=sensor, segment=60)
         frames = [PointCloud(f.xyz, ring=f.ring) for f in drive]
         for drop in (False, True):
-            tally.judge("simulated drives, rig of frame 0", frames[:1], frames[5::5], drop)
+            tally.count("simulated drives, rig of frame 0", frames[:1], frames[5::5], drop)
         print(f"  drive {sensor} {place}", flush=True)
     for sensor in PLACE_UNITS:
         sweeps = {}
@@ -140,7 +146,7 @@ def _simulated(tally: Tally) -> None:
             sweeps[place] = (seq[0].cloud, seq[10].cloud)
         for drop in (False, True):
             for a, b in itertools.permutations(PLACES, 2):
-                tally.judge(
+                tally.count(
                     "simulated, rig learnt in another place", [sweeps[a][0]], [sweeps[b][1]], drop
                 )
         print(f"  places {sensor}", flush=True)
@@ -156,7 +162,8 @@ def main() -> None:
     _real(tally, Path(args.realdata))
     _simulated(tally)
     minutes = (time.monotonic() - start) / 60
-    print(f"\n{args.model}: normal sweeps against a rig of another sweep ({minutes:.1f} min)\n")
+    print(f"\n{args.model}: normal sweeps against a rig of another sweep ({platform.machine()}, "
+          f"{os.cpu_count()} CPUs; {minutes:.1f} min)\n")  # fmt: skip
     print("| sweeps | ring field | n | " + " | ".join(MARKS) + " |")
     print("|---|---|---:|" + "---:|" * len(MARKS))
     total = dict.fromkeys(("sweeps", *MARKS), 0)

@@ -46,9 +46,9 @@ from jaxfault import C_THRESH, CLASSES
 from jaxfault.grid import returns_mask
 from jaxfault.io import read_points
 from jaxfault.memory import keep_freed_memory
-from jaxfault.monitor.against import judge
 from jaxfault.predict import load_predictor
 from jaxfault.realcheck import check_sweeps, summarise
+from jaxfault.rig.against import judge
 from jaxfault.rings import NO_RETURN, recover_rings, ring_accuracy
 
 # What each shared file is (../shared/realdata/SOURCES.md); unknown files are listed by name.

@@ -11,7 +11,7 @@ sweep gives; ``--json`` prints one JSON object per sweep instead of text. ``--ri
 against a rig, and also names the dead rings, blocked sectors and whole-sweep thinning that
 the verifier's occupancy stage finds against the rig's normal sweeps; where the model calls
 the sweep normal, dead rings or a thinned sweep decide the verdict
-(:mod:`jaxfault.monitor.against`; ``decided_by: rig``). ``--plot OUT.png`` draws each
+(:mod:`jaxfault.rig.against`; ``decided_by: rig``). ``--plot OUT.png`` draws each
 sweep's firing grid (with those marks and the rig's static mask) beside a top view of its
 points (:func:`jaxfault.plots.sweep_figure`; docs/pictures.md).
 """
@@ -57,7 +57,7 @@ def check_file(
     or ``unreadable``), ``decided_by`` (``model`` or ``rig``), ``probabilities``, ``c_model``,
     ``rings`` and ``reason``; judged against `rig` (a :class:`jaxfault.rig.Rig`) where given,
     with ``against_rig``: the dead rings, blocked sectors and whole-sweep thinning found
-    against it (:func:`jaxfault.monitor.against.against_rig`), whose ``fault_class`` is the
+    against it (:func:`jaxfault.rig.against.against_rig`), whose ``fault_class`` is the
     verdict where the model calls the sweep normal. With `plot`, the sweep's
     picture is written there as a PNG (any file that was read; ``plot`` in the dict)."""
     c_thresh = C_THRESH if c_thresh is None else c_thresh
@@ -73,8 +73,8 @@ def check_file(
 def _check(predictor, path, drop_ring: bool, c_thresh: float, rig):
     """``(row, cloud, sweep)``: :func:`check_file`'s dict, the cloud read (None where it
     could not be) and its :class:`jaxfault.sweep.Sweep` (None where it was not measured)."""
-    from jaxfault.monitor.against import against_rig, judge
     from jaxfault.rig import RigError  # here: scipy.signal is slow to import (--help)
+    from jaxfault.rig.against import against_rig, judge
     from jaxfault.sweep import measure
 
     out = {"file": str(path)}
@@ -165,9 +165,7 @@ def _marks_text(marks: dict) -> list[str]:
         ranges = ", ".join(f"{a:g}-{b:g}" for a, b in marks["azimuth_deg"])
         parts.append(f"blocked azimuth {ranges} deg")
     if marks["whole_sweep"]:
-        from jaxfault.monitor.against import EVEN_SPREAD
-
-        how = "evenly" if marks["ring_spread"] < EVEN_SPREAD else "unevenly"
+        how = "evenly" if marks.get("evenly", True) else "unevenly"
         parts.append(f"the whole sweep thinned, {how} over the rings")
     return parts or ["nothing missing"]
 

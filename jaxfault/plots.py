@@ -4,7 +4,7 @@ recording's verdicts over time.
 * :func:`sweep_figure`: the ring x azimuth-sector occupancy (the share of each cell's firing
   slots that came back, :meth:`jaxfault.grid.RingCells.occupancy`), a rig's static mask
   shaded, the dead rings and blocked azimuth ranges that the verifier's occupancy stage found
-  (:func:`jaxfault.monitor.stages.analyse_occupancy`) outlined, the model's own input grid
+  (:func:`jaxfault.occupancy.analyse_occupancy`) outlined, the model's own input grid
   (occupancy per ring group) under it, and a top view of the points with the blocked ranges
   drawn as wedges. ``python -m jaxfault.check --plot`` and the audit's report draw it.
 * :func:`timeline_figure`: ``c_model`` and the verifier's level of every frame of a

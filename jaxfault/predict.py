@@ -71,8 +71,10 @@ class Predictor:
 
     def measure(self, xyz, ring=None, *, on_device: bool = False, rig=None) -> Sweep:
         """:func:`jaxfault.sweep.measure` of one raw sweep with this model's data config
-        (cells and grid only for a model that reads them; against `rig` where given)."""
-        return measure(xyz, ring, self.data, cells=self.uses_grid, on_device=on_device, rig=rig)
+        (cells and grid for a model that reads them, and against a `rig`, where given, whose
+        marks need the cells: :func:`jaxfault.rig.against.against_rig`)."""
+        cells = self.uses_grid or rig is not None
+        return measure(xyz, ring, self.data, cells=cells, on_device=on_device, rig=rig)
 
     @property
     def has_point_half(self) -> bool:

@@ -19,8 +19,8 @@ import numpy as np
 from jaxfault import C_THRESH, CLASSES, c_model, flags_fault
 from jaxfault.faults import FAULT_VARIANTS, FaultConfig, apply_fault, fault_variant
 from jaxfault.io import PointCloud
-from jaxfault.monitor.against import against_rig
 from jaxfault.rig import RigError
+from jaxfault.rig.against import against_rig
 from jaxfault.sweep import returns
 
 __all__ = ["FAULT_VARIANTS", "SweepResult", "check_sweeps", "fault_variants", "summarise"]
@@ -39,10 +39,11 @@ class SweepResult:
       sweep: name of the real sweep; variant: ``normal`` or a :data:`FAULT_VARIANTS` entry;
       seed: the fault draw (-1 for normal); label, predicted: class ids (predicted: the
         model's most likely class, or, where that is normal, the fault that the marks against
-        the rig name; -1: not judged, the sweep did not fit its rig; a miss); probabilities:
+        the rig name; -1: not judged, as ``check`` says: the sweep did not fit its rig, or its
+        rings may not be judged; a miss); probabilities:
         (4,), the model's, NaN when not judged; removed: the share of the sweep's returns the
         fault removed (0 for normal); marked: the fault the marks against the rig name
-        (:func:`jaxfault.monitor.against.against_rig`), None for none or without a rig.
+        (:func:`jaxfault.rig.against.against_rig`), None for none or without a rig.
     """
 
     sweep: str
@@ -109,17 +110,20 @@ def check_sweeps(
 
 def _judge(predictor, cloud: PointCloud, rig, ringless: bool):
     """``(probabilities, the fault the rig's marks name or None)``
-    (:func:`jaxfault.monitor.against.against_rig`; None without a rig); probabilities NaN
-    where the sweep does not fit its rig (not judged)."""
+    (:func:`jaxfault.rig.against.against_rig`; None without a rig); probabilities NaN where
+    the sweep is not judged, as ``check`` would not judge it (it does not fit its rig, or its
+    rings may not be judged: :func:`jaxfault.sweep.may_judge`)."""
     try:
         sweep = predictor.measure(cloud.xyz, None if ringless else cloud.ring, rig=rig)
     except RigError:
+        return np.full(len(CLASSES), np.nan, np.float32), None
+    if sweep.rings is not None and not sweep.judged:
         return np.full(len(CLASSES), np.nan, np.float32), None
     marked = None if rig is None else against_rig(sweep.cells, rig)["fault_class"]
     return predictor.predict_measured(sweep), marked
 
 
-def _predicted(probs, marked: str | None = None) -> int:
+def _predicted(probs, marked: str | None) -> int:
     """The model's most likely class; where that is normal, the fault the rig's marks name."""
     if np.isnan(probs).any():
         return -1

@@ -1,4 +1,4 @@
-"""A single sweep against its rig (:mod:`jaxfault.monitor.against`): the marks that decide a
+"""A single sweep against its rig (:mod:`jaxfault.rig.against`): the marks that decide a
 verdict where the model calls the sweep normal (dead rings, the whole sweep thinned, evenly or
 not), and the losses that a change of scene since the rig's sweep makes, which decide nothing."""
 
@@ -7,11 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from jaxfault import check
 from jaxfault.check import check_file
+from jaxfault.grid import RingCells
 from jaxfault.io import PointCloud, read_points, write_points
-from jaxfault.monitor.against import EVEN_SPREAD, against_rig, judge
 from jaxfault.predict import load_predictor
 from jaxfault.rig import Rig
+from jaxfault.rig.against import EVEN_SPREAD, against_rig, judge
 from jaxfault.sim import PRESETS, simulate_scan
 
 SHIPPED = Path(__file__).resolve().parents[1] / "pretrained" / "default"
@@ -34,11 +36,23 @@ def test_the_model_decides_where_it_flags_and_the_rig_where_it_does_not():
     assert judge(calm, marked, 0.9) == ("global_occlusion", "rig")
     assert judge(calm, {"fault_class": None}, 0.9) == ("normal", "model")
     assert judge(calm, None, 0.9) == ("normal", "model")
+    with pytest.raises(ValueError, match="probabilities"):
+        judge(np.full(4, np.nan), marked, 0.9)  # a sweep not judged has no verdict
+
+
+def test_a_sweep_with_no_firing_step_is_marked_with_nothing(shipped, realdata):
+    """Cells without a firing step have no occupancy to compare: all zero would read as a
+    sweep that lost everything, a global occlusion the rig never saw."""
+    rig = Rig.learn([read_points(realdata / "vlp16.npz")], shipped.data)
+    zeros = np.zeros((rig.n_rings, rig.sectors))
+    marks = against_rig(RingCells(zeros, zeros, zeros, zeros, 0, rig.n_rings), rig)
+    assert marks["fault_class"] is None and not marks["whole_sweep"], marks
 
 
 def test_a_sweep_thinned_at_random_is_global_occlusion_against_its_rig(shipped, realdata, tmp_path):
-    """A third of the real Pandar40P sweep's returns removed at random thins every ring alike:
-    the rig's marks name global occlusion, and so does the check, whoever decides."""
+    """30 % of the real Pandar40P sweep's returns removed at random thins every ring alike.
+    The model alone calls it normal (a dual-return unit: few firings empty); against its rig
+    the marks name global occlusion, and that is the check's verdict, decided by the rig."""
     cloud = read_points(realdata / "pandar40p.npz")
     rig = Rig.learn([cloud], shipped.data)
     assert _marks(shipped, cloud, rig)["fault_class"] is None  # its own reference
@@ -49,8 +63,13 @@ def test_a_sweep_thinned_at_random_is_global_occlusion_against_its_rig(shipped, 
     path = tmp_path / "thinned.npz"
     write_points(path, thinned)
     row = check_file(shipped, path, rig=rig)
-    assert row["verdict"] == "global_occlusion" and row["decided_by"] in ("model", "rig"), row
-    assert row["against_rig"]["fault_class"] == "global_occlusion"
+    assert row["c_model"] < 0.9, row  # the model alone: normal
+    assert row["verdict"] == "global_occlusion" and row["decided_by"] == "rig", row
+    assert row["against_rig"]["evenly"] is True
+    text = check._text(row)
+    assert "the whole sweep thinned, evenly over the rings" in text
+    assert "verdict from the rig's marks" in text
+    assert check_file(shipped, path)["verdict"] == "normal"  # without the rig
 
 
 def test_a_sweep_whose_rings_thinned_unevenly_is_channel_failure_against_its_rig(shipped, realdata):
@@ -62,6 +81,7 @@ def test_a_sweep_whose_rings_thinned_unevenly_is_channel_failure_against_its_rig
     hit = np.random.default_rng(1).random(len(cloud)) < 0.8
     marks = _marks(shipped, cloud.select(~(lower & hit)), rig)
     assert marks["whole_sweep"] and marks["ring_spread"] >= EVEN_SPREAD, marks
+    assert marks["evenly"] is False
     assert marks["fault_class"] == "channel_failure"
 
 
@@ -81,7 +101,8 @@ def test_a_ring_silent_at_the_top_is_not_a_dead_laser_against_a_rig(shipped, rea
 @pytest.mark.parametrize("sensor", ["hdl32e", "os1_64"])
 def test_a_change_of_scene_since_the_rigs_sweep_names_no_fault(shipped, sensor):
     """A rig learnt in a street judges a sweep in open country: the rings near the horizon lose
-    a third of their returns and more, and sectors empty; none of it is a fault."""
+    a third of their returns and more (a rule for such a band would call it channel failure),
+    and a sector may empty; none of it is a fault."""
     rig = Rig.learn([simulate_scan(100, "urban", sensor=PRESETS[sensor])], shipped.data)
     sweep = simulate_scan(102, "rural", sensor=PRESETS[sensor])
     marks = _marks(shipped, sweep, rig)

@@ -153,8 +153,8 @@ def test_the_real_check_against_a_rig_takes_the_rigs_marks_where_the_model_says_
     results = check_sweeps(shipped, {name: cloud}, draws=3, seed=2, rigs={name: rig})
     normal = results[0]
     assert normal.variant == "normal" and normal.predicted == 0 and normal.marked is None
-    for r in results:
-        if int(np.argmax(r.probabilities)) == 0 and r.marked is not None:
-            assert r.predicted == CLASSES.index(r.marked), r
+    decided = [r for r in results if int(np.argmax(r.probabilities)) == 0 and r.marked]
+    assert decided, "no example the model calls normal was marked: the test says nothing"
+    assert all(r.predicted == CLASSES.index(r.marked) for r in decided), decided
     rows = [r for r in results if r.variant == "global_occlusion"]
     assert [CLASSES[r.predicted] for r in rows] == ["global_occlusion"] * 3, rows

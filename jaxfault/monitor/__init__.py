@@ -5,7 +5,6 @@ A file per job:
 * :mod:`~jaxfault.monitor.core`: the verifier's pure core (state, :func:`update`,
   :func:`conclude`, :func:`tick`);
 * :mod:`~jaxfault.monitor.stages`: its stages, each an ``(init, update)`` pair;
-* :mod:`~jaxfault.monitor.against`: one sweep against its rig (``check --rig``);
 * :mod:`~jaxfault.monitor.verifier`: :class:`Verifier`, the core wrapped for a stream (measures
   each sweep once, calls the model, calls back);
 * :mod:`~jaxfault.monitor.diagnostics`: JSON lines and ``DiagnosticStatus``;

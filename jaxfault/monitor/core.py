@@ -24,7 +24,7 @@ Stages and counters (``c`` is a :class:`VerifierConfig`):
 4. Occupancy (beyond the paper; ``c.occupancy``). The share of the sensor's firing slots that
    came back, per ring and 10-degree sector, against the median of its last
    ``c.occupancy_frames`` clean frames: dead rings, blocked sectors or the whole sweep thinning
-   set a lidar-fault flag and say where (:func:`jaxfault.stages.analyse_occupancy`). It judges
+   set a lidar-fault flag and say where (:func:`jaxfault.occupancy.analyse_occupancy`). It judges
    nothing until ``c.occupancy_min_frames`` clean frames are known, so a fault present from the
    first frame is left to stages 1 and 3, which need no history.
 

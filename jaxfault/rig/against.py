@@ -3,14 +3,14 @@
 ``check --rig`` and the real-sweep check (:mod:`jaxfault.realcheck`) judge a single sweep
 against a rig learnt from the rig's normal sweeps, which may have been taken in another place
 (a depot, another street). :func:`against_rig` compares the sweep's occupancy with the rig's
-baseline as the verifier's occupancy stage does (:func:`jaxfault.monitor.stages.analyse_occupancy`)
+baseline as the verifier's occupancy stage does (:func:`jaxfault.occupancy.analyse_occupancy`)
 and keeps, as a verdict, only the marks that a change of scene between the rig's sweeps and this
 one cannot make:
 
 * **dead rings**: a laser dark all round while the rings below and above it still return where
   it went dark. The stage's other rule, a ring that fell silent between two sweeps, is not used:
-  the rig's sweeps are not the sweep before, and the upper rings do fall silent between an
-  urban street and open country.
+  the rig's sweeps are not the sweep before, and the upper rings of a 128-beam unit do fall
+  silent over a few seconds of a drive.
 * **the whole sweep thinned**: at least ``occupancy_whole_drop`` of the judged returns lost,
   spread over three quarters of the sectors. Returns removed at random (global occlusion)
   thin every ring alike; a sweep whose rings lost very different shares lost whole surfaces or
@@ -24,7 +24,8 @@ against a rig learnt in a street. Measured in benchmarks/README ("A single sweep
 rig").
 
 :func:`judge` joins this to the model: the model's verdict where it flags the sweep, else the
-fault the rig's marks name, else normal.
+fault the rig's marks name, else normal. A sweep whose firing step is unknown (no occupancy
+to compare) is marked with nothing.
 """
 
 from __future__ import annotations
@@ -32,16 +33,15 @@ from __future__ import annotations
 import numpy as np
 
 from jaxfault import CLASSES, flags_fault
-from jaxfault.monitor.stages import analyse_occupancy, judged_cells
+from jaxfault.occupancy import analyse_occupancy, judged_cells
 
 __all__ = ["EVEN_SPREAD", "against_rig", "judge"]
 
 # The whole sweep thinned evenly (global occlusion) when the rings' losses spread less than
 # this (the 90th less the 10th percentile over the rings judged in a quarter of the sectors or
-# more); more: channel failure. Returns removed at random leave each ring within a few
-# percent of the others (0.14 at most on the shared real sweeps with their ring field, up to
-# 0.30 where a 128-beam unit's rings are recovered from geometry); whole surfaces removed leave
-# 0.06 to 0.74.
+# more); more: channel failure. A rough line, wrong both ways at times: on the shared real
+# sweeps returns removed at random spread 0.14 at most with the ring field, up to 0.30 where a
+# 128-beam unit's rings come from geometry; whole surfaces removed spread 0.06 to 0.74.
 EVEN_SPREAD = 0.2
 
 
@@ -56,47 +56,63 @@ def against_rig(cells, rig, config=None) -> dict:
 
     Returns:
       ``{"dead_rings": [...], "azimuth_deg": [[start, end], ...], "whole_sweep": bool,
-      "lost": share of the judged returns lost, "ring_spread": spread of the rings' losses,
-      "fault_class": the fault the marks name (module docstring) or None}``; azimuths in
-      degrees counter-clockwise from +x.
+      "lost": share of the judged returns lost, "ring_spread": spread of the rings' losses
+      (None where fewer than three rings are judged), "evenly": whether the whole sweep
+      thinned evenly over the rings (None unless it thinned), "fault_class": the fault the
+      marks name (module docstring) or None}``; azimuths in degrees counter-clockwise from +x.
+      Nothing is marked where the sweep's firing step is unknown (``cells.firings`` 0).
     """
     from jaxfault.config import VerifierConfig
 
+    if cells.firings == 0:
+        return {"dead_rings": [], "azimuth_deg": [], "whole_sweep": False, "lost": 0.0,
+                "ring_spread": None, "evenly": None, "fault_class": None}  # fmt: skip
     config = VerifierConfig() if config is None else config
     occupancy = cells.occupancy(rig.n_rings)
     baseline = rig.baseline
-    # No last clean frame (all zero): the rig's reference is not the sweep before this one.
-    found = analyse_occupancy(occupancy, baseline, config, previous=np.zeros_like(baseline))
-    judged, lost, expected = judged_cells(occupancy, baseline, config)
-    spread = _ring_spread(judged, lost, expected)
+    found = analyse_occupancy(occupancy, baseline, config, silent_rings=False)
+    spread = _ring_spread(*judged_cells(occupancy, baseline, config))
+    evenly = None
+    if found["whole_sweep"]:
+        evenly = spread is None or spread < EVEN_SPREAD
     fault_class = None
     if found["dead_rings"]:
         fault_class = "channel_failure"
     elif found["whole_sweep"]:
-        fault_class = "global_occlusion" if spread < EVEN_SPREAD else "channel_failure"
+        fault_class = "global_occlusion" if evenly else "channel_failure"
     marks = {key: found[key] for key in ("dead_rings", "azimuth_deg", "whole_sweep")}
     return {
         **marks,
         "lost": round(float(found["lost"]), 4),
-        "ring_spread": round(spread, 4),
+        "ring_spread": None if spread is None else round(spread, 4),
+        "evenly": evenly,
         "fault_class": fault_class,
     }
 
 
-def _ring_spread(judged, lost, expected) -> float:
+def _ring_spread(judged, lost, expected) -> float | None:
     """The 90th less the 10th percentile of the rings' shares of judged returns lost, over the
-    rings judged in a quarter of the sectors or more (0 where fewer than three are)."""
+    rings judged in a quarter of the sectors or more; None where fewer than three are (a
+    sweep thinned over fewer rings is taken as thinned evenly: there is no spread to read)."""
     counted = judged.sum(axis=1) >= 0.25 * judged.shape[1]
     if np.count_nonzero(counted) < 3:
-        return 0.0
+        return None
     shares = lost[counted].sum(axis=1) / np.maximum(expected[counted].sum(axis=1), 1e-9)
     return float(np.quantile(shares, 0.9) - np.quantile(shares, 0.1))
 
 
 def judge(probabilities, marks: dict | None, c_thresh: float) -> tuple[str, str]:
-    """``(verdict, decided_by)``: the model's fault where it flags the sweep (``c_model >=
-    c_thresh``: its most likely fault, ``"model"``), else the fault the rig's `marks` name
-    (:func:`against_rig`; ``"rig"``), else ``("normal", "model")``."""
+    """``(verdict, decided_by)`` of one judged sweep: the model's fault where it flags the
+    sweep (`probabilities` (4,) over :data:`jaxfault.CLASSES`, ``c_model >= c_thresh``: its
+    most likely fault, ``"model"``), else the fault the rig's `marks` name
+    (:func:`against_rig`; ``"rig"``), else ``("normal", "model")``.
+
+    Raises:
+      ValueError: `probabilities` hold a NaN (a sweep that was not judged has no verdict).
+    """
+    probabilities = np.asarray(probabilities, np.float64)
+    if probabilities.shape != (len(CLASSES),) or np.isnan(probabilities).any():
+        raise ValueError(f"judge needs the model's (4,) probabilities, got {probabilities}")
     if flags_fault(probabilities, c_thresh):
         return CLASSES[int(np.argmax(probabilities[1:])) + 1], "model"
     if marks is not None and marks.get("fault_class") is not None:
