@@ -181,7 +181,9 @@ def _model_table(predictor, clouds: dict, args, label: str, rigs=None) -> dict:
     normals = [row["normal_ok"] for row in table.values()]
     print(f"normal sweeps called normal: {sum(normals)} of {len(normals)}")
     right = sum(r.predicted == r.label for r in results)
-    print(f"pooled: {right} of {len(results)} examples right ({right / len(results):.3f})")
+    unjudged = sum(r.predicted < 0 for r in results)
+    print(f"pooled: {right} of {len(results)} examples right ({right / len(results):.3f}); "
+          f"not judged (a miss): {unjudged}")  # fmt: skip
     if rigs is not None:
         checked = sum(_as_check(r, args.c_thresh) == CLASSES[r.label] for r in results)
         share = checked / len(results)
