@@ -29,6 +29,7 @@ ids at or above the rig's ring count, which the host refuses as another sensor, 
 there). The
 rig's summary is written into ``detector.json``; the `ring` input then carries the rig's ring
 ids (the ring field, or ``Rig.load(path).rings(xyz).ring`` on the host for a sweep without one).
+The rig's marks on a single sweep (:mod:`jaxfault.rig.against`) stay on the host.
 """
 
 from __future__ import annotations
