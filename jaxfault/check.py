@@ -165,7 +165,7 @@ def _marks_text(marks: dict) -> list[str]:
         ranges = ", ".join(f"{a:g}-{b:g}" for a, b in marks["azimuth_deg"])
         parts.append(f"blocked azimuth {ranges} deg")
     if marks["whole_sweep"]:
-        how = "evenly" if marks.get("evenly", True) else "unevenly"
+        how = "evenly" if marks["evenly"] else "unevenly"
         parts.append(f"the whole sweep thinned, {how} over the rings")
     return parts or ["nothing missing"]
 

@@ -54,6 +54,7 @@ def analyse_occupancy(
     Returns:
       ``{"flag": bool, "lost": share of the judged returns lost, "dead_rings": [...],
       "sectors": [...], "azimuth_deg": [[start, end], ...], "whole_sweep": bool,
+      "ring_spread": how unevenly the rings lost their judged returns (:func:`_ring_spread`),
       "fault_class": str | None, "location": dict | None}``.
     """
     n_rings, n_sectors = occupancy.shape
@@ -94,6 +95,7 @@ def analyse_occupancy(
         "sectors": sectors,
         "azimuth_deg": ranges,
         "whole_sweep": whole,
+        "ring_spread": _ring_spread(judged, lost, expected),
         "fault_class": fault_class,
         "location": location or None,
     }
@@ -113,6 +115,16 @@ def judged_cells(occupancy: np.ndarray, baseline: np.ndarray, config):
     judged = (baseline >= config.occupancy_reliable) & below_top
     lost = np.where(judged, np.maximum(baseline - occupancy, 0.0), 0.0)
     return judged, lost, np.where(judged, baseline, 0.0)
+
+
+def _ring_spread(judged, lost, expected) -> float | None:
+    """The 90th less the 10th percentile of the rings' shares of judged returns lost, over the
+    rings judged in a quarter of the sectors or more; None where fewer than three are."""
+    counted = judged.sum(axis=1) >= 0.25 * judged.shape[1]
+    if np.count_nonzero(counted) < 3:
+        return None
+    shares = lost[counted].sum(axis=1) / np.maximum(expected[counted].sum(axis=1), 1e-9)
+    return float(np.quantile(shares, 0.9) - np.quantile(shares, 0.1))
 
 
 def _dead_rings(occupancy, baseline, reliable, previous, config, silent_rings) -> np.ndarray:

@@ -117,7 +117,7 @@ def _judge(predictor, cloud: PointCloud, rig, ringless: bool):
         sweep = predictor.measure(cloud.xyz, None if ringless else cloud.ring, rig=rig)
     except RigError:
         return np.full(len(CLASSES), np.nan, np.float32), None
-    if sweep.rings is not None and not sweep.judged:
+    if not sweep.judged:
         return np.full(len(CLASSES), np.nan, np.float32), None
     marked = None if rig is None else against_rig(sweep.cells, rig)["fault_class"]
     return predictor.predict_measured(sweep), marked

@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from jaxfault import CLASSES, flags_fault
-from jaxfault.occupancy import analyse_occupancy, judged_cells
+from jaxfault.occupancy import analyse_occupancy
 
 __all__ = ["EVEN_SPREAD", "against_rig", "judge"]
 
@@ -68,18 +68,17 @@ def against_rig(cells, rig, config=None) -> dict:
         return {"dead_rings": [], "azimuth_deg": [], "whole_sweep": False, "lost": 0.0,
                 "ring_spread": None, "evenly": None, "fault_class": None}  # fmt: skip
     config = VerifierConfig() if config is None else config
-    occupancy = cells.occupancy(rig.n_rings)
-    baseline = rig.baseline
-    found = analyse_occupancy(occupancy, baseline, config, silent_rings=False)
-    spread = _ring_spread(*judged_cells(occupancy, baseline, config))
-    evenly = None
-    if found["whole_sweep"]:
-        evenly = spread is None or spread < EVEN_SPREAD
-    fault_class = None
-    if found["dead_rings"]:
-        fault_class = "channel_failure"
-    elif found["whole_sweep"]:
-        fault_class = "global_occlusion" if evenly else "channel_failure"
+    found = analyse_occupancy(
+        cells.occupancy(rig.n_rings), rig.baseline, config, silent_rings=False
+    )
+    spread = found["ring_spread"]
+    # The stage's class, but for a sweep thinned unevenly over the rings (surfaces or lasers
+    # lost, not returns at random), and for blocked sectors, which name nothing here.
+    evenly = (spread is None or spread < EVEN_SPREAD) if found["whole_sweep"] else None
+    fault_class = {
+        "channel_failure": "channel_failure",
+        "global_occlusion": "global_occlusion" if evenly else "channel_failure",
+    }.get(found["fault_class"])
     marks = {key: found[key] for key in ("dead_rings", "azimuth_deg", "whole_sweep")}
     return {
         **marks,
@@ -88,17 +87,6 @@ def against_rig(cells, rig, config=None) -> dict:
         "evenly": evenly,
         "fault_class": fault_class,
     }
-
-
-def _ring_spread(judged, lost, expected) -> float | None:
-    """The 90th less the 10th percentile of the rings' shares of judged returns lost, over the
-    rings judged in a quarter of the sectors or more; None where fewer than three are (a
-    sweep thinned over fewer rings is taken as thinned evenly: there is no spread to read)."""
-    counted = judged.sum(axis=1) >= 0.25 * judged.shape[1]
-    if np.count_nonzero(counted) < 3:
-        return None
-    shares = lost[counted].sum(axis=1) / np.maximum(expected[counted].sum(axis=1), 1e-9)
-    return float(np.quantile(shares, 0.9) - np.quantile(shares, 0.1))
 
 
 def judge(probabilities, marks: dict | None, c_thresh: float) -> tuple[str, str]:
