@@ -11,7 +11,9 @@ counts, on normal sweeps only, how often each candidate mark fires:
 * ``dead``: dead rings (a laser dark between live ones), as :func:`against_rig` finds them;
 * ``whole``: the whole sweep thinned;
 * ``decides``: either of those, the marks that decide a verdict;
-* ``sector``: a blocked sector (drawn, decides nothing);
+* ``sector``: a blocked sector (drawn, decides nothing alone);
+* ``sector+model``: a blocked sector where the model's most likely class is partial occlusion,
+  below its flag threshold (:func:`jaxfault.rig.against.judge` decides partial occlusion);
 * ``band``: two rings or more that lost at least 35 % of their judged returns, in at least
   half of their judged sectors (the rule that is not built);
 * ``model``: the shipped model flags the sweep (``c_model >= 0.9``).
@@ -43,9 +45,9 @@ from jaxfault.occupancy import judged_cells
 from jaxfault.predict import load_predictor
 from jaxfault.recordings import pcap_frames
 from jaxfault.rig import Rig, RigError
-from jaxfault.rig.against import against_rig
+from jaxfault.rig.against import against_rig, judge
 
-MARKS = ("dead", "whole", "decides", "sector", "band", "model")
+MARKS = ("dead", "whole", "decides", "sector", "sector+model", "band", "model")
 DRIVES = [("hdl32e", "urban", 1), ("hdl32e", "highway", 2), ("hdl32e", "rural", 3),
           ("vlp16", "campus", 4), ("hdl64e", "urban", 5), ("os1_128", "urban", 6),
           ("vlp32c", "highway", 7), ("hdl32e", "indoor", 8), ("os1_64", "rural", 9),
@@ -71,6 +73,7 @@ class Tally:
 
     def __init__(self, predictor):
         self.predictor, self.config, self.rows = predictor, VerifierConfig(), {}
+        self.partial_beside_sector = 0.0  # the model's largest p(partial) where a sector fired
 
     def count(self, source: str, references, clouds, drop: bool) -> None:
         """Counts the marks on each of `clouds` against a rig learnt from `references`."""
@@ -89,6 +92,7 @@ class Tally:
                 print(f"  {source}: a sweep does not fit its rig ({exc})")
                 continue
             marks = against_rig(sweep.cells, rig, self.config)
+            probs = self.predictor.predict_measured(sweep)
             occupancy = sweep.cells.occupancy(rig.n_rings)
             found = {
                 "dead": bool(marks["dead_rings"]),
@@ -96,8 +100,11 @@ class Tally:
                 "decides": marks["fault_class"] is not None,
                 "sector": bool(marks["azimuth_deg"]),
                 "band": thinned_band(occupancy, rig.baseline, self.config),
-                "model": flags_fault(self.predictor.predict_measured(sweep), C_THRESH),
+                "model": flags_fault(probs, C_THRESH),
             }
+            found["sector+model"] = judge(probs, marks, C_THRESH)[1] == "model and rig"
+            if marks["azimuth_deg"]:
+                self.partial_beside_sector = max(self.partial_beside_sector, float(probs[3]))
             row["sweeps"] += 1
             for mark, fired in found.items():
                 row[mark] += int(fired)
@@ -176,6 +183,8 @@ def main() -> None:
         for k in total:
             total[k] += row[k]
     print(f"| all | both | {total['sweeps']} | " + " | ".join(str(total[m]) for m in MARKS) + " |")
+    print(f"\nthe model's largest p(partial occlusion) on a sweep with a blocked sector: "
+          f"{tally.partial_beside_sector:.3f}")  # fmt: skip
 
 
 if __name__ == "__main__":

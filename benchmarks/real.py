@@ -48,7 +48,6 @@ from jaxfault.io import read_points
 from jaxfault.memory import keep_freed_memory
 from jaxfault.predict import load_predictor
 from jaxfault.realcheck import check_sweeps, summarise
-from jaxfault.rig.against import judge
 from jaxfault.rings import NO_RETURN, recover_rings, ring_accuracy
 
 # What each shared file is (../shared/realdata/SOURCES.md); unknown files are listed by name.
@@ -185,20 +184,13 @@ def _model_table(predictor, clouds: dict, args, label: str, rigs=None) -> dict:
     print(f"pooled: {right} of {len(results)} examples right ({right / len(results):.3f}); "
           f"not judged (a miss): {unjudged}")  # fmt: skip
     if rigs is not None:
-        checked = sum(_as_check(r, args.c_thresh) == CLASSES[r.label] for r in results)
+        checked = sum(r.verdict(args.c_thresh) == CLASSES[r.label] for r in results)
         share = checked / len(results)
         print(f"as `check --rig` judges them (c_model >= {args.c_thresh:g} flags, else the "
               f"rig's marks): {checked} of {len(results)} ({share:.4f})")  # fmt: skip
     _by_share_removed(results, "channel_failure/clusters")
     print()
     return table
-
-
-def _as_check(result, c_thresh: float) -> str:
-    """The verdict ``check --rig`` gives an example (``not judged`` where it was not)."""
-    if result.predicted < 0:
-        return "not judged"
-    return judge(result.probabilities, {"fault_class": result.marked}, c_thresh)[0]
 
 
 def _by_share_removed(results, variant: str) -> None:

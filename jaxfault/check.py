@@ -11,9 +11,11 @@ sweep gives; ``--json`` prints one JSON object per sweep instead of text. ``--ri
 against a rig, and also names the dead rings, blocked sectors and whole-sweep thinning that
 the verifier's occupancy stage finds against the rig's normal sweeps; where the model calls
 the sweep normal, dead rings or a thinned sweep decide the verdict
-(:mod:`jaxfault.rig.against`; ``decided_by: rig``). ``--plot OUT.png`` draws each
-sweep's firing grid (with those marks and the rig's static mask) beside a top view of its
-points (:func:`jaxfault.plots.sweep_figure`; docs/pictures.md).
+(:mod:`jaxfault.rig.against`; ``decided_by: rig``), and a blocked sector does where the
+model's most likely class is partial occlusion too (``decided_by: model and rig``).
+``--plot OUT.png`` draws each sweep's firing grid (with those marks and the rig's static
+mask) beside a top view of its points (:func:`jaxfault.plots.sweep_figure`;
+docs/pictures.md).
 """
 
 from __future__ import annotations
@@ -54,7 +56,8 @@ def check_file(
     plot: str | os.PathLike | None = None,
 ) -> dict:
     """The check of one file as a dict: ``verdict`` (``normal``, a fault class, ``not judged``
-    or ``unreadable``), ``decided_by`` (``model`` or ``rig``), ``probabilities``, ``c_model``,
+    or ``unreadable``), ``decided_by`` (``model``, ``rig`` or ``model and rig``:
+    :func:`jaxfault.rig.against.judge`), ``probabilities``, ``c_model``,
     ``rings`` and ``reason``; judged against `rig` (a :class:`jaxfault.rig.Rig`) where given,
     with ``against_rig``: the dead rings, blocked sectors and whole-sweep thinning found
     against it (:func:`jaxfault.rig.against.against_rig`), whose ``fault_class`` is the
@@ -233,6 +236,11 @@ def _text(row: dict) -> str:
         lines.append(f"  against the rig: {'; '.join(_marks_text(row['against_rig']))}")
         if row.get("decided_by") == "rig":
             lines.append("  verdict from the rig's marks: the model alone calls the sweep normal")
+        elif row.get("decided_by") == "model and rig":
+            lines.append(
+                "  verdict from a blocked sector against the rig and the model's most likely "
+                f"class (below its threshold, c_model {row['c_model']:.2f})"
+            )
     if "plot" in row:
         lines.append(f"  picture: {row['plot']}")
     if row.get("reason"):

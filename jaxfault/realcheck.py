@@ -16,11 +16,11 @@ from collections.abc import Mapping
 import jax
 import numpy as np
 
-from jaxfault import C_THRESH, CLASSES, c_model, flags_fault
+from jaxfault import C_THRESH, CLASSES, c_model
 from jaxfault.faults import FAULT_VARIANTS, FaultConfig, apply_fault, fault_variant
 from jaxfault.io import PointCloud
 from jaxfault.rig import RigError
-from jaxfault.rig.against import against_rig
+from jaxfault.rig.against import against_rig, judge
 from jaxfault.sweep import returns
 
 __all__ = ["FAULT_VARIANTS", "SweepResult", "check_sweeps", "fault_variants", "summarise"]
@@ -43,7 +43,8 @@ class SweepResult:
         rings may not be judged; a miss); probabilities:
         (4,), the model's, NaN when not judged; removed: the share of the sweep's returns the
         fault removed (0 for normal); marked: the fault the marks against the rig name
-        (:func:`jaxfault.rig.against.against_rig`), None for none or without a rig.
+        (:func:`jaxfault.rig.against.against_rig`), None for none or without a rig;
+        sectors: the blocked sectors marked against the rig (``[start, end]`` degrees).
     """
 
     sweep: str
@@ -54,10 +55,19 @@ class SweepResult:
     probabilities: tuple[float, ...]
     removed: float = 0.0
     marked: str | None = None
+    sectors: tuple[tuple[float, float], ...] = ()
 
     @property
     def c_model(self) -> float:
         return c_model(self.probabilities)
+
+    def verdict(self, c_thresh: float = C_THRESH) -> str:
+        """The verdict ``check`` gives this example (:func:`jaxfault.rig.against.judge`;
+        ``not judged`` where it was not)."""
+        if self.predicted < 0:
+            return "not judged"
+        marks = {"fault_class": self.marked, "azimuth_deg": self.sectors}
+        return judge(self.probabilities, marks, c_thresh)[0]
 
 
 def check_sweeps(
@@ -91,25 +101,26 @@ def check_sweeps(
         if ringless:
             cloud = dataclasses.replace(cloud, ring=rig.rings(cloud.xyz).ring)
         cloud = returns(cloud, data)
-        probs, marked = _judge(predictor, cloud, rig, ringless)
-        results.append(SweepResult(
-            name, "normal", -1, 0, _predicted(probs, marked), _tuple(probs), 0.0, marked
-        ))  # fmt: skip
+        results.append(_result(name, "normal", -1, 0, *_judge(predictor, cloud, rig, ringless)))
         for v, (variant, class_id, config) in enumerate(fault_variants(data.faults)):
             for i in range(draws):
                 key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, s), v), i)
                 faulted, _ = apply_fault(class_id, cloud, key, config)
-                probs, marked = _judge(predictor, faulted, rig, ringless)
                 removed = 1.0 - len(faulted.xyz) / max(len(cloud.xyz), 1)
-                results.append(SweepResult(
-                    name, variant, i, class_id, _predicted(probs, marked), _tuple(probs),
-                    removed, marked,
-                ))  # fmt: skip
+                judged = _judge(predictor, faulted, rig, ringless)
+                results.append(_result(name, variant, i, class_id, *judged, removed))
     return results
 
 
+def _result(name, variant, seed, label, probs, marks, removed=0.0) -> SweepResult:
+    marked = None if marks is None else marks["fault_class"]
+    sectors = () if marks is None else tuple(tuple(a) for a in marks["azimuth_deg"])
+    return SweepResult(name, variant, seed, label, _predicted(probs, marked), _tuple(probs),
+                       removed, marked, sectors)  # fmt: skip
+
+
 def _judge(predictor, cloud: PointCloud, rig, ringless: bool):
-    """``(probabilities, the fault the rig's marks name or None)``
+    """``(probabilities, the marks against the rig)``
     (:func:`jaxfault.rig.against.against_rig`; None without a rig); probabilities NaN where
     the sweep is not judged, as ``check`` would not judge it (it does not fit its rig, or its
     rings may not be judged: :func:`jaxfault.sweep.may_judge`)."""
@@ -119,8 +130,8 @@ def _judge(predictor, cloud: PointCloud, rig, ringless: bool):
         return np.full(len(CLASSES), np.nan, np.float32), None
     if not sweep.judged:
         return np.full(len(CLASSES), np.nan, np.float32), None
-    marked = None if rig is None else against_rig(sweep.cells, rig)["fault_class"]
-    return predictor.predict_measured(sweep), marked
+    marks = None if rig is None else against_rig(sweep.cells, rig)
+    return predictor.predict_measured(sweep), marks
 
 
 def _predicted(probs, marked: str | None) -> int:
@@ -156,8 +167,6 @@ def summarise(results: list[SweepResult], c_thresh: float = C_THRESH) -> dict:
             "recall": recall,
             "variants": variants,
             "normal_c_model": normal.c_model,
-            "normal_ok": normal.predicted >= 0
-            and normal.marked is None
-            and not flags_fault(normal.probabilities, c_thresh),
+            "normal_ok": normal.verdict(c_thresh) == "normal",
         }
     return out

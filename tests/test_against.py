@@ -40,6 +40,18 @@ def test_the_model_decides_where_it_flags_and_the_rig_where_it_does_not():
         judge(np.full(4, np.nan), marked, 0.9)  # a sweep not judged has no verdict
 
 
+def test_a_blocked_sector_decides_only_beside_a_model_that_leans_to_partial_occlusion():
+    leaning = np.array([0.2, 0.05, 0.05, 0.7])  # c_model 0.8: below the threshold
+    calm = np.array([0.9, 0.02, 0.02, 0.06])
+    other = np.array([0.2, 0.7, 0.05, 0.05])  # leaning to another fault
+    sector = {"fault_class": None, "azimuth_deg": [[40.0, 80.0]]}
+    assert judge(leaning, sector, 0.9) == ("partial_occlusion", "model and rig")
+    assert judge(calm, sector, 0.9) == ("normal", "model")
+    assert judge(other, sector, 0.9) == ("normal", "model")
+    assert judge(leaning, {"fault_class": None, "azimuth_deg": []}, 0.9) == ("normal", "model")
+    assert judge(leaning, None, 0.9) == ("normal", "model")
+
+
 def test_a_sweep_with_no_firing_step_is_marked_with_nothing(shipped, realdata):
     """Cells without a firing step have no occupancy to compare: all zero would read as a
     sweep that lost everything, a global occlusion the rig never saw."""

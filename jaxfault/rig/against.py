@@ -17,15 +17,18 @@ one cannot make:
   lasers (channel failure). The two are told apart by the spread of the rings' losses
   (:data:`EVEN_SPREAD`).
 
-Blocked sectors are marked but name no fault here: a sector whose returns came from a parked
-truck on the rig's reference and from open road now loses as much as a blocked one. Nor is a
-band of rings thinned by a third: in open country the rings near the horizon lose that much
-against a rig learnt in a street. Measured in benchmarks/README ("A single sweep against its
-rig").
+Blocked sectors are marked but name no fault on their own: a sector whose returns came from a
+parked truck on the rig's reference and from open road now loses as much as a blocked one. Nor
+is a band of rings thinned by a third: in open country the rings near the horizon lose that
+much against a rig learnt in a street. Measured in benchmarks/README ("A single sweep against
+its rig").
 
 :func:`judge` joins this to the model: the model's verdict where it flags the sweep, else the
-fault the rig's marks name, else normal. A sweep whose firing step is unknown (no occupancy
-to compare) is marked with nothing.
+fault the rig's marks name, else partial occlusion where a blocked sector is marked and the
+model's most likely class is partial occlusion too (below its flag threshold: two
+independent readings of the same sweep agree; on normal sweeps against a rig of another
+sweep the model gave partial occlusion at most 0.007 where a sector was marked), else normal.
+A sweep whose firing step is unknown (no occupancy to compare) is marked with nothing.
 """
 
 from __future__ import annotations
@@ -93,7 +96,9 @@ def judge(probabilities, marks: dict | None, c_thresh: float) -> tuple[str, str]
     """``(verdict, decided_by)`` of one judged sweep: the model's fault where it flags the
     sweep (`probabilities` (4,) over :data:`jaxfault.CLASSES`, ``c_model >= c_thresh``: its
     most likely fault, ``"model"``), else the fault the rig's `marks` name
-    (:func:`against_rig`; ``"rig"``), else ``("normal", "model")``.
+    (:func:`against_rig`; ``"rig"``), else partial occlusion where the marks hold a blocked
+    sector and partial occlusion is the model's most likely class (``"model and rig"``), else
+    ``("normal", "model")``.
 
     Raises:
       ValueError: `probabilities` hold a NaN (a sweep that was not judged has no verdict).
@@ -103,6 +108,10 @@ def judge(probabilities, marks: dict | None, c_thresh: float) -> tuple[str, str]
         raise ValueError(f"judge needs the model's (4,) probabilities, got {probabilities}")
     if flags_fault(probabilities, c_thresh):
         return CLASSES[int(np.argmax(probabilities[1:])) + 1], "model"
-    if marks is not None and marks.get("fault_class") is not None:
+    if marks is None:
+        return "normal", "model"
+    if marks.get("fault_class") is not None:
         return marks["fault_class"], "rig"
+    if marks.get("azimuth_deg") and CLASSES[int(np.argmax(probabilities))] == "partial_occlusion":
+        return "partial_occlusion", "model and rig"
     return "normal", "model"
