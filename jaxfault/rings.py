@@ -92,6 +92,10 @@ class RingLayout:
       rotation: (3, 3) the turn that brings a tilted unit's spin axis onto z, or None.
       origin_z: the height of the lasers' cone apex in the (turned) frame, metres, where the
         sweep measured it (a later sweep of the same mount need not search it again).
+      sector_offsets: (S,) the elevation offset of each azimuth sector on the sweep that
+        taught the cones (degrees; what is left of the mount's tilt and the lasers' own
+        offsets), where the cones were found from elevations: a later sweep of the same
+        mount whose own offsets do not bring its returns onto the cones is tried with these.
     """
 
     source: str
@@ -101,6 +105,7 @@ class RingLayout:
     sensor: str | None = None
     rotation: np.ndarray | None = None
     origin_z: float | None = None
+    sector_offsets: np.ndarray | None = None
 
     @property
     def n_rings(self) -> int:
@@ -398,7 +403,7 @@ def _geometry(sweep: _Sweep) -> Rings:
         centres = np.sort(_cone_means(picked, centres))
     centres = _with_dead(centres)
     ring = _parallax(sweep, corrected, centres, _nearest(corrected, centres))
-    layout = RingLayout("geometry", centres)
+    layout = RingLayout("geometry", centres, sector_offsets=offset)
     confidence = _confidence(sweep, ring, centres, offset)
     if len(centres) > 128:  # no spinning lidar has more lasers: cones split by parallax
         confidence *= 128 / len(centres)
@@ -917,20 +922,32 @@ def _match_table(sweep: _Sweep, found: Rings) -> Rings | None:
 
 def _follow(sweep: _Sweep, layout: RingLayout) -> Rings | None:
     """Rings of a later sweep from the learnt cones alone: each return takes the nearest live
-    cone of `layout` after this sweep's sector offsets (a pitching car moves them); the
-    confidence is the share of far returns within a third of the local gap of theirs."""
+    cone of `layout` after this sweep's sector offsets (a pitching car moves them), or after
+    the layout's own where those bring more returns onto the cones (the sweep's offsets are
+    found by aligning its sectors with each other, and a fault that removes returns can shift
+    that alignment by a gap of a dense unit's lasers); the confidence is the share of far
+    returns within a third of the local gap of theirs."""
     centres = np.asarray(layout.centres, np.float64)
     alive = ~np.isnan(centres)
     if np.count_nonzero(alive) < 4:
         return None
     live = centres[alive]
-    corrected = sweep.elevation - _offset_at(sweep, _sector_offsets(sweep))
-    nearest = _nearest(corrected, live)
     gaps = np.diff(live)
     local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
     far = sweep.far
-    on_cone = np.abs(corrected[far] - live[nearest[far]]) <= local[nearest[far]] / 3.0
-    conf = float(np.mean(on_cone)) if on_cone.size else 0.0
+    best = None
+    for offsets in (_sector_offsets(sweep), layout.sector_offsets):
+        if offsets is None or len(offsets) != _SECTORS:
+            continue
+        corrected = sweep.elevation - _offset_at(sweep, np.asarray(offsets, np.float64))
+        nearest = _nearest(corrected, live)
+        on_cone = np.abs(corrected[far] - live[nearest[far]]) <= local[nearest[far]] / 3.0
+        conf = float(np.mean(on_cone)) if on_cone.size else 0.0
+        if best is None or conf > best[0]:
+            best = (conf, nearest)
+        if conf >= _FOLLOW_CONFIDENCE:  # the sweep's own offsets hold: the usual case
+            break
+    conf, nearest = best
     ring = np.flatnonzero(alive)[nearest].astype(np.int32)
     return Rings(ring, layout.n_rings, layout.source, conf, layout.sensor, layout)
 

@@ -328,3 +328,30 @@ def test_a_rig_keeps_the_lasers_that_saw_nothing_on_its_reference(shipped):
     assert not rig.level[14:].any()
     sweep = measure(full.xyz, full.ring, shipped.data, rig=rig)
     assert sweep.grid.shape == measure(full.xyz, full.ring, shipped.data).grid.shape
+
+
+def test_a_dense_units_faulted_sweeps_keep_the_rigs_ring_ids(shipped, realdata):
+    """RS-Ruby Plus, lasers 0.1 degree apart, no ring field: a rig learnt from its sweep numbers
+    faulted copies of it with the clean sweep's ids, and they are judged. A sweep's own sector
+    offsets come from aligning its sectors with each other, and removing returns can shift that
+    by a laser's gap; the rig's layout keeps its reference's offsets."""
+    import jax
+
+    from jaxfault.faults import apply_fault
+    from jaxfault.io import read_points
+    from jaxfault.realcheck import fault_variants
+    from jaxfault.sweep import may_judge, returns
+
+    ringless = dataclasses.replace(read_points(realdata / "rsrubyplus.npz"), ring=None)
+    rig = Rig.learn([ringless], shipped.data)
+    assert rig.layout is not None and rig.layout.sector_offsets is not None
+    clean = returns(dataclasses.replace(ringless, ring=rig.rings(ringless.xyz).ring), shipped.data)
+    same = []
+    for v, (_, class_id, config) in enumerate(fault_variants(shipped.data.faults)):
+        for i in range(3):
+            key = jax.random.fold_in(jax.random.fold_in(jax.random.key(0), v), i)
+            faulted, _ = apply_fault(class_id, clean, key, config)
+            rings = rig.rings(faulted.xyz)
+            assert may_judge(rings, rig), (v, i, rings.describe())
+            same.append(np.mean(rings.ring == faulted.ring))
+    assert min(same) >= 0.97, np.round(same, 3)

@@ -35,6 +35,7 @@ def to_json(rig: Rig) -> dict:
             "sensor": lay.sensor,
             "rotation": None if lay.rotation is None else _floats(lay.rotation),
             "origin_z": None if lay.origin_z is None else float(lay.origin_z),
+            "sector_offsets": None if lay.sector_offsets is None else _floats(lay.sector_offsets),
         }
     mount = rig.mount
     return {
@@ -106,6 +107,10 @@ def _parse(doc: dict) -> Rig:
             sensor=None if lay["sensor"] is None else str(lay["sensor"]),
             rotation=None if lay["rotation"] is None else _array(lay["rotation"], (3, 3)),
             origin_z=None if lay["origin_z"] is None else float(lay["origin_z"]),
+            # Optional: rig files written before the layout kept its sector offsets lack it.
+            sector_offsets=None
+            if lay.get("sector_offsets") is None
+            else _array(lay["sector_offsets"], (-1,)),
         )
     m = doc["mount"]
     mount = Mount(
