@@ -115,3 +115,24 @@ def test_check_cli_names_bad_files_and_noise(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "broken.bin: UNREADABLE" in text
     assert "noise.npy: NOT JUDGED" in text and "not trusted" in text
+
+
+def test_a_closed_verifier_has_no_model_thread_and_observes_again(shipped):
+    """close() waits for the point half in flight and stops the model's thread (the stream
+    calls it at its end); observing again after it gives the same verdict."""
+    import threading
+
+    from jaxfault.sim import simulate_scan
+
+    xyz = simulate_scan(3, "urban").xyz
+    before = set(threading.enumerate())  # other tests' verifiers may keep theirs
+    verifier = Verifier(shipped, VerifierConfig(n_thresh=0))
+    first = verifier.observe(xyz, 0.0).probabilities
+    assert shipped.has_point_half  # else the verifier starts no thread and this tests nothing
+    mine = [t for t in threading.enumerate() if t not in before]
+    assert any(t.name.startswith("jaxfault-model") for t in mine)
+    verifier.close()
+    assert not any(t.is_alive() for t in mine)
+    again = verifier.observe(xyz, 0.1).probabilities
+    np.testing.assert_allclose(list(again.values()), list(first.values()), atol=1e-6)
+    verifier.close()

@@ -249,6 +249,9 @@ class Auditor:
             if rows:
                 error = f"after {len(rows)} frames: {error}"
             logger.warning("%s: %s", log, error)
+        finally:
+            if verifier is not None:
+                verifier.close()  # its model thread, and the work in flight on it
         elapsed = time.perf_counter() - start
         summary = tally.summary(verifier)
         summary.pop("faults")  # the episodes hold them

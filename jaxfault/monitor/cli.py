@@ -183,9 +183,12 @@ def main(argv=None, prog: str = "python -m jaxfault.monitor") -> int:
             learn_rig=args.learn_rig,
         )  # fmt: skip
         verifier.warmup()
-        summary = run_stream(
-            frames, verifier, out=out, diagnostic=args.diagnostic, drop_ring=args.drop_ring
-        )
+        try:
+            summary = run_stream(
+                frames, verifier, out=out, diagnostic=args.diagnostic, drop_ring=args.drop_ring
+            )
+        finally:
+            verifier.close()
         out.write(json.dumps({"summary": summary}) + "\n")
     finally:
         if out is not sys.stdout:

@@ -103,6 +103,20 @@ class Verifier:
         self._model_thread: ThreadPoolExecutor | None = None
         self._started: Future | None = None  # the point half of the sweep being measured
 
+    def close(self) -> None:
+        """Waits for the model's work still in flight and stops its thread. A stream calls it
+        when it ends (``python -m jaxfault.stream`` does): a point half still computing on
+        the device when the interpreter exits can abort the process on its way out. The
+        verifier starts a new thread if it observes again."""
+        started, self._started = self._started, None
+        if started is not None:
+            import jax  # loaded already: a model started it
+
+            jax.block_until_ready(started.result())
+        if self._model_thread is not None:
+            self._model_thread.shutdown(wait=True)
+            self._model_thread = None
+
     @property
     def level(self) -> Level:
         if self.state.frame < 0:
