@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxfault import C_THRESH, flags_fault
+from jaxfault import C_THRESH, CLASSES, flags_fault
 from jaxfault.config import VerifierConfig
 from jaxfault.io import PointCloud, read_points
 from jaxfault.occupancy import judged_cells
@@ -104,7 +104,8 @@ class Tally:
             }
             found["sector+model"] = judge(probs, marks, C_THRESH)[1] == "model and rig"
             if marks["azimuth_deg"]:
-                self.partial_beside_sector = max(self.partial_beside_sector, float(probs[3]))
+                partial = float(probs[CLASSES.index("partial_occlusion")])
+                self.partial_beside_sector = max(self.partial_beside_sector, partial)
             row["sweeps"] += 1
             for mark, fired in found.items():
                 row[mark] += int(fired)

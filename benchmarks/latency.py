@@ -56,17 +56,17 @@ def _run(predictor, cloud, ring, frames: int, warmup: int, rig=None):
 
     from jaxfault.monitor import Verifier, VerifierConfig
 
-    verifier = Verifier(predictor, VerifierConfig(), rig=rig)
-    verifier.warmup()
     totals, phases = [], {p: [] for p in PHASES}
-    for i in range(warmup + frames):
-        start = time.perf_counter()
-        verifier.observe(cloud.xyz, 0.1 * i, duration=0.1, ring=ring)
-        elapsed = (time.perf_counter() - start) * 1e3
-        if i >= warmup:
-            totals.append(elapsed)
-            for phase in PHASES:
-                phases[phase].append(verifier.last_timings.get(phase, 0.0))
+    with Verifier(predictor, VerifierConfig(), rig=rig) as verifier:
+        verifier.warmup()
+        for i in range(warmup + frames):
+            start = time.perf_counter()
+            verifier.observe(cloud.xyz, 0.1 * i, duration=0.1, ring=ring)
+            elapsed = (time.perf_counter() - start) * 1e3
+            if i >= warmup:
+                totals.append(elapsed)
+                for phase in PHASES:
+                    phases[phase].append(verifier.last_timings.get(phase, 0.0))
     return np.asarray(totals), {p: float(np.median(v)) for p, v in phases.items()}
 
 

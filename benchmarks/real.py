@@ -187,7 +187,8 @@ def _model_table(predictor, clouds: dict, args, label: str, rigs=None) -> dict:
         checked = sum(r.verdict(args.c_thresh) == CLASSES[r.label] for r in results)
         share = checked / len(results)
         print(f"as `check --rig` judges them (c_model >= {args.c_thresh:g} flags, else the "
-              f"rig's marks): {checked} of {len(results)} ({share:.4f})")  # fmt: skip
+              f"rig's marks or a blocked sector beside the model): {checked} of {len(results)} "
+              f"({share:.4f})")  # fmt: skip
     _by_share_removed(results, "channel_failure/clusters")
     print()
     return table

@@ -209,15 +209,16 @@ def _quiet_latency(predictor, config, hz, pool, segments=3, repeats=2):
     times = []
     for _ in range(repeats):
         for frames in drives:
-            _run(Verifier(predictor, config), frames, 0.0, hz, times, [])
+            with Verifier(predictor, config) as verifier:
+                _run(verifier, frames, 0.0, hz, times, [])
     return times
 
 
 def bench_rate(predictor, config, hz, args, pool):
     print(f"\n## HDL-32E at {hz:g} Hz")
-    warm = Verifier(predictor, config)
-    for xyz, ring, duration, *_ in _segment((999, 3, "urban", (), hz)):
-        warm.observe(xyz, 0.0, duration=duration, ring=ring)
+    with Verifier(predictor, config) as warm:
+        for xyz, ring, duration, *_ in _segment((999, 3, "urban", (), hz)):
+            warm.observe(xyz, 0.0, duration=duration, ring=ring)
     latencies, episodes, rows = [], [], {kind: [] for kind in FAULT_VARIANTS}
     jobs = []
     for kind in FAULT_VARIANTS:
@@ -228,7 +229,8 @@ def bench_rate(predictor, config, hz, args, pool):
     for job, frames in zip(jobs, _segments(pool, jobs), strict=True):
         kind = job[3][0][0]
         observations = []
-        verdicts = _run(Verifier(predictor, config), frames, 0, hz, latencies, observations)
+        with Verifier(predictor, config) as verifier:
+            verdicts = _run(verifier, frames, 0, hz, latencies, observations)
         episodes.append((kind, observations))
         rows[kind].append(_episode_row(kind, verdicts, frames[-1][4], config, observations))
     print(f"fault episodes: {time.perf_counter() - start:.0f} s")
@@ -250,6 +252,7 @@ def bench_rate(predictor, config, hz, args, pool):
         done += len(frames)
         if (s + 1) % 20 == 0:
             print(f"  {done} normal frames: {len(false_alarms)} false alarms", flush=True)
+    verifier.close()
     print(f"normal drive: {time.perf_counter() - start:.0f} s")
 
     print(f"\nframes to alarm (onset = 1; in time = within l_counter_thresh + 2 = "

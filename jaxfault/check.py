@@ -61,7 +61,8 @@ def check_file(
     ``rings`` and ``reason``; judged against `rig` (a :class:`jaxfault.rig.Rig`) where given,
     with ``against_rig``: the dead rings, blocked sectors and whole-sweep thinning found
     against it (:func:`jaxfault.rig.against.against_rig`), whose ``fault_class`` is the
-    verdict where the model calls the sweep normal. With `plot`, the sweep's
+    verdict where the model calls the sweep normal (and a blocked sector partial occlusion
+    where that is the model's most likely class). With `plot`, the sweep's
     picture is written there as a PNG (any file that was read; ``plot`` in the dict)."""
     c_thresh = C_THRESH if c_thresh is None else c_thresh
     row, cloud, sweep = _check(predictor, path, drop_ring, c_thresh, rig)

@@ -112,7 +112,11 @@ def check_sweeps(
     return results
 
 
-def _result(name, variant, seed, label, probs, marks, removed=0.0) -> SweepResult:
+def _result(
+    name: str, variant: str, seed: int, label: int, probs, marks: dict | None, removed=0.0
+) -> SweepResult:
+    """One example's :class:`SweepResult` from the model's `probs` and the `marks` against
+    the rig (:func:`_judge`)."""
     marked = None if marks is None else marks["fault_class"]
     sectors = () if marks is None else tuple(tuple(a) for a in marks["azimuth_deg"])
     return SweepResult(name, variant, seed, label, _predicted(probs, marked), _tuple(probs),
@@ -148,7 +152,8 @@ def _tuple(probs) -> tuple[float, ...]:
 
 def summarise(results: list[SweepResult], c_thresh: float = C_THRESH) -> dict:
     """Per sweep: accuracy over all its examples, recall per class, the normal sweep's
-    ``c_model`` and whether it is called normal at `c_thresh` (``c_model < c_thresh``)."""
+    ``c_model`` and whether ``check`` calls it normal at `c_thresh` (:meth:`SweepResult.verdict`:
+    ``c_model < c_thresh``, and against a rig nothing its marks name)."""
     out = {}
     for name in dict.fromkeys(r.sweep for r in results):
         rows = [r for r in results if r.sweep == name]

@@ -46,6 +46,7 @@ from jaxfault.sensors import CATALOGUE
 
 __all__ = [
     "MIN_CONFIDENCE",
+    "OFFSET_SECTORS",
     "RingLayout",
     "RingTracker",
     "Rings",
@@ -60,7 +61,7 @@ MIN_CONFIDENCE = 0.8  # below this share of far returns on their cone, rings are
 NO_RETURN = 0.05  # points nearer the origin than this (m) are no-return placeholders
 _FAR = 3.0  # horizontal distance (m) beyond which a cone is sharp (parallax, deskew small)
 _BIN = 0.01  # elevation histogram bin, degrees
-_SECTORS = 36
+OFFSET_SECTORS = 36  # azimuth sectors of a sweep's elevation offsets (RingLayout.sector_offsets)
 _MAX_LASERS = 256
 
 
@@ -318,7 +319,7 @@ class _Sweep:
         # (a tilt smears the cones too, and a shifted apex must not be asked to undo it).
         self.origin_z = 0.0
         self.elevation = self._elevation()
-        offsets = np.zeros(_SECTORS) if apex_first else _sector_offsets(self)
+        offsets = np.zeros(OFFSET_SECTORS) if apex_first else _sector_offsets(self)
         self.origin_z = _origin_height(
             xyz[self.returns], self.h[self.returns], _offset_at(self, offsets)[self.returns]
         )
@@ -347,7 +348,7 @@ class _Sweep:
 
     @functools.cached_property
     def sector(self) -> np.ndarray:
-        return np.minimum((self.azimuth / (2 * np.pi) * _SECTORS).astype(np.int64), 35)
+        return np.minimum((self.azimuth / (2 * np.pi) * OFFSET_SECTORS).astype(np.int64), 35)
 
 
 # --------------------------------------------------------------------------- geometry
@@ -483,7 +484,7 @@ def _offset_at(sweep: _Sweep, offset: np.ndarray) -> np.ndarray:
     sector's change, enough to merge an HDL-64E's lasers 0.09 degree apart)."""
     if not np.any(offset):
         return np.zeros(sweep.n)
-    centres = (np.arange(_SECTORS) + 0.5) * (2 * np.pi / _SECTORS)
+    centres = (np.arange(OFFSET_SECTORS) + 0.5) * (2 * np.pi / OFFSET_SECTORS)
     return np.interp(sweep.azimuth, centres, offset, period=2 * np.pi)
 
 
@@ -494,17 +495,19 @@ def _sector_offsets(sweep: _Sweep) -> np.ndarray:
     if sweep.offsets is not None:
         return sweep.offsets
     el, sector = sweep.elevation[sweep.far], sweep.sector[sweep.far]
-    sweep.offsets = np.zeros(_SECTORS)
+    sweep.offsets = np.zeros(OFFSET_SECTORS)
     if len(el) < 100:
         return sweep.offsets
     low = float(el.min()) - 1.0
     bins = max(1, int((float(el.max()) + 1.0 - low) / 0.02))
     idx = np.clip(((el - low) / 0.02).astype(np.int64), 0, bins - 1)
-    hist = np.bincount(sector * bins + idx, minlength=_SECTORS * bins).reshape(_SECTORS, bins)
+    hist = np.bincount(sector * bins + idx, minlength=OFFSET_SECTORS * bins).reshape(
+        OFFSET_SECTORS, bins
+    )
     counts = hist.sum(axis=1)
     kernel = np.exp(-0.5 * (np.arange(-4, 5) / 2.0) ** 2)
     start = int(np.argmax(counts))
-    walk = [(start + k) % _SECTORS for k in range(_SECTORS)]
+    walk = [(start + k) % OFFSET_SECTORS for k in range(OFFSET_SECTORS)]
     valid = [s for s in walk if counts[s] >= 30]
     if len(valid) < 4:
         return sweep.offsets
@@ -522,10 +525,10 @@ def _sector_offsets(sweep: _Sweep) -> np.ndarray:
     total = np.cumsum(relative)
     closing = total[-1]  # back at the start: should be 0
     value = dict(zip(valid, np.r_[0, total[:-1]], strict=True))
-    shift, last = np.zeros(_SECTORS), 0.0
+    shift, last = np.zeros(OFFSET_SECTORS), 0.0
     for k, s in enumerate(walk):  # sectors with too few returns keep the previous one's
         last = value.get(s, last)
-        shift[s] = last - closing * k / _SECTORS
+        shift[s] = last - closing * k / OFFSET_SECTORS
     offsets = shift * 0.02
     sweep.offsets = offsets - np.median(offsets)
     return sweep.offsets
@@ -915,7 +918,7 @@ def _match_table(sweep: _Sweep, found: Rings) -> Rings | None:
         slot = np.asarray(layout.slot_ring)
         layout = dataclasses.replace(layout, slot_ring=np.where(remap[slot] >= 0, remap[slot], 0))
     source = found.source if found.source != "geometry" else "table"
-    conf = _confidence(sweep, new.astype(np.int32), table, np.zeros(_SECTORS))
+    conf = _confidence(sweep, new.astype(np.int32), table, np.zeros(OFFSET_SECTORS))
     conf = max(conf, found.confidence)
     return Rings(new.astype(np.int32), n_table, source, conf, CATALOGUE[name].name, layout)
 
@@ -937,7 +940,7 @@ def _follow(sweep: _Sweep, layout: RingLayout) -> Rings | None:
     far = sweep.far
     best = None
     for offsets in (_sector_offsets(sweep), layout.sector_offsets):
-        if offsets is None or len(offsets) != _SECTORS:
+        if offsets is None or len(offsets) != OFFSET_SECTORS:
             continue
         corrected = sweep.elevation - _offset_at(sweep, np.asarray(offsets, np.float64))
         nearest = _nearest(corrected, live)
@@ -1063,7 +1066,8 @@ def table_rings(xyz, elevations_deg, sensor: str | None = None) -> Rings:
 
 def follow_layout(xyz, layout: RingLayout) -> Rings | None:
     """Each return of a sweep numbered by the nearest live cone of `layout` (after the
-    layout's turn and this sweep's sector offsets), whatever its confidence: the ids stay the
+    layout's turn and this sweep's sector offsets, or the layout's: :func:`_follow`), whatever
+    its confidence: the ids stay the
     layout's when a fault (dead lasers, removed structures) makes the sweep's own cones
     disagree with it. None for a layout with fewer than four live cones or a sweep without
     returns."""

@@ -52,6 +52,31 @@ def test_a_blocked_sector_decides_only_beside_a_model_that_leans_to_partial_occl
     assert judge(leaning, None, 0.9) == ("normal", "model")
 
 
+def test_check_names_a_blocked_sector_partial_occlusion_where_the_model_leans_to_it(
+    shipped, realdata, tmp_path, monkeypatch
+):
+    """`check --rig`'s wiring of the third rule: the model's probabilities are set (leaning to
+    partial occlusion below the threshold); a sector of the real VLP-16 sweep emptied against
+    its rig makes the verdict partial occlusion, decided by both; the sweep itself stays
+    normal with the same probabilities, since nothing is marked on it."""
+    from jaxfault.geometry import azimuth
+
+    cloud = read_points(realdata / "vlp16.npz")
+    rig = Rig.learn([cloud], shipped.data)
+    leaning = np.array([0.3, 0.05, 0.05, 0.6], np.float32)
+    monkeypatch.setattr(shipped, "predict_measured", lambda sweep, pooled=None: leaning)
+    a = np.degrees(azimuth(cloud.xyz.astype(np.float64))) % 360
+    path = tmp_path / "blocked.npz"
+    write_points(path, cloud.select(~((a >= 60) & (a < 120))))
+    row = check_file(shipped, path, rig=rig)
+    assert row["against_rig"]["azimuth_deg"], row
+    assert row["verdict"] == "partial_occlusion" and row["decided_by"] == "model and rig", row
+    assert "verdict from a blocked sector against the rig" in check._text(row)
+    write_points(tmp_path / "itself.npz", cloud)
+    row = check_file(shipped, tmp_path / "itself.npz", rig=rig)
+    assert row["verdict"] == "normal" and not row["against_rig"]["azimuth_deg"], row
+
+
 def test_a_sweep_with_no_firing_step_is_marked_with_nothing(shipped, realdata):
     """Cells without a firing step have no occupancy to compare: all zero would read as a
     sweep that lost everything, a global occlusion the rig never saw."""

@@ -103,8 +103,21 @@ def test_a_rig_with_nan_cones_round_trips(tmp_path):
     layout = dataclasses.replace(rig.layout, centres=np.r_[np.nan, rig.layout.centres[1:]])
     rig = dataclasses.replace(rig, layout=layout)
     rig.save(tmp_path / "r.json")
-    loaded = Rig.load(tmp_path / "r.json").layout.centres
-    assert np.isnan(loaded[0]) and np.allclose(loaded[1:], layout.centres[1:], atol=1e-6)
+    loaded = Rig.load(tmp_path / "r.json").layout
+    assert np.isnan(loaded.centres[0])
+    assert np.allclose(loaded.centres[1:], layout.centres[1:], atol=1e-6)
+    # The layout's sector offsets (found from elevations) too; a file written before they
+    # were kept loads without them, and one with a wrong count of them is refused.
+    assert layout.sector_offsets is not None
+    np.testing.assert_allclose(loaded.sector_offsets, layout.sector_offsets, atol=1e-9)
+    doc = json.loads((tmp_path / "r.json").read_text())
+    del doc["layout"]["sector_offsets"]
+    (tmp_path / "old.json").write_text(json.dumps(doc))
+    assert Rig.load(tmp_path / "old.json").layout.sector_offsets is None
+    doc["layout"]["sector_offsets"] = [0.0] * 5
+    (tmp_path / "bad.json").write_text(json.dumps(doc))
+    with pytest.raises(RigError, match="corrupt"):
+        Rig.load(tmp_path / "bad.json")
 
 
 def test_bad_rig_files_give_one_clear_line(hidden_rig, tmp_path):

@@ -130,9 +130,11 @@ def test_a_closed_verifier_has_no_model_thread_and_observes_again(shipped):
     first = verifier.observe(xyz, 0.0).probabilities
     assert shipped.has_point_half  # else the verifier starts no thread and this tests nothing
     mine = [t for t in threading.enumerate() if t not in before]
-    assert any(t.name.startswith("jaxfault-model") for t in mine)
+    mine = [t for t in mine if t.name.startswith("jaxfault-model")]
+    assert mine
     verifier.close()
     assert not any(t.is_alive() for t in mine)
     again = verifier.observe(xyz, 0.1).probabilities
     np.testing.assert_allclose(list(again.values()), list(first.values()), atol=1e-6)
     verifier.close()
+    verifier.close()  # twice: nothing left to wait for

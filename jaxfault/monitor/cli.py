@@ -178,17 +178,14 @@ def main(argv=None, prog: str = "python -m jaxfault.monitor") -> int:
 
             sensor = args.sensor if args.source == "pcap" else None
             rig = Rig.load(args.rig, sensor=sensor)
-        verifier = Verifier(
+        with Verifier(
             predictor, config, elevations_deg=_elevations(args), rig=rig,
             learn_rig=args.learn_rig,
-        )  # fmt: skip
-        verifier.warmup()
-        try:
+        ) as verifier:  # fmt: skip
+            verifier.warmup()
             summary = run_stream(
                 frames, verifier, out=out, diagnostic=args.diagnostic, drop_ring=args.drop_ring
             )
-        finally:
-            verifier.close()
         out.write(json.dumps({"summary": summary}) + "\n")
     finally:
         if out is not sys.stdout:

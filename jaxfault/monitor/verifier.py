@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
+import jax
 import numpy as np
 
 from jaxfault import c_model
@@ -107,15 +108,23 @@ class Verifier:
         """Waits for the model's work still in flight and stops its thread. A stream calls it
         when it ends (``python -m jaxfault.stream`` does): a point half still computing on
         the device when the interpreter exits can abort the process on its way out. The
-        verifier starts a new thread if it observes again."""
+        verifier starts a new thread if it observes again; ``with Verifier(...) as verifier:``
+        closes it on the way out. Work that failed and that no verdict read (a sweep not
+        judged) is dropped: its frame has reported already."""
         started, self._started = self._started, None
-        if started is not None:
-            import jax  # loaded already: a model started it
+        try:
+            if started is not None and started.exception() is None:
+                jax.block_until_ready(started.result())
+        finally:
+            if self._model_thread is not None:
+                self._model_thread.shutdown(wait=True)
+                self._model_thread = None
 
-            jax.block_until_ready(started.result())
-        if self._model_thread is not None:
-            self._model_thread.shutdown(wait=True)
-            self._model_thread = None
+    def __enter__(self) -> Verifier:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     @property
     def level(self) -> Level:

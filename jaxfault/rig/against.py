@@ -112,6 +112,7 @@ def judge(probabilities, marks: dict | None, c_thresh: float) -> tuple[str, str]
         return "normal", "model"
     if marks.get("fault_class") is not None:
         return marks["fault_class"], "rig"
-    if marks.get("azimuth_deg") and CLASSES[int(np.argmax(probabilities))] == "partial_occlusion":
+    sectors = len(marks.get("azimuth_deg") or ()) > 0
+    if sectors and CLASSES[int(np.argmax(probabilities))] == "partial_occlusion":
         return "partial_occlusion", "model and rig"
     return "normal", "model"

@@ -16,7 +16,7 @@ import numpy as np
 
 from jaxfault.rig import FORMAT, VERSION, Mount, Rig
 from jaxfault.rig.errors import RigError
-from jaxfault.rings import RingLayout
+from jaxfault.rings import OFFSET_SECTORS, RingLayout
 from jaxfault.sensors import CATALOGUE
 
 __all__ = ["from_json", "load", "save", "to_json"]
@@ -110,7 +110,7 @@ def _parse(doc: dict) -> Rig:
             # Optional: rig files written before the layout kept its sector offsets lack it.
             sector_offsets=None
             if lay.get("sector_offsets") is None
-            else _array(lay["sector_offsets"], (-1,)),
+            else _array(lay["sector_offsets"], (OFFSET_SECTORS,)),
         )
     m = doc["mount"]
     mount = Mount(
