@@ -8,6 +8,9 @@ A single sweep judged against its rig (``check --rig``) takes a fault from the m
 change of scene between the rig's sweep and this one cannot make may do that. This script
 counts, on normal sweeps only, how often each candidate mark fires:
 
+* ``not judged``: sweeps that ``check --rig`` would not judge (no rig learnt from the
+  reference, a sweep that does not fit it, rings below the trust rule); no mark is counted
+  on them;
 * ``dead``: dead rings (a laser dark between live ones), as :func:`against_rig` finds them;
 * ``whole``: the whole sweep thinned;
 * ``decides``: either of those, the marks that decide a verdict;
@@ -22,8 +25,11 @@ The sweeps, each with its ring field and with it withheld (the rig then learnt w
 the KITTI pair (each against a rig of the other), the shared VLP-16 recording (its 50 whole
 sweeps: 1-49 against 0, 10-49 against 0-9), the OS1-128 recording's three sweeps (the
 last two against the first, the first two against the last), simulated drives of ten units and
-places (frames 5, 10, ..., 55 against frame 0), and simulated units judged in another kind of
-place than their rig's (six units; each ordered pair of five kinds of place).
+places (frames 5, 10, ..., 55 against frame 0), simulated units judged in another kind of
+place than their rig's (six units; each ordered pair of five kinds of place), and simulated
+rigs that hide part of their own view in every sweep (five units, from a VLP-32C to the dense
+VLS-128 and RS-Ruby Plus, each with one to three static occlusions, driven through a street and
+open country: frames 5, 10, ..., 55 against frame 0).
 """
 
 from __future__ import annotations
@@ -47,12 +53,15 @@ from jaxfault.recordings import pcap_frames
 from jaxfault.rig import Rig, RigError
 from jaxfault.rig.against import against_rig, judge
 
-MARKS = ("dead", "whole", "decides", "sector", "sector+model", "band", "model")
+MARKS = ("not judged", "dead", "whole", "decides", "sector", "sector+model", "band", "model")
 DRIVES = [("hdl32e", "urban", 1), ("hdl32e", "highway", 2), ("hdl32e", "rural", 3),
           ("vlp16", "campus", 4), ("hdl64e", "urban", 5), ("os1_128", "urban", 6),
           ("vlp32c", "highway", 7), ("hdl32e", "indoor", 8), ("os1_64", "rural", 9),
           ("hdl32e", "campus", 10)]  # fmt: skip
 PLACES = ("urban", "highway", "rural", "campus", "indoor")
+# Rigs that hide part of their own view in every sweep (jaxfault.sources.rig_blocks: a second
+# unit, a mast, brackets, the body), driven through two kinds of place each.
+RIG_UNITS = (("vlp32c", 21), ("hdl32e", 22), ("os1_64", 23), ("vls128", 24), ("rs_ruby_plus", 25))
 PLACE_UNITS = ("hdl32e", "vlp16", "os1_128", "hdl64e", "vlp32c", "os1_64")
 
 
@@ -83,13 +92,20 @@ class Tally:
         try:
             rig = Rig.learn(references, self.predictor.data)
         except RigError as exc:
-            print(f"  {source}: no rig ({exc})")
+            print(f"  {source}: no rig, {len(clouds)} sweeps not judged ({exc})")
+            row["sweeps"] += len(clouds)
+            row["not judged"] += len(clouds)
             return
         for cloud in clouds:
+            row["sweeps"] += 1
             try:
                 sweep = self.predictor.measure(cloud.xyz, None if drop else cloud.ring, rig=rig)
             except RigError as exc:
                 print(f"  {source}: a sweep does not fit its rig ({exc})")
+                row["not judged"] += 1
+                continue
+            if not sweep.judged:  # check would say "not judged": no marks, no verdict
+                row["not judged"] += 1
                 continue
             marks = against_rig(sweep.cells, rig, self.config)
             probs = self.predictor.predict_measured(sweep)
@@ -106,7 +122,6 @@ class Tally:
             if marks["azimuth_deg"]:
                 partial = float(probs[CLASSES.index("partial_occlusion")])
                 self.partial_beside_sector = max(self.partial_beside_sector, partial)
-            row["sweeps"] += 1
             for mark, fired in found.items():
                 row[mark] += int(fired)
 
@@ -158,6 +173,19 @@ def _simulated(tally: Tally) -> None:
                     "simulated, rig learnt in another place", [sweeps[a][0]], [sweeps[b][1]], drop
                 )
         print(f"  places {sensor}", flush=True)
+    from jaxfault.sources import rig_blocks
+
+    for sensor, seed in RIG_UNITS:
+        rng = np.random.default_rng(seed)
+        unit = dataclasses.replace(
+            PRESETS[sensor], blocks=rig_blocks(PRESETS[sensor].elevations_deg, rng)
+        )
+        for place in ("urban", "rural"):
+            frames = [f.cloud for f in simulate_sequence(seed, 56, place, sensor=unit)]
+            for drop in (False, True):
+                tally.count("simulated rigs hiding their own view, rig of frame 0", frames[:1],
+                            frames[5::5], drop)  # fmt: skip
+        print(f"  rig {sensor}: {len(unit.blocks)} static occlusion(s)", flush=True)
 
 
 def main() -> None:

@@ -839,7 +839,9 @@ def _firings(sweep: _Sweep, geometry: Rings) -> Rings | None:
     ring = geometry.ring.copy()
     ring[idx] = ring_out
     conf = _confidence_labels(sweep, ring, centres)
-    layout = RingLayout("firings", centres, period=period, slot_ring=slot_ring)
+    layout = RingLayout(
+        "firings", centres, period=period, slot_ring=slot_ring, sector_offsets=offset
+    )
     return Rings(ring.astype(np.int32), n_rings, "firings", conf, None, layout)
 
 
