@@ -368,3 +368,28 @@ def test_a_dense_units_faulted_sweeps_keep_the_rigs_ring_ids(shipped, realdata):
             assert may_judge(rings, rig), (v, i, rings.describe())
             same.append(np.mean(rings.ring == faulted.ring))
     assert min(same) >= 0.97, np.round(same, 3)
+
+
+def test_a_dense_rig_hiding_part_of_its_view_keeps_its_ids_on_a_drive(shipped):
+    """A simulated RS-Ruby Plus (lasers 0.1 degree apart) with static occlusions of its own,
+    ring-less, ten frames into a drive against a rig of its first frame: its sectors' own
+    elevation offsets are thrown off where the occlusions hide a band of lasers; the rig's
+    layout (found from the point order's firings) keeps its reference's, and every return
+    takes its laser's id. Nothing is marked dead."""
+    from jaxfault.rig.against import against_rig
+    from jaxfault.sim import simulate_sequence
+    from jaxfault.sources import rig_blocks
+
+    base = PRESETS["rs_ruby_plus"]
+    unit = dataclasses.replace(
+        base, blocks=rig_blocks(base.elevations_deg, np.random.default_rng(25))
+    )
+    drive = [f.cloud for f in simulate_sequence(25, 11, "rural", sensor=unit)]
+    rig = Rig.learn([PointCloud(drive[0].xyz)], shipped.data)
+    assert rig.layout.source == "firings" and rig.layout.sector_offsets is not None
+    later = drive[10]
+    rings = rig.rings(later.xyz)
+    returned = np.linalg.norm(later.xyz, axis=1) > 0.05
+    assert np.mean(rings.ring[returned] == later.ring[returned]) > 0.99, rings.describe()
+    sweep = shipped.measure(later.xyz, None, rig=rig)
+    assert sweep.judged and against_rig(sweep.cells, rig)["dead_rings"] == []
