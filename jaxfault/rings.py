@@ -348,7 +348,9 @@ class _Sweep:
 
     @functools.cached_property
     def sector(self) -> np.ndarray:
-        return np.minimum((self.azimuth / (2 * np.pi) * OFFSET_SECTORS).astype(np.int64), 35)
+        return np.minimum(
+            (self.azimuth / (2 * np.pi) * OFFSET_SECTORS).astype(np.int64), OFFSET_SECTORS - 1
+        )
 
 
 # --------------------------------------------------------------------------- geometry

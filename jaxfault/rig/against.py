@@ -27,7 +27,7 @@ its rig").
 fault the rig's marks name, else partial occlusion where a blocked sector is marked and the
 model's most likely class is partial occlusion too (below its flag threshold: two
 independent readings of the same sweep agree; on normal sweeps against a rig of another
-sweep the model gave partial occlusion at most 0.007 where a sector was marked), else normal.
+sweep the model gave partial occlusion at most 0.026 where a sector was marked), else normal.
 A sweep whose firing step is unknown (no occupancy to compare) is marked with nothing.
 """
 
