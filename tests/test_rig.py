@@ -393,3 +393,27 @@ def test_a_dense_rig_hiding_part_of_its_view_keeps_its_ids_on_a_drive(shipped):
     assert np.mean(rings.ring[returned] == later.ring[returned]) > 0.99, rings.describe()
     sweep = shipped.measure(later.xyz, None, rig=rig)
     assert sweep.judged and against_rig(sweep.cells, rig)["dead_rings"] == []
+
+
+def test_the_command_leaves_out_a_sweep_without_returns_and_says_so(tmp_path, capsys):
+    """A folder of references with one empty sweep in it (a capture's last partial turn):
+    the command learns from the others and names the one it left out; Rig.learn itself, asked
+    without `skipped`, still refuses, and with nothing left the command refuses in one line."""
+    folder = tmp_path / "refs"
+    folder.mkdir()
+    good = simulate_scan(1, "urban", sensor=HIDDEN)
+    write_points(folder / "a.npz", good)
+    write_points(folder / "b.npz", PointCloud(np.zeros((50, 3), np.float32)))
+    out = tmp_path / "rig.json"
+    assert rig_main(["learn", str(folder), "--out", str(out), "--model", "none"]) == 0
+    text = capsys.readouterr()
+    assert "rig learnt from 1 of 2 sweeps" in text.out, text.out
+    assert "b.npz left out of the rig: sweep 1 holds 0 returns" in text.err, text.err
+    assert Rig.load(out).sweeps == 1
+    empty = PointCloud(np.zeros((50, 3), np.float32))
+    with pytest.raises(RigError, match="sweep 1 holds 0 returns"):
+        Rig.learn([good, empty])
+    skipped = []
+    assert Rig.learn([good, empty], skipped=skipped).sweeps == 1 and skipped[0][0] == 1
+    with pytest.raises(RigError, match="no sweep to learn from"):
+        Rig.learn([empty, empty], skipped=[])

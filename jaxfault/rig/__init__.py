@@ -114,6 +114,7 @@ class Rig:
         *,
         drop_ring: bool = False,
         sensor: str | None = None,
+        skipped: list[tuple[int, str]] | None = None,
     ) -> Rig:
         """Learns a rig from one or more normal sweeps of it.
 
@@ -123,10 +124,13 @@ class Rig:
             :class:`jaxfault.config.DataConfig`'s).
           drop_ring: learn as if the sweeps had no ring field.
           sensor: the catalogue key, where the user knows it (else the matched table's).
+          skipped: where given, a sweep without returns or whose rings cannot be recovered (a
+            capture's last partial turn, say) is left out and ``(its index, why)`` appended
+            here, as long as another sweep remains; without it such a sweep is an error.
 
         Raises:
-          RigError: no sweep, a sweep without returns, rings that cannot be recovered, sweeps
-            of different sensors, or an unknown `sensor`.
+          RigError: no sweep (or none left), a sweep without returns, rings that cannot be
+            recovered, sweeps of different sensors, or an unknown `sensor`.
         """
         data = DataConfig() if data is None else data
         if not clouds:
@@ -134,16 +138,24 @@ class Rig:
         if sensor is not None and sensor not in CATALOGUE:
             raise RigError(f"unknown sensor {sensor!r}; known: {', '.join(CATALOGUE)}")
         sectors = data.grid.sectors
-        measured, layout, matched, n_rings = [], None, None, 0
+        measured, used, layout, matched, n_rings, left_out = [], [], None, None, 0, []
+
+        def leave_out(i: int, reason: str) -> None:
+            if skipped is None:
+                raise RigError(reason)
+            left_out.append((i, reason))
+
         for i, cloud in enumerate(clouds):
             xyz = np.asarray(cloud.xyz, np.float64)
             keep = returns_mask(xyz, data.grid_min_range)
             if np.count_nonzero(keep) < 32:
-                raise RigError(f"sweep {i} holds {np.count_nonzero(keep)} returns: no rig in it")
+                leave_out(i, f"sweep {i} holds {np.count_nonzero(keep)} returns: no rig in it")
+                continue
             field = None if drop_ring else cloud.ring
             rings = rings_for_learning(xyz, field, layout)
             if not rings.trusted:
-                raise RigError(f"sweep {i}: its rings cannot be recovered ({rings.describe()})")
+                leave_out(i, f"sweep {i}: its rings cannot be recovered ({rings.describe()})")
+                continue
             if field is not None:
                 if layout is None:
                     layout = field_layout(xyz, keep, rings)
@@ -152,6 +164,11 @@ class Rig:
             matched = matched or rings.sensor or (layout.sensor if layout is not None else None)
             n_rings = max(n_rings, rings.n_rings)
             measured.append(ring_cells(np.compress(keep, xyz, axis=0), rings.ring[keep], sectors))
+            used.append(cloud)
+        if not measured:
+            raise RigError(f"no sweep to learn from: {left_out[0][1]}")
+        if left_out:  # only where `skipped` was given: else the first one raised
+            skipped.extend(left_out)
         key = sensor or _catalogue_key(matched, max(c.n_rings for c in measured))
         if key is not None:
             # The unit's lasers, also those that saw nothing on the reference (an open scene's
@@ -161,9 +178,9 @@ class Rig:
             measured,
             n_rings=n_rings,
             layout=layout,
-            mount=_mount(clouds[0].xyz, layout, data.grid_min_range),
+            mount=_mount(used[0].xyz, layout, data.grid_min_range),
             sensor=key,
-            ring_field=not drop_ring and all(c.ring is not None for c in clouds),
+            ring_field=not drop_ring and all(c.ring is not None for c in used),
         )
 
     @classmethod

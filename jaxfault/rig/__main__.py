@@ -3,9 +3,10 @@ few normal sweeps of it, print what was found, and save it (:mod:`jaxfault.rig`)
 
 Each input is a sweep file (any format :func:`jaxfault.io.read_points` reads), a directory of
 them, a ROS bag (a ``.bag`` file or a ROS2 bag folder) or a Velodyne ``.pcap``; a recording
-gives its first ``--frames`` sweeps. Learning refuses sweeps without returns or with rings that
-cannot be recovered; it warns where the generic model (``--model``) does not call a reference
-sweep normal, since a rig learnt from a faulty sweep would take the fault for the rig.
+gives its first ``--frames`` sweeps. Learning leaves out, with a warning, sweeps without returns
+or with rings that cannot be recovered, and refuses when none is left; it warns where the
+generic model (``--model``) does not call a reference sweep normal, since a rig learnt from a
+faulty sweep would take the fault for the rig.
 """
 
 from __future__ import annotations
@@ -93,10 +94,14 @@ def main(argv=None) -> int:
     clouds = [cloud for _, cloud in named]
     if args.drop_ring:
         clouds = [dataclasses.replace(c, ring=None) for c in clouds]
-    rig = Rig.learn(clouds, data, sensor=args.sensor)
-    warnings = []
+    skipped: list[tuple[int, str]] = []
+    rig = Rig.learn(clouds, data, sensor=args.sensor, skipped=skipped)
+    warnings = [f"warning: {named[i][0]} left out of the rig: {why}" for i, why in skipped]
     if predictor is not None:
-        for (name, _), cloud in zip(named, clouds, strict=True):
+        left_out = {i for i, _ in skipped}
+        for i, ((name, _), cloud) in enumerate(zip(named, clouds, strict=True)):
+            if i in left_out:
+                continue
             probs = predictor.predict_cloud(cloud)
             if c_model(probs) >= C_THRESH:
                 called = CLASSES[int(probs[1:].argmax()) + 1]
@@ -111,7 +116,8 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps({"rig": args.out, **rig.summary()}))
     else:
-        print(f"{args.out}: rig learnt from {len(clouds)} sweep{'s' * (len(clouds) != 1)}")
+        of = f" of {len(clouds)}" if rig.sweeps != len(clouds) else ""
+        print(f"{args.out}: rig learnt from {rig.sweeps}{of} sweep{'s' * (len(clouds) != 1)}")
         print("  " + rig.describe().replace("\n", "\n  "))
     return 0
 
