@@ -138,12 +138,12 @@ class Rig:
         if sensor is not None and sensor not in CATALOGUE:
             raise RigError(f"unknown sensor {sensor!r}; known: {', '.join(CATALOGUE)}")
         sectors = data.grid.sectors
-        measured, used, layout, matched, n_rings, left_out = [], [], None, None, 0, []
+        measured, used, layout, matched, n_rings = [], [], None, None, 0
 
         def leave_out(i: int, reason: str) -> None:
             if skipped is None:
                 raise RigError(reason)
-            left_out.append((i, reason))
+            skipped.append((i, reason))
 
         for i, cloud in enumerate(clouds):
             xyz = np.asarray(cloud.xyz, np.float64)
@@ -165,10 +165,8 @@ class Rig:
             n_rings = max(n_rings, rings.n_rings)
             measured.append(ring_cells(np.compress(keep, xyz, axis=0), rings.ring[keep], sectors))
             used.append(cloud)
-        if not measured:
-            raise RigError(f"no sweep to learn from: {left_out[0][1]}")
-        if left_out:  # only where `skipped` was given: else the first one raised
-            skipped.extend(left_out)
+        if not measured:  # every sweep left out (else the first one raised)
+            raise RigError(f"no sweep to learn from: {skipped[-1][1]}")
         key = sensor or _catalogue_key(matched, max(c.n_rings for c in measured))
         if key is not None:
             # The unit's lasers, also those that saw nothing on the reference (an open scene's
