@@ -24,6 +24,11 @@ The rig tables (``--tables rig`` prints them alone) judge every sweep against a 
 and with it withheld (the rig then learnt without it too). Then the VLP-16 pcap is streamed with
 a rig learnt by ``python -m jaxfault.rig learn`` from its first 10 sweeps: its false alarms,
 and the frames from a fault's onset (sweep 20) to its conclusion.
+
+The tilted tables (``--tables tilted`` prints them alone) judge every sweep as a unit pitched
+and rolled on its mount (:data:`TILTS`) whose points are given in the vehicle's frame, as many
+ROS pipelines publish them: the faults act in the sensor's frame, then the sweep and each
+faulted copy are turned and judged without a ring field, each numbered afresh.
 """
 
 from __future__ import annotations
@@ -153,9 +158,35 @@ def _rig_tables(predictor, clouds: dict, args) -> dict:
     return tables
 
 
-def _model_table(predictor, clouds: dict, args, label: str, rigs=None) -> dict:
+# Tilted units in a vehicle-frame cloud: (pitch, roll) in degrees; the first, level, is the
+# same protocol's reference (each copy numbered afresh, without its field).
+TILTS = ((0.0, 0.0), (15.0, 5.0), (30.0, 10.0))
+
+
+def _tilted(pitch_deg: float, roll_deg: float):
+    """The points of a unit pitched and rolled by these angles, in the vehicle's frame."""
+    p, r = np.radians(pitch_deg), np.radians(roll_deg)
+    pitch = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    roll = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    turn = pitch @ roll
+    return lambda xyz: (np.asarray(xyz, np.float64) @ turn.T).astype(np.float32)
+
+
+def _tilted_tables(predictor, clouds: dict, args) -> dict:
+    tables = {}
+    for pitch, roll in TILTS:
+        label = (
+            f"tilted (pitch {pitch:g}, roll {roll:g} degrees), vehicle frame, no ring field"
+            if pitch or roll
+            else "level, no ring field, each copy numbered afresh"
+        )
+        tables[label] = _model_table(predictor, clouds, args, label, frame=_tilted(pitch, roll))
+    return tables
+
+
+def _model_table(predictor, clouds: dict, args, label: str, rigs=None, frame=None) -> dict:
     start = time.perf_counter()
-    results = check_sweeps(predictor, clouds, draws=args.draws, rigs=rigs)
+    results = check_sweeps(predictor, clouds, draws=args.draws, rigs=rigs, frame=frame)
     table = summarise(results, args.c_thresh)
     seconds = time.perf_counter() - start
     print(f"## {label}: {args.model} ({platform.machine()}, {os.cpu_count()} CPUs; "
@@ -230,7 +261,10 @@ def main() -> None:
     )
     parser.add_argument("--json", help="also write the per-sweep summary to this JSON file")
     parser.add_argument(
-        "--tables", choices=("all", "rig"), default="all", help="rig: the rig tables alone"
+        "--tables",
+        choices=("all", "rig", "tilted"),
+        default="all",
+        help="rig: the rig tables alone; tilted: the tilted units' tables alone",
     )
     args = parser.parse_args()
     keep_freed_memory()  # as every jaxfault command does
@@ -246,9 +280,12 @@ def main() -> None:
                 n: dataclasses.replace(c, ring=None) if drop else c for n, c in clouds.items()
             }
             tables[label] = _model_table(predictor, sweeps, args, label)
-    tables.update(_rig_tables(predictor, clouds, args))
+    if args.tables in ("all", "tilted"):
+        tables.update(_tilted_tables(predictor, clouds, args))
+    if args.tables in ("all", "rig"):
+        tables.update(_rig_tables(predictor, clouds, args))
     pcap = root / PCAP[0]
-    if pcap.is_file():
+    if pcap.is_file() and args.tables in ("all", "rig"):
         for drop in (False, True):
             _rig_stream(args.model, pcap, drop)
     if pcap.is_file() and args.tables == "all":

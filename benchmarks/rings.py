@@ -6,12 +6,12 @@ order and shuffled.
 For each preset and mount, `--scans` urban sweeps are simulated (returns only, in the firing
 order a driver gives), their ring field withheld, and :func:`jaxfault.rings.recover_rings`
 run on the points as they are and shuffled. Mounts: ``level`` (the driver's sensor frame);
-``tilted 15`` and ``tilted 30`` (a unit pitched by that much and rolled by a third of it, its
-points in the vehicle frame: every cone tilted); ``upside down`` (rolled 180 degrees, vehicle
-frame); ``pitching`` (a vehicle pitching by up to 0.6 degree over the turn, deskewed into one
-frame). A ring is right when it equals the simulator's, up to one shift of the ids (or their
-reversal, for an upside-down unit seen from the vehicle). Prints one table: the share of
-returns with the right ring, and the source of the rings.
+``tilted 2``, ``tilted 15`` and ``tilted 30`` (a unit pitched by that much and rolled by a
+third of it, its points in the vehicle frame: every cone tilted); ``upside down`` (rolled 180
+degrees, vehicle frame); ``pitching`` (a vehicle pitching by up to 0.6 degree over the turn,
+deskewed into one frame). A ring is right when it equals the simulator's, up to one shift of
+the ids (or their reversal, for an upside-down unit seen from the vehicle). Prints one table:
+the share of returns with the right ring, and the source of the rings.
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ def _pitching(xyz):
 
 MOUNTS = {
     "level": lambda xyz: xyz,
+    "tilted 2": lambda xyz: _turn(xyz, 2.0, 0.7),
     "tilted 15": lambda xyz: _turn(xyz, 15.0, 5.0),
     "tilted 30": lambda xyz: _turn(xyz, 30.0, 10.0),
     "upside down": lambda xyz: _turn(xyz, 0.0, 180.0),

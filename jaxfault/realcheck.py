@@ -77,6 +77,7 @@ def check_sweeps(
     draws: int = 12,
     seed: int = 0,
     rigs: Mapping | None = None,
+    frame=None,
 ) -> list[SweepResult]:
     """Classifies every sweep as it is and with `draws` draws of each fault variant.
 
@@ -88,6 +89,10 @@ def check_sweeps(
       seed: base seed of the draws.
       rigs: name -> :class:`jaxfault.rig.Rig` that the sweep (and its faulted copies) is
         judged against; sweeps without one are judged without a rig.
+      frame: where given, a function of (N, 3) points giving them in the frame a user's cloud
+        holds them (a tilted unit's vehicle frame, say): the faults act in the sensor's own
+        frame, as they happen, and the sweep and each faulted copy are then moved by it and
+        judged without a ring field, each numbered afresh (no rig).
     """
     data = predictor.config.data
     results = []
@@ -101,13 +106,15 @@ def check_sweeps(
         if ringless:
             cloud = dataclasses.replace(cloud, ring=rig.rings(cloud.xyz).ring)
         cloud = returns(cloud, data)
-        results.append(_result(name, "normal", -1, 0, *_judge(predictor, cloud, rig, ringless)))
+        results.append(
+            _result(name, "normal", -1, 0, *_judge(predictor, cloud, rig, ringless, frame))
+        )
         for v, (variant, class_id, config) in enumerate(fault_variants(data.faults)):
             for i in range(draws):
                 key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, s), v), i)
                 faulted, _ = apply_fault(class_id, cloud, key, config)
                 removed = 1.0 - len(faulted.xyz) / max(len(cloud.xyz), 1)
-                judged = _judge(predictor, faulted, rig, ringless)
+                judged = _judge(predictor, faulted, rig, ringless, frame)
                 results.append(_result(name, variant, i, class_id, *judged, removed))
     return results
 
@@ -123,11 +130,15 @@ def _result(
                        removed, marked, sectors)  # fmt: skip
 
 
-def _judge(predictor, cloud: PointCloud, rig, ringless: bool):
+def _judge(predictor, cloud: PointCloud, rig, ringless: bool, frame=None):
     """``(probabilities, the marks against the rig)``
     (:func:`jaxfault.rig.against.against_rig`; None without a rig); probabilities NaN where
     the sweep is not judged, as ``check`` would not judge it (it does not fit its rig, or its
-    rings may not be judged: :func:`jaxfault.sweep.may_judge`)."""
+    rings may not be judged: :func:`jaxfault.sweep.may_judge`). With a `frame`, the sweep is
+    moved by it and judged without its ring field, and without a rig."""
+    if frame is not None:
+        cloud = dataclasses.replace(cloud, xyz=frame(cloud.xyz), ring=None)
+        rig, ringless = None, True
     try:
         sweep = predictor.measure(cloud.xyz, None if ringless else cloud.ring, rig=rig)
     except RigError:

@@ -138,6 +138,15 @@ class Rings:
     def trusted(self) -> bool:
         return self.confidence >= MIN_CONFIDENCE
 
+    def level(self, xyz: np.ndarray) -> np.ndarray:
+        """`xyz` (N, 3) in the unit's own frame: turned by the layout's rotation where these
+        rings were found in a tilted frame (a vehicle-frame cloud), else as it is. The model's
+        points and the firing grid are measured there, as a driver's sensor frame has them
+        (in a tilted frame every cone's azimuths bunch on one side)."""
+        if self.layout is None or self.layout.rotation is None:
+            return xyz
+        return (xyz @ np.asarray(self.layout.rotation, np.float64).T).astype(xyz.dtype)
+
     def to_dict(self) -> dict:
         """The summary a stream line or a report carries."""
         return {"source": self.source, "n_rings": self.n_rings,
@@ -203,14 +212,18 @@ def recover_rings(
     best = ordered[0] if ordered else geometry  # blocks, then scan lines, then firings
     table = _match_table(sweep, best)
     best = table if table is not None else best
-    if best.confidence < 0.95 and not levelled:
-        tilted = _untilted(xyz, best)
+    # Rings found from the point order are sure of their ids whatever the mount, but ranked
+    # by elevation in a tilted frame they come out of order: a tilt their cones show.
+    leaning = best.source in ("blocks", "scanlines", "firings") and _ring_tilt(sweep, best) >= 1.0
+    if (best.confidence < 0.95 or leaning) and not levelled:
+        tilted = _untilted(xyz)
         # Only a clear tilt: on a level unit the band of directions leans by a degree or two
         # towards what the scene holds, and the sector offsets already take up small tilts.
+        margin = -0.02 if leaning else 0.02
         if (
             tilted is not None
-            and tilted[1] >= 3.0
-            and tilted[0].confidence > best.confidence + 0.02
+            and tilted[1] >= 0.5
+            and tilted[0].confidence > best.confidence + margin
         ):
             return tilted[0]
     if best.layout is not None:
@@ -220,14 +233,16 @@ def recover_rings(
     return best
 
 
-def _untilted(xyz: np.ndarray, found: Rings) -> tuple[Rings, float] | None:
+def _untilted(xyz: np.ndarray) -> tuple[Rings, float] | None:
     """Rings of a unit whose spin axis is not the frame's z (a tilted or upside-down unit in
     a vehicle-frame cloud). The directions first give the axis as the band they form round it
-    (:func:`_band_axis`); then, up to three times, the rings found in the turned cloud refine
-    it (:func:`_cone_axis`). Returns the surest rings found and the tilt (degrees) of the
+    (:func:`_band_axis`), sharpened on the cones of the far returns (:func:`_sharpest_axis`);
+    then, up to three times, the rings found in the turned cloud refine it
+    (:func:`_cone_axis`). Returns the surest rings found and the tilt (degrees) of the
     turn that gave them, or None."""
-    returns = ranges(xyz) >= NO_RETURN
-    if found.n_rings < 4 or np.count_nonzero(returns) < 1000:
+    r = ranges(xyz)
+    returns = r >= NO_RETURN
+    if np.count_nonzero(returns) < 1000:
         return None
     best, best_rotation, rotation = None, np.eye(3), np.eye(3)
     ring = None  # the first axis comes from the band the directions form, not from rings
@@ -235,7 +250,16 @@ def _untilted(xyz: np.ndarray, found: Rings) -> tuple[Rings, float] | None:
         u = xyz[returns] @ rotation.T
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         if ring is None:
-            axis = _band_axis(u)
+            far = r[returns] > _FAR
+            if np.count_nonzero(far) < min(2000, 0.2 * len(u)):  # indoors: every return
+                far[:] = True
+            # A dome's directions fill a half sphere round its axis, not a band: their
+            # mean points along it. The start whose cones come out sharper wins.
+            starts = [_band_axis(u), np.mean(u, axis=0)]
+            if np.linalg.norm(starts[1]) < 0.3:
+                starts.pop()
+            sharpest = [_sharpest_axis(u[far], a / np.linalg.norm(a)) for a in starts]
+            axis = max(sharpest, key=lambda found: found[0])[1]
         else:
             axis = _cone_axis(u, ring[returns])
         rotation = _rotation_to_z(axis) @ rotation
@@ -250,6 +274,24 @@ def _untilted(xyz: np.ndarray, found: Rings) -> tuple[Rings, float] | None:
     return dataclasses.replace(best, layout=layout), tilt
 
 
+def _ring_tilt(sweep: _Sweep, found: Rings) -> float:
+    """How far (degrees) the cones of `found`'s rings lean: the amplitude of the one sinusoid
+    in azimuth that every ring's far-return elevations share (least squares, each ring about
+    its own mean). About 0 on a level unit; the tilt on a unit tilted in its frame."""
+    pick = spread_sample(np.flatnonzero(sweep.far))
+    if len(pick) < 100:
+        return 0.0
+    ring = found.ring[pick].astype(np.int64)
+    n = int(ring.max()) + 1
+    counts = np.maximum(np.bincount(ring, minlength=n), 1)
+    a = sweep.azimuth[pick]
+    columns = np.stack([np.cos(a), np.sin(a), sweep.elevation_at(pick)], axis=1)
+    means = np.stack([np.bincount(ring, c, n) for c in columns.T], axis=1) / counts[:, None]
+    centred = columns - means[ring]
+    fit, *_ = np.linalg.lstsq(centred[:, :2], centred[:, 2], rcond=None)
+    return float(np.hypot(*fit))
+
+
 def _band_axis(u: np.ndarray) -> np.ndarray:
     """The spin axis from return directions `u` (N, 3) alone: a spinning lidar's directions
     form a band round its axis, so the axis is the direction of least variance (each azimuth
@@ -261,6 +303,34 @@ def _band_axis(u: np.ndarray) -> np.ndarray:
     centred = u - mean
     _, vectors = np.linalg.eigh((weight[:, None] * centred).T @ centred)
     return vectors[:, 0] * (1.0 if vectors[2, 0] >= 0 else -1.0)
+
+
+def _sharpest_axis(u: np.ndarray, axis: np.ndarray) -> tuple[float, np.ndarray]:
+    """The spin axis near `axis` about which the directions `u` (N, 3) of far returns fall on
+    the sharpest cones: the one whose elevation histogram (0.02 degree bins) has the largest
+    sum of squares, searched on grids of tilts round `axis`, from 6 degrees in 1 degree steps
+    down to 0.04 in 0.01. Returns that sum and the axis. The band the directions form leans
+    by a few degrees towards what the scene holds (sky on the side the unit tilts up, ground
+    on the other), which merges cones under a degree apart; the cones themselves are what a
+    spinning lidar draws."""
+    if len(u) > 20000:  # a subsample that does not depend on the point order
+        u = u[np.lexsort((u[:, 1], u[:, 0], u[:, 2]))[:: len(u) // 20000 + 1]]
+
+    def sharpness(candidate: np.ndarray) -> float:
+        el = np.degrees(np.arcsin(np.clip(u @ candidate, -1.0, 1.0)))
+        counts = np.bincount(((el + 91.0) / 0.02).astype(np.int64))
+        return float(np.dot(counts, counts))
+
+    for span, step in ((6.0, 1.0), (1.0, 0.2), (0.2, 0.04), (0.04, 0.01)):
+        side = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+        side /= np.linalg.norm(side)
+        other = np.cross(axis, side)
+        turns = np.radians(np.arange(-span, span + 1e-9, step))
+        grid = axis + turns[:, None, None] * side + turns[None, :, None] * other
+        grid = grid.reshape(-1, 3) / np.linalg.norm(grid.reshape(-1, 3), axis=1, keepdims=True)
+        scores = [sharpness(c) for c in grid]
+        axis = grid[int(np.argmax(scores))]
+    return max(scores), axis * (1.0 if axis[2] >= 0 else -1.0)
 
 
 def _cone_axis(u: np.ndarray, ring: np.ndarray) -> np.ndarray:
@@ -791,7 +861,7 @@ def _firings(sweep: _Sweep, geometry: Rings) -> Rings | None:
     seen = counts.sum(axis=1)
     strength = counts.max(axis=1) / np.maximum(seen, 1.0)
     alive = seen > 0
-    if np.mean(strength[alive] > 0.5) < 0.9:
+    if not alive.any() or np.mean(strength[alive] > 0.5) < 0.9:
         return None  # consecutive returns do not follow one firing order
     # Follow the successor from the busiest ring: a cycle through every live ring once.
     start = int(np.argmax(seen))

@@ -220,6 +220,12 @@ def measure(
     """
     clock = _Clock(timings)
     xyz = check_sweep(xyz).astype(np.float32, copy=False)
+    rings = None
+    if cells or isinstance(ring, Rings):
+        # First: rings found in a tilted frame turn the sweep into the unit's own.
+        rings = rings_of(xyz, ring, rig)
+        xyz = rings.level(xyz)
+        clock("rings")
     points, valid, n_points = _sample(xyz, data, on_device, key)
     if on_sampled is not None:
         on_sampled(points, valid)
@@ -228,8 +234,6 @@ def measure(
         n_points = int(n_points)
         clock("sampling")
         return Sweep(points, valid, n_points)
-    rings = rings_of(xyz, ring, rig)
-    clock("rings")
     keep = returns_mask(xyz, data.grid_min_range)
     # np.compress: numpy's boolean row mask of an (N, 3) array is some five times slower.
     measured = ring_cells(np.compress(keep, xyz, axis=0), rings.ring[keep], data.grid.sectors)

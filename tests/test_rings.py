@@ -86,8 +86,7 @@ def test_simulated_units_file_order_and_shuffled(name, pitch, roll):
 
 def test_pitching_unit_in_a_deskewed_frame():
     """A frame that pitches by up to 0.6 degree over the turn (a vehicle-frame or deskewed
-    cloud): the elevation varies with azimuth; geometry still finds the rings, shuffled. (A
-    fixed 1 degree tilt in the vehicle frame is not recovered: README.)"""
+    cloud): the elevation varies with azimuth; geometry still finds the rings, shuffled."""
     cloud = simulate_scan(5, "urban", sensor=PRESETS["hdl32e"])
     azimuth = np.arctan2(cloud.xyz[:, 1], cloud.xyz[:, 0])
     pitch = np.radians(0.6 * np.sin(azimuth))
@@ -98,6 +97,58 @@ def test_pitching_unit_in_a_deskewed_frame():
     perm = np.random.default_rng(1).permutation(len(xyz))
     found = recover_rings(xyz[perm])
     assert ring_accuracy(found.ring, cloud.ring[perm]) >= 0.95, found.describe()
+
+
+def _tilted(xyz, pitch_deg, roll_deg):
+    """`xyz` of a unit pitched and rolled on its mount, in the vehicle's frame."""
+    p, r = np.radians(pitch_deg), np.radians(roll_deg)
+    pitch = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    roll = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    return np.asarray(xyz, np.float64) @ (pitch @ roll).T
+
+
+@pytest.mark.parametrize(
+    "name,pitch,roll",
+    [("os1_64", 15.0, 5.0), ("pandar_qt128", 15.0, 5.0), ("os2_128", 15.0, 5.0),
+     ("rs_bpearl", 15.0, 5.0), ("hdl64e", 2.0, 0.0), ("vls128", 3.0, 1.0)],
+)  # fmt: skip
+def test_tilted_units_in_a_vehicle_frame(name, pitch, roll):
+    """Dense uniform tables and a dome pitched 15 degrees and rolled 5, and dense units
+    tilted by a few degrees, their points in the vehicle's frame: the spin axis is found from
+    the cones themselves (the band of directions leans towards the scene by 2-4 degrees, more
+    than these units' gaps), and the rings' layout carries the turn. (Before: 1-22 % of the
+    returns right, or not trusted; 9 % for the HDL-64E tilted 2 degrees.)"""
+    cloud = simulate_scan(5, "urban", sensor=PRESETS[name])
+    found = recover_rings(_tilted(cloud.xyz, pitch, roll))
+    assert found.trusted, found.describe()
+    assert ring_accuracy(found.ring, cloud.ring) >= 0.99, found.describe()
+    assert found.layout.rotation is not None
+
+
+@pytest.mark.parametrize(
+    "name,least", [("nuscenes_hdl32e.pcd.bin", 0.99), ("ouster_os1_128.npz", 0.99),
+                   ("rsbpearl.npz", 0.85)],
+)  # fmt: skip
+def test_real_sweeps_tilted_in_a_vehicle_frame(name, least):
+    """Real sweeps turned as a tilted unit's vehicle-frame cloud: the nuScenes sweep's firing
+    blocks are ranked by the cones' elevations about the unit's own axis (in the tilted frame
+    its ids came out of order: 0.53 right, reported sure); the OS1-128's axis is found (before:
+    not trusted); the RS-Bpearl dome as level (0.90)."""
+    path = REALDATA / name
+    if not path.is_file():
+        pytest.skip(f"no real sweeps at {REALDATA}")
+    cloud = read_points(path)
+    keep = returns_mask(cloud.xyz, NO_RETURN)
+    for pitch, roll in ((15.0, 5.0), (30.0, 10.0)):
+        found = recover_rings(_tilted(cloud.xyz, pitch, roll))
+        assert found.trusted, found.describe()
+        right = ring_accuracy(found.ring[keep], cloud.ring[keep])
+        assert right >= (least if pitch < 20 else least - 0.15), (pitch, found.describe())
+        tilt = np.degrees(np.arccos(found.layout.rotation[2, 2]))
+        assert (
+            abs(tilt - np.degrees(np.arccos(np.cos(np.radians(pitch)) * np.cos(np.radians(roll)))))
+            < 1.0
+        )
 
 
 def test_stream_keeps_ring_ids_when_the_lowest_lasers_die():

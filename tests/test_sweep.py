@@ -116,3 +116,25 @@ def test_traced_grid_against_a_rig_equals_the_host_one(name):
         grid = run(*_padded(xyz, ring), rig.tables())[2]
         np.testing.assert_allclose(np.asarray(grid), host.grid, atol=1e-6)
         assert not np.allclose(host.grid, measure(xyz, ring, DATA).grid)  # the rig mattered
+
+
+@pytest.mark.parametrize("name", ["hdl32e", "os1_64"])
+def test_a_tilted_unit_is_measured_in_its_own_frame(name):
+    """A ring-less sweep of a unit pitched 15 degrees and rolled 5, in the vehicle's frame:
+    the rings found there carry the turn, and the model's points and the firing grid are
+    measured in the unit's frame, as for the level sweep (in the tilted frame every cone's
+    azimuths bunch on one side, and its points lean)."""
+    p, r = np.radians(15.0), np.radians(5.0)
+    pitch = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    roll = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    cloud = simulate_scan(2, "urban", sensor=PRESETS[name])
+    data = DataConfig()
+    level = measure(cloud.xyz, None, data)
+    xyz = (cloud.xyz.astype(np.float64) @ (pitch @ roll).T).astype(np.float32)
+    tilted = measure(xyz, None, data)
+    assert tilted.rings.layout.rotation is not None, tilted.rings.describe()
+    as_tilted = measure(xyz, dataclasses.replace(tilted.rings, layout=None), data)  # same ids
+    off = np.abs(tilted.grid - level.grid).mean()
+    assert off < 0.5 * np.abs(as_tilted.grid - level.grid).mean()
+    heights = [np.std(np.asarray(s.points)[np.asarray(s.valid), 2]) for s in (level, tilted)]
+    assert heights[1] == pytest.approx(heights[0], rel=0.05)
