@@ -25,10 +25,12 @@ and with it withheld (the rig then learnt without it too). Then the VLP-16 pcap 
 a rig learnt by ``python -m jaxfault.rig learn`` from its first 10 sweeps: its false alarms,
 and the frames from a fault's onset (sweep 20) to its conclusion.
 
-The tilted tables (``--tables tilted`` prints them alone) judge every sweep as a unit pitched
-and rolled on its mount (:data:`TILTS`) whose points are given in the vehicle's frame, as many
-ROS pipelines publish them: the faults act in the sensor's frame, then the sweep and each
-faulted copy are turned and judged without a ring field, each numbered afresh.
+The tilted tables (``--tables tilted``, not part of the default run) judge every sweep as a
+unit pitched and rolled on its mount (:data:`TILTS`) whose points are given in the vehicle's
+frame, as many ROS pipelines publish them: the faults act in the sensor's frame, then the
+sweep and each faulted copy are turned and judged without a ring field, each numbered afresh
+(the first table, level, is that protocol's reference: what ``check --drop-ring`` gives on a
+faulted file).
 """
 
 from __future__ import annotations
@@ -280,7 +282,7 @@ def main() -> None:
                 n: dataclasses.replace(c, ring=None) if drop else c for n, c in clouds.items()
             }
             tables[label] = _model_table(predictor, sweeps, args, label)
-    if args.tables in ("all", "tilted"):
+    if args.tables == "tilted":
         tables.update(_tilted_tables(predictor, clouds, args))
     if args.tables in ("all", "rig"):
         tables.update(_rig_tables(predictor, clouds, args))

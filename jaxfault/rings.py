@@ -922,9 +922,9 @@ def _firings(sweep: _Sweep, geometry: Rings) -> Rings | None:
 
 def _table_for(seen: np.ndarray):
     """The preset whose elevation table `seen` (live cones' elevations, degrees) fits: every
-    cone within a third of the table's local gap of one table laser (a tenth on average), one
-    to one, and at least a quarter of the table's lasers seen. Returns (catalogue key, each
-    cone's table index, the sorted table) or None."""
+    cone but one within a third of the table's local gap of one table laser (a tenth on
+    average), one to one, and at least a quarter of the table's lasers seen. Returns
+    (catalogue key, each cone's table index, the sorted table) or None."""
     if len(seen) < 4:
         return None
     best = None
@@ -938,9 +938,11 @@ def _table_for(seen: np.ndarray):
         if len(np.unique(match)) != len(match):
             continue
         err = np.abs(seen - table[match]) / local[match]
-        # Every cone within a third of the table's local gap, and on average within a tenth:
+        # Every cone within a third of the table's local gap but one (within 0.6: a laser
+        # seen only near the unit, its cone bent by parallax), and on average within a tenth:
         # a dense table (128 lasers) must not "match" a sparse unit's cones by chance.
-        if np.all(err <= 1.0 / 3.0) and np.mean(err) <= 0.1:
+        off = np.count_nonzero(err > 1.0 / 3.0)
+        if off <= 1 and np.all(err <= 0.6) and np.mean(err) <= 0.1:
             score = float(np.mean(err))
             if best is None or score < best[0] or (score == best[0] and len(table) < len(best[3])):
                 best = (score, name, match, table)

@@ -4,14 +4,18 @@ cannot be recovered."""
 
 import dataclasses
 
+import jax
 import numpy as np
 import pytest
 from conftest import REALDATA
 
+from jaxfault.config import DataConfig
+from jaxfault.faults import apply_fault, fault_variant
 from jaxfault.grid import returns_mask
 from jaxfault.io import read_points
 from jaxfault.rings import NO_RETURN, RingTracker, field_table, recover_rings, ring_accuracy
 from jaxfault.sim import PRESETS, simulate_scan
+from jaxfault.sweep import returns
 
 # Measured by benchmarks/real.py and stated in benchmarks/README.md: strict xfails, so that a
 # change that recovers them makes the suite say so.
@@ -208,3 +212,21 @@ def test_azimuth_is_the_modulo_of_arctan2_bit_for_bit(dtype):
     got = azimuth(xyz)
     assert got.dtype == expected.dtype == dtype
     np.testing.assert_array_equal(got.view(f"u{got.itemsize}"), expected.view(f"u{got.itemsize}"))
+
+
+def test_dead_lasers_on_a_real_sweep_still_match_its_table():
+    """The real PandarXT-32 sweep (no ring field) with 20 of its 32 lasers dead (a keyed draw
+    of the dead-laser fault), its returns numbered afresh: the 12 live cones match the
+    published table, though the lowest live laser, seen only near the unit, lies half a gap
+    off its table elevation; the dead lasers keep their ids (before: 11 cones from geometry,
+    17 % of the returns right)."""
+    path = REALDATA / "pandarxt32.npz"
+    if not path.is_file():
+        pytest.skip(f"no real sweeps at {REALDATA}")
+    data = DataConfig()
+    class_id, config = fault_variant("channel_failure/rings", data.faults)
+    cloud = returns(read_points(path), data)
+    faulted, _ = apply_fault(class_id, cloud, jax.random.key(5), config)
+    found = recover_rings(faulted.xyz)
+    assert found.source == "table" and found.n_rings == 32, found.describe()
+    assert ring_accuracy(found.ring, faulted.ring) >= 0.9
