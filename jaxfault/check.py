@@ -211,10 +211,15 @@ def _lasers(xyz, rings) -> dict:
 
     returns = np.linalg.norm(xyz, axis=1) > 0
     seen = len(np.unique(rings.ring[returns]))
+    level = rings.level(np.asarray(xyz, np.float64))
+    tilt = {}
+    if rings.turn is not None:  # a unit tilted in the file's frame: judged in its own
+        cos = float(np.clip(rings.turn[2][2], -1.0, 1.0))
+        tilt = {"tilt_deg": round(float(np.degrees(np.arccos(cos))), 1)}
     if rings.source == "field":
-        sensor, lasers = field_table(xyz, rings.ring)
-        return {"sensor": sensor, "lasers": lasers, "seen": seen}
-    return {"lasers": rings.n_rings if rings.sensor else None, "seen": seen}
+        sensor, lasers = field_table(level, rings.ring)
+        return {"sensor": sensor, "lasers": lasers, "seen": seen, **tilt}
+    return {"lasers": rings.n_rings if rings.sensor else None, "seen": seen, **tilt}
 
 
 def _text(row: dict) -> str:
@@ -231,6 +236,11 @@ def _text(row: dict) -> str:
         text += f", confidence {r['confidence']:.2f}" if r["source"] != "field" else ""
         lines.append(text + ("" if r["trusted"] else " (not trusted)"))
         lines.append(f"  sensor: {r['sensor'] or 'no published elevation table matched'}")
+        if "tilt_deg" in r:
+            lines.append(
+                f"  mount: spin axis {r['tilt_deg']:g} deg off the file's z: judged in the "
+                "unit's own frame"
+            )
     if "rig" in row:
         lines.append(f"  judged against the rig ({row['rig']})")
     if "against_rig" in row:

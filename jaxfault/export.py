@@ -111,7 +111,8 @@ def export_predictor(predictor, out, *, platforms=("cpu", "cuda"), rig=None) -> 
             "shape": ["N"],
             "dtype": "int32",
             "meaning": "laser ring, 0 = lowest beam, below 256: the ring field, or "
-            "jaxfault.rings.recover_rings(xyz).ring for a sweep without one"
+            "jaxfault.rings.recover_rings(xyz).ring for a sweep without one (a unit tilted "
+            "in its sweep's frame: xyz then as Rings.level(xyz) gives it)"
             + ("" if rig is None else " (with the rig baked in: Rig.load(path).rings(xyz).ring)"),
         }
     names = ["xyz", "valid"] + (["ring"] if uses_grid else [])

@@ -11,7 +11,7 @@ does. ``benchmarks/real.py`` prints the table of
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import jax
 import numpy as np
@@ -77,7 +77,7 @@ def check_sweeps(
     draws: int = 12,
     seed: int = 0,
     rigs: Mapping | None = None,
-    frame=None,
+    frame: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> list[SweepResult]:
     """Classifies every sweep as it is and with `draws` draws of each fault variant.
 
@@ -92,8 +92,10 @@ def check_sweeps(
       frame: where given, a function of (N, 3) points giving them in the frame a user's cloud
         holds them (a tilted unit's vehicle frame, say): the faults act in the sensor's own
         frame, as they happen, and the sweep and each faulted copy are then moved by it and
-        judged without a ring field, each numbered afresh (no rig).
+        judged without a ring field, each numbered afresh (no rig: not with `rigs`).
     """
+    if frame is not None and rigs is not None:
+        raise ValueError("a frame judges without a rig: give frame or rigs, not both")
     data = predictor.config.data
     results = []
     root = jax.random.key(seed)

@@ -125,6 +125,8 @@ class Rings:
       confidence: share of far returns on their ring's cone, in [0, 1] (1 for a ring field).
       sensor: the matched preset's name, or None.
       layout: what a later sweep of the same sensor can reuse (None for a field).
+      rotation: (3, 3) the turn that brings the spin axis of a unit tilted in the sweep's
+        frame onto z, where a ring field showed it (the layout's otherwise), or None.
     """
 
     ring: np.ndarray
@@ -133,19 +135,31 @@ class Rings:
     confidence: float
     sensor: str | None = None
     layout: RingLayout | None = None
+    rotation: np.ndarray | None = None
 
     @property
     def trusted(self) -> bool:
         return self.confidence >= MIN_CONFIDENCE
 
-    def level(self, xyz: np.ndarray) -> np.ndarray:
-        """`xyz` (N, 3) in the unit's own frame: turned by the layout's rotation where these
-        rings were found in a tilted frame (a vehicle-frame cloud), else as it is. The model's
-        points and the firing grid are measured there, as a driver's sensor frame has them
-        (in a tilted frame every cone's azimuths bunch on one side)."""
-        if self.layout is None or self.layout.rotation is None:
+    def level(self, xyz) -> np.ndarray:
+        """`xyz` (N, 3, metres, the frame these rings were found in) in the unit's own frame:
+        turned by :attr:`turn` where the rings were found in a tilted frame (a vehicle-frame
+        cloud), else `xyz` itself. The model's points and the firing grid are measured
+        there, as a driver's sensor frame has them (in a tilted frame every cone's azimuths
+        bunch on one side). Floating point in, the same dtype out."""
+        xyz = np.asarray(xyz)
+        if self.turn is None:
             return xyz
-        return (xyz @ np.asarray(self.layout.rotation, np.float64).T).astype(xyz.dtype)
+        dtype = np.result_type(xyz.dtype, np.float32)
+        return (xyz @ np.asarray(self.turn, np.float64).T).astype(dtype)
+
+    @property
+    def turn(self) -> np.ndarray | None:
+        """(3, 3) the rotation :meth:`level` applies (the field's, else the layout's), or None
+        for a unit level in its sweep's frame."""
+        if self.rotation is not None:
+            return self.rotation
+        return None if self.layout is None else self.layout.rotation
 
     def to_dict(self) -> dict:
         """The summary a stream line or a report carries."""
@@ -175,7 +189,8 @@ def recover_rings(
       layout: a :class:`RingLayout` from an earlier sweep of the same sensor (a stream): ring
         ids are then kept from it.
       levelled: the frame's z is known to be the spin axis (no search for a tilted unit,
-        which runs when the rings found are less than 95 % sure).
+        which runs when the rings found are less than 95 % sure, or a ring field's cones
+        lean).
 
     Returns:
       A :class:`Rings`.
@@ -187,7 +202,8 @@ def recover_rings(
         if ring.shape != (n,):
             raise ValueError(f"ring must be ({n},) like the sweep, got {ring.shape}")
         ring = ring.astype(np.int32)
-        return Rings(ring, int(ring.max()) + 1 if n else 0, "field", 1.0)
+        rotation = None if levelled else _field_rotation(xyz, ring)
+        return Rings(ring, int(ring.max()) + 1 if n else 0, "field", 1.0, rotation=rotation)
     if layout is not None:
         return _with_layout(xyz, layout)
     sweep = _Sweep(xyz)
@@ -214,11 +230,12 @@ def recover_rings(
     best = table if table is not None else best
     # Rings found from the point order are sure of their ids whatever the mount, but ranked
     # by elevation in a tilted frame they come out of order: a tilt their cones show.
-    leaning = best.source in ("blocks", "scanlines", "firings") and _ring_tilt(sweep, best) >= 1.0
+    ordered_ids = best.source in ("blocks", "scanlines", "firings")
+    leaning = not levelled and ordered_ids and _ring_tilt(sweep, best) >= 1.0
     if (best.confidence < 0.95 or leaning) and not levelled:
         tilted = _untilted(xyz)
-        # Only a clear tilt: on a level unit the band of directions leans by a degree or two
-        # towards what the scene holds, and the sector offsets already take up small tilts.
+        # A tilt of half a degree or more: the axis of the sharpest cones lies within 0.1
+        # degree of a level unit's, and the sector offsets take up what is less.
         margin = -0.02 if leaning else 0.02
         if (
             tilted is not None
@@ -226,11 +243,27 @@ def recover_rings(
             and tilted[0].confidence > best.confidence + margin
         ):
             return tilted[0]
+        if leaning:  # ids ranked in a tilted frame whose axis was not found: out of order
+            best = dataclasses.replace(best, confidence=min(best.confidence, 0.4))
     if best.layout is not None:
         best = dataclasses.replace(
             best, layout=dataclasses.replace(best.layout, origin_z=sweep.origin_z)
         )
     return best
+
+
+def _field_rotation(xyz: np.ndarray, ring: np.ndarray) -> np.ndarray | None:
+    """The turn onto z of the spin axis that a ring field shows (:func:`_cone_axis` on the far
+    returns), where it leans by 0.5 degree or more (a unit tilted in a vehicle-frame cloud;
+    0.00-0.30 degree on level sweeps), else None."""
+    r = ranges(xyz)
+    far = spread_sample(np.flatnonzero(r > _FAR))
+    if len(far) < 1000 or ring[far].min() < 0:
+        return None
+    axis = _cone_axis(xyz[far] / r[far, None], ring[far])
+    if np.degrees(np.arccos(np.clip(axis[2], -1.0, 1.0))) < 0.5:
+        return None
+    return _rotation_to_z(axis)
 
 
 def _untilted(xyz: np.ndarray) -> tuple[Rings, float] | None:
@@ -259,7 +292,7 @@ def _untilted(xyz: np.ndarray) -> tuple[Rings, float] | None:
             if np.linalg.norm(starts[1]) < 0.3:
                 starts.pop()
             sharpest = [_sharpest_axis(u[far], a / np.linalg.norm(a)) for a in starts]
-            axis = max(sharpest, key=lambda found: found[0])[1]
+            axis = max(sharpest, key=lambda scored: scored[0])[1]
         else:
             axis = _cone_axis(u, ring[returns])
         rotation = _rotation_to_z(axis) @ rotation
@@ -922,8 +955,9 @@ def _firings(sweep: _Sweep, geometry: Rings) -> Rings | None:
 
 def _table_for(seen: np.ndarray):
     """The preset whose elevation table `seen` (live cones' elevations, degrees) fits: every
-    cone but one within a third of the table's local gap of one table laser (a tenth on
-    average), one to one, and at least a quarter of the table's lasers seen. Returns
+    cone but one within a third of the table's local gap of one table laser (that one within
+    0.6 of it; a tenth on average), one to one, and at least a quarter of the table's lasers
+    seen. Returns
     (catalogue key, each cone's table index, the sorted table) or None."""
     if len(seen) < 4:
         return None

@@ -80,6 +80,8 @@ class Sweep:
         (NumPy, or device arrays still being computed where :func:`measure` was asked
         ``on_device``).
       n_points: returns in the range filter's box (what the point-count stage checks).
+      (The points, cells and grid are measured in the unit's own frame: a tilted unit's sweep
+      turned by ``rings.turn``.)
       rings: the sweep's :class:`jaxfault.rings.Rings` (None where cells were not asked for).
       cells: returns and gap runs per ring and sector (None where not asked for).
       grid: float32 (G, S, 4) firing-grid occupancy (None where cells were not asked for).
@@ -195,7 +197,10 @@ def measure(
 
     Args:
       xyz: (N, 3) points in the sensor frame, metres, in the order the source stored them
-        (no-return placeholders may be kept at the origin).
+        (no-return placeholders may be kept at the origin); a frame turned about the unit's
+        origin (a tilted unit's vehicle frame) too, where `ring` is None, the field, or Rings
+        found in that frame: the sweep is then measured in the unit's own frame
+        (:meth:`jaxfault.rings.Rings.level`).
       ring: (N,) the data's ring field, the sweep's :class:`jaxfault.rings.Rings` where
         already recovered (a stream's :class:`jaxfault.rings.RingTracker`), or None: rings
         are then recovered from the sweep itself.
@@ -208,8 +213,8 @@ def measure(
       timings: a dict that receives the milliseconds of each phase (``sampling``, ``rings``,
         ``cells``; with `on_device`, sampling is what the host spends starting it).
       on_sampled: called as ``on_sampled(points, valid)`` once the model's points are chosen,
-        before the rings and cells are measured (the verifier starts the network's point half
-        there).
+        after the rings and before the cells are measured (the verifier starts the network's
+        point half there).
       rig: a :class:`jaxfault.rig.Rig`: ring-less sweeps are numbered by its layout, and the
         grid is the one relative to the rig (:meth:`jaxfault.rig.Rig.relative`); the cells
         stay as measured.

@@ -145,3 +145,26 @@ def test_a_change_of_scene_since_the_rigs_sweep_names_no_fault(shipped, sensor):
     marks = _marks(shipped, sweep, rig)
     assert marks["lost"] > 0.05, marks  # the scene did change
     assert marks["fault_class"] is None, marks
+
+
+def test_check_names_a_unit_tilted_in_the_files_frame(shipped, realdata, tmp_path):
+    """The real nuScenes sweep turned as a unit pitched 30 degrees and rolled 10 in a vehicle
+    frame, with its ring field and without: `check` finds the tilt (31.5 degrees), says so,
+    names the sensor from the field as on the level sweep, and judges it normal, as level
+    (before: the field's medians, taken in the tilted frame, matched no table)."""
+    cloud = read_points(realdata / "nuscenes_hdl32e.pcd.bin")
+    p, r = np.radians(30.0), np.radians(10.0)
+    pitch = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    roll = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    xyz = (cloud.xyz.astype(np.float64) @ (pitch @ roll).T).astype(np.float32)
+    path = tmp_path / "tilted.npz"
+    write_points(path, PointCloud(xyz, cloud.intensity, cloud.ring))
+    for drop_ring in (False, True):
+        row = check_file(shipped, path, drop_ring=drop_ring)
+        assert row["verdict"] == "normal", row
+        assert row["rings"]["tilt_deg"] == pytest.approx(31.5, abs=0.3), row["rings"]
+        assert "spin axis 31." in check._text(row)
+        if not drop_ring:  # the field's rings fit the published table about the unit's axis
+            assert row["rings"]["sensor"] == "HDL-32E", row["rings"]
+    level = check_file(shipped, realdata / "nuscenes_hdl32e.pcd.bin")
+    assert "tilt_deg" not in level["rings"]

@@ -13,7 +13,14 @@ from jaxfault.config import DataConfig
 from jaxfault.faults import apply_fault, fault_variant
 from jaxfault.grid import returns_mask
 from jaxfault.io import read_points
-from jaxfault.rings import NO_RETURN, RingTracker, field_table, recover_rings, ring_accuracy
+from jaxfault.rings import (
+    NO_RETURN,
+    RingTracker,
+    elevation_deg,
+    field_table,
+    recover_rings,
+    ring_accuracy,
+)
 from jaxfault.sim import PRESETS, simulate_scan
 from jaxfault.sweep import returns
 
@@ -46,6 +53,8 @@ def test_real_sweep_rings_in_file_order(name):
     keep = returns_mask(cloud.xyz, NO_RETURN)
     found = recover_rings(cloud.xyz)
     assert found.trusted, found.describe()
+    # A level sweep is judged as it is: no tilt found from its cones, nor from its field.
+    assert found.turn is None and recover_rings(cloud.xyz, cloud.ring).turn is None
     assert ring_accuracy(found.ring[keep], cloud.ring[keep]) >= 0.99, found.describe()
 
 
@@ -130,29 +139,32 @@ def test_tilted_units_in_a_vehicle_frame(name, pitch, roll):
 
 
 @pytest.mark.parametrize(
-    "name,least", [("nuscenes_hdl32e.pcd.bin", 0.99), ("ouster_os1_128.npz", 0.99),
-                   ("rsbpearl.npz", 0.85)],
+    "name,least,off", [("nuscenes_hdl32e.pcd.bin", (0.99, 0.99), 0.3),
+                       ("ouster_os1_128.npz", (0.99, 0.99), 0.3),
+                       ("rsbpearl.npz", (0.85, 0.72), 0.6)],
 )  # fmt: skip
-def test_real_sweeps_tilted_in_a_vehicle_frame(name, least):
-    """Real sweeps turned as a tilted unit's vehicle-frame cloud: the nuScenes sweep's firing
-    blocks are ranked by the cones' elevations about the unit's own axis (in the tilted frame
-    its ids came out of order: 0.53 right, reported sure); the OS1-128's axis is found (before:
-    not trusted); the RS-Bpearl dome as level (0.90)."""
+def test_real_sweeps_tilted_in_a_vehicle_frame(name, least, off):
+    """Real sweeps turned as a tilted unit's vehicle-frame cloud (pitch 15 and roll 5, pitch 30
+    and roll 10), without their ring field and with it: the nuScenes sweep's firing blocks are
+    ranked by the cones' elevations about the unit's own axis (in the tilted frame its ids came
+    out of order: 0.53 right, reported sure); the OS1-128's axis is found (before: not
+    trusted); the RS-Bpearl dome as level (0.90) at 15 degrees. Levelled, the elevations are
+    the sensor frame's (within 0.3 degree; the dome's, its returns mostly near, within 0.6)."""
     path = REALDATA / name
     if not path.is_file():
         pytest.skip(f"no real sweeps at {REALDATA}")
     cloud = read_points(path)
     keep = returns_mask(cloud.xyz, NO_RETURN)
-    for pitch, roll in ((15.0, 5.0), (30.0, 10.0)):
-        found = recover_rings(_tilted(cloud.xyz, pitch, roll))
-        assert found.trusted, found.describe()
-        right = ring_accuracy(found.ring[keep], cloud.ring[keep])
-        assert right >= (least if pitch < 20 else least - 0.15), (pitch, found.describe())
-        tilt = np.degrees(np.arccos(found.layout.rotation[2, 2]))
-        assert (
-            abs(tilt - np.degrees(np.arccos(np.cos(np.radians(pitch)) * np.cos(np.radians(roll)))))
-            < 1.0
-        )
+    for (pitch, roll), at_least in zip(((15.0, 5.0), (30.0, 10.0)), least, strict=True):
+        xyz = _tilted(cloud.xyz, pitch, roll)
+        true = np.degrees(np.arccos(np.cos(np.radians(pitch)) * np.cos(np.radians(roll))))
+        for found in (recover_rings(xyz), recover_rings(xyz, cloud.ring)):  # without, with field
+            assert found.trusted, found.describe()
+            assert ring_accuracy(found.ring[keep], cloud.ring[keep]) >= at_least, found.describe()
+            assert abs(np.degrees(np.arccos(found.turn[2, 2])) - true) < off
+            # Levelled, every return's elevation is the sensor frame's, within `off` degree.
+            level = found.level(xyz)[keep]
+            assert np.abs(elevation_deg(level) - elevation_deg(cloud.xyz[keep])).max() < off
 
 
 def test_stream_keeps_ring_ids_when_the_lowest_lasers_die():
@@ -229,4 +241,4 @@ def test_dead_lasers_on_a_real_sweep_still_match_its_table():
     faulted, _ = apply_fault(class_id, cloud, jax.random.key(5), config)
     found = recover_rings(faulted.xyz)
     assert found.source == "table" and found.n_rings == 32, found.describe()
-    assert ring_accuracy(found.ring, faulted.ring) >= 0.9
+    assert np.mean(found.ring == faulted.ring) >= 0.9  # the same ids, not shifted ones

@@ -136,5 +136,6 @@ def test_a_tilted_unit_is_measured_in_its_own_frame(name):
     as_tilted = measure(xyz, dataclasses.replace(tilted.rings, layout=None), data)  # same ids
     off = np.abs(tilted.grid - level.grid).mean()
     assert off < 0.5 * np.abs(as_tilted.grid - level.grid).mean()
-    heights = [np.std(np.asarray(s.points)[np.asarray(s.valid), 2]) for s in (level, tilted)]
-    assert heights[1] == pytest.approx(heights[0], rel=0.05)
+    assert off < 0.01
+    # Levelled, the points' heights are the sensor frame's (the turn about z aside).
+    assert np.abs(tilted.rings.level(xyz)[:, 2] - cloud.xyz[:, 2]).max() < 0.02

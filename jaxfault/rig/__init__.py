@@ -163,8 +163,10 @@ class Rig:
                 layout = rings.layout
             matched = matched or rings.sensor or (layout.sensor if layout is not None else None)
             n_rings = max(n_rings, rings.n_rings)
-            level = rings.level(xyz)
-            measured.append(ring_cells(np.compress(keep, level, axis=0), rings.ring[keep], sectors))
+            levelled = rings.level(xyz)  # a unit tilted in the sweep's frame: in its own
+            measured.append(
+                ring_cells(np.compress(keep, levelled, axis=0), rings.ring[keep], sectors)
+            )
             used.append(cloud)
         if not measured:  # every sweep left out (else the first one raised)
             raise RigError(f"no sweep to learn from: {skipped[-1][1]}")

@@ -70,16 +70,23 @@ def rings_for_learning(xyz, field, layout) -> Rings:
 
 def field_layout(xyz: np.ndarray, keep: np.ndarray, rings: Rings) -> RingLayout | None:
     """A layout with the ring field's ids, for later sweeps of the rig that come without the
-    field: the cones are the field's rings' median elevations (after the tilt that ring
-    recovery finds on the sweep alone, where it finds one); None where the field's ids do not
-    ascend with elevation.
+    field: the cones are the field's rings' median elevations (after the tilt the field's
+    cones show, else the one ring recovery finds on the sweep alone, and the cones' apex that
+    recovery finds); None where the field's ids do not ascend with elevation.
 
     Args:
       xyz: (N, 3) the sweep, metres; keep: bool (N,) its returns; rings: its field's Rings.
     """
     alone = recover_rings(xyz)
-    rotation = None if alone.layout is None else alone.layout.rotation
+    # The tilt the field's cones show (the one the reference's cells were measured after),
+    # else the one recovery finds alone.
+    rotation = rings.rotation
+    if rotation is None and alone.layout is not None:
+        rotation = alone.layout.rotation
+    origin_z = None if alone.layout is None else alone.layout.origin_z
     turned = xyz if rotation is None else xyz @ np.asarray(rotation).T
+    if origin_z:  # the cones' apex, as a later sweep numbered by the layout measures them
+        turned = turned - np.array([0.0, 0.0, origin_z])
     far = keep & (np.hypot(turned[:, 0], turned[:, 1]) > 3.0)
     if np.count_nonzero(far) < 32:
         return None
@@ -94,4 +101,4 @@ def field_layout(xyz: np.ndarray, keep: np.ndarray, rings: Rings) -> RingLayout 
     if len(alive) < 4 or np.any(np.diff(alive) <= 0):
         return None
     return RingLayout("table", centres, sensor=rings.sensor or alone.sensor, rotation=rotation,
-                      origin_z=None if alone.layout is None else alone.layout.origin_z)  # fmt: skip
+                      origin_z=origin_z)  # fmt: skip
