@@ -234,12 +234,16 @@ def recover_rings(
     leaning = not levelled and ordered_ids and _ring_tilt(sweep, best) >= 1.0
     if (best.confidence < 0.95 or leaning) and not levelled:
         tilted = _untilted(xyz)
-        # A tilt of half a degree or more: the axis of the sharpest cones lies within 0.1
-        # degree of a level unit's, and the sector offsets take up what is less.
+        # A tilt of half a degree or more (the axis of the sharpest cones lies within 0.1
+        # degree of a level unit's, and the sector offsets take up what is less) that lays
+        # 87 % of the far returns on their cones: a frame also shifted off the unit (a lever
+        # arm) has no sharp cones about any axis through its origin (0.81-0.86 turned; the
+        # tilted shared sweeps 0.89-1.00).
         margin = -0.02 if leaning else 0.02
         if (
             tilted is not None
             and tilted[1] >= 0.5
+            and tilted[0].confidence >= 0.87
             and tilted[0].confidence > best.confidence + margin
         ):
             return tilted[0]

@@ -242,3 +242,14 @@ def test_dead_lasers_on_a_real_sweep_still_match_its_table():
     found = recover_rings(faulted.xyz)
     assert found.source == "table" and found.n_rings == 32, found.describe()
     assert np.mean(found.ring == faulted.ring) >= 0.9  # the same ids, not shifted ones
+
+
+def test_a_frame_shifted_off_the_unit_gets_no_tilt():
+    """A level HDL-32E's sweep moved 1 m forward and 1.8 m up (a vehicle frame with a lever
+    arm): no axis through the frame's origin lays its returns on sharp cones, so no tilt is
+    taken (the sharpest-cone search found spurious ones of 0.7-1.8 degree here, and reported
+    8 of these 10 sweeps trusted with 7-12 % of their rings right)."""
+    for seed in range(10):
+        cloud = simulate_scan(seed, "urban", sensor=PRESETS["hdl32e"])
+        found = recover_rings(cloud.xyz.astype(np.float64) + np.array([1.0, 0.0, 1.8]))
+        assert found.turn is None, (seed, found.describe())
