@@ -72,3 +72,11 @@ def realdata() -> Path:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(0)
+
+
+def tilted(xyz, pitch_deg, roll_deg):
+    """`xyz` of a unit pitched and rolled on its mount, in the vehicle's frame."""
+    p, r = np.radians(pitch_deg), np.radians(roll_deg)
+    pitch = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    roll = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    return np.asarray(xyz, np.float64) @ (pitch @ roll).T

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import tilted
 
 from jaxfault import check
 from jaxfault.check import check_file
@@ -153,10 +154,7 @@ def test_check_names_a_unit_tilted_in_the_files_frame(shipped, realdata, tmp_pat
     names the sensor from the field as on the level sweep, and judges it normal, as level
     (before: the field's medians, taken in the tilted frame, matched no table)."""
     cloud = read_points(realdata / "nuscenes_hdl32e.pcd.bin")
-    p, r = np.radians(30.0), np.radians(10.0)
-    pitch = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
-    roll = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
-    xyz = (cloud.xyz.astype(np.float64) @ (pitch @ roll).T).astype(np.float32)
+    xyz = tilted(cloud.xyz, 30.0, 10.0).astype(np.float32)
     path = tmp_path / "tilted.npz"
     write_points(path, PointCloud(xyz, cloud.intensity, cloud.ring))
     for drop_ring in (False, True):

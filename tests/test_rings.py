@@ -7,7 +7,7 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
-from conftest import REALDATA
+from conftest import REALDATA, tilted
 
 from jaxfault.config import DataConfig
 from jaxfault.faults import apply_fault, fault_variant
@@ -112,14 +112,6 @@ def test_pitching_unit_in_a_deskewed_frame():
     assert ring_accuracy(found.ring, cloud.ring[perm]) >= 0.95, found.describe()
 
 
-def _tilted(xyz, pitch_deg, roll_deg):
-    """`xyz` of a unit pitched and rolled on its mount, in the vehicle's frame."""
-    p, r = np.radians(pitch_deg), np.radians(roll_deg)
-    pitch = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
-    roll = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
-    return np.asarray(xyz, np.float64) @ (pitch @ roll).T
-
-
 @pytest.mark.parametrize(
     "name,pitch,roll",
     [("os1_64", 15.0, 5.0), ("pandar_qt128", 15.0, 5.0), ("os2_128", 15.0, 5.0),
@@ -132,7 +124,7 @@ def test_tilted_units_in_a_vehicle_frame(name, pitch, roll):
     than these units' gaps), and the rings' layout carries the turn. (Before: 1-22 % of the
     returns right, or not trusted; 9 % for the HDL-64E tilted 2 degrees.)"""
     cloud = simulate_scan(5, "urban", sensor=PRESETS[name])
-    found = recover_rings(_tilted(cloud.xyz, pitch, roll))
+    found = recover_rings(tilted(cloud.xyz, pitch, roll))
     assert found.trusted, found.describe()
     assert ring_accuracy(found.ring, cloud.ring) >= 0.99, found.describe()
     assert found.layout.rotation is not None
@@ -156,7 +148,7 @@ def test_real_sweeps_tilted_in_a_vehicle_frame(name, least, off):
     cloud = read_points(path)
     keep = returns_mask(cloud.xyz, NO_RETURN)
     for (pitch, roll), at_least in zip(((15.0, 5.0), (30.0, 10.0)), least, strict=True):
-        xyz = _tilted(cloud.xyz, pitch, roll)
+        xyz = tilted(cloud.xyz, pitch, roll)
         true = np.degrees(np.arccos(np.cos(np.radians(pitch)) * np.cos(np.radians(roll))))
         for found in (recover_rings(xyz), recover_rings(xyz, cloud.ring)):  # without, with field
             assert found.trusted, found.describe()

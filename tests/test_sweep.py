@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
+from conftest import tilted
 
 from jaxfault.config import DataConfig
 from jaxfault.faults import ChannelFailureConfig, FaultConfig, apply_fault
@@ -122,20 +123,17 @@ def test_traced_grid_against_a_rig_equals_the_host_one(name):
 def test_a_tilted_unit_is_measured_in_its_own_frame(name):
     """A ring-less sweep of a unit pitched 15 degrees and rolled 5, in the vehicle's frame:
     the rings found there carry the turn, and the model's points and the firing grid are
-    measured in the unit's frame, as for the level sweep (in the tilted frame every cone's
+    measured in the unit's frame, as for the level sweep (in the turned frame every cone's
     azimuths bunch on one side, and its points lean)."""
-    p, r = np.radians(15.0), np.radians(5.0)
-    pitch = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
-    roll = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
     cloud = simulate_scan(2, "urban", sensor=PRESETS[name])
     data = DataConfig()
     level = measure(cloud.xyz, None, data)
-    xyz = (cloud.xyz.astype(np.float64) @ (pitch @ roll).T).astype(np.float32)
-    tilted = measure(xyz, None, data)
-    assert tilted.rings.layout.rotation is not None, tilted.rings.describe()
-    as_tilted = measure(xyz, dataclasses.replace(tilted.rings, layout=None), data)  # same ids
-    off = np.abs(tilted.grid - level.grid).mean()
+    xyz = tilted(cloud.xyz, 15.0, 5.0).astype(np.float32)
+    turned = measure(xyz, None, data)
+    assert turned.rings.layout.rotation is not None, turned.rings.describe()
+    as_tilted = measure(xyz, dataclasses.replace(turned.rings, layout=None), data)  # same ids
+    off = np.abs(turned.grid - level.grid).mean()
     assert off < 0.5 * np.abs(as_tilted.grid - level.grid).mean()
     assert off < 0.01
     # Levelled, the points' heights are the sensor frame's (the turn about z aside).
-    assert np.abs(tilted.rings.level(xyz)[:, 2] - cloud.xyz[:, 2]).max() < 0.02
+    assert np.abs(turned.rings.level(xyz)[:, 2] - cloud.xyz[:, 2]).max() < 0.02
