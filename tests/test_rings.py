@@ -189,7 +189,7 @@ def test_sweeps_with_few_or_no_returns(n):
 
 
 def test_medians_per_label_are_the_lower_medians():
-    from jaxfault.rings import _medians
+    from jaxfault.rings.cones import medians
 
     rng = np.random.default_rng(3)
     for labels in (rng.integers(-2, 40, 3000), rng.integers(0, 5, 3000) * 50_000):
@@ -200,7 +200,7 @@ def test_medians_per_label_are_the_lower_medians():
             group = np.sort(values[labels == i])
             if len(group):
                 expected[i] = group[(len(group) - 1) // 2]
-        np.testing.assert_array_equal(_medians(values, labels, n), expected)
+        np.testing.assert_array_equal(medians(values, labels, n), expected)
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])

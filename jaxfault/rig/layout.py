@@ -12,6 +12,7 @@ import numpy as np
 
 from jaxfault.rig.errors import RigError
 from jaxfault.rings import RingLayout, Rings, elevation_deg, recover_rings
+from jaxfault.rings.base import local_gaps
 
 __all__ = ["check_field", "field_layout", "rings_for_learning"]
 
@@ -48,9 +49,7 @@ def check_field(xyz, rings: Rings, layout: RingLayout | None) -> None:
     alive = np.sort(centres[~np.isnan(centres)])
     if np.count_nonzero(seen) < 4 or len(alive) < 2:
         return
-    gaps = np.diff(alive)
-    local = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
-    local = np.interp(centres[seen], alive, local)
+    local = np.interp(centres[seen], alive, local_gaps(alive))
     off = np.abs(mean[seen] - centres[seen]) > np.maximum(local / 3.0, 0.2)
     if np.mean(off) > 0.2:
         raise RigError(
