@@ -34,9 +34,13 @@ def _ring_centres(sweep: SweepAngles, ring: np.ndarray, n_rings: int) -> np.ndar
     return medians(sweep.elevation[sweep.far], ring[sweep.far], n_rings)
 
 
-def _ordered_rings(sweep: SweepAngles, label: np.ndarray, n_labels: int, source: str, **layout):
+def _ordered_rings(
+    sweep: SweepAngles, label: np.ndarray, n_labels: int, source: str, period: int = 0
+) -> Rings:
     """Rings from order labels (slot or line ids): ids ranked by their cone's elevation;
-    labels without returns (dead lasers) are ranked by the geometry's gaps, else last."""
+    labels without returns (dead lasers) are ranked by the geometry's gaps, else last. With
+    a `period` (points per firing block), label ``k`` is slot ``k`` of the block and the
+    layout keeps each slot's ring."""
     med = _ring_centres(sweep, label, n_labels)
     alive = ~np.isnan(med)
     rank = np.full(n_labels, -1, np.int64)
@@ -49,8 +53,8 @@ def _ordered_rings(sweep: SweepAngles, label: np.ndarray, n_labels: int, source:
     ring = rank[label].astype(np.int32)
     centres = np.r_[full, np.full(n_labels - len(full), np.nan)]
     conf = fit_confidence(sweep, ring, centres)
-    slot_ring = rank[layout.pop("slots")] if "slots" in layout else None
-    out_layout = RingLayout(source, centres, slot_ring=slot_ring, **layout)
+    slot_ring = rank[:period] if period else None
+    out_layout = RingLayout(source, centres, period=period, slot_ring=slot_ring)
     return Rings(ring, n_labels, source, conf, None, out_layout)
 
 
@@ -83,7 +87,7 @@ def blocks(sweep: SweepAngles, geometry: Rings) -> Rings | None:
         return None
     period, share = best
     slot = (np.arange(sweep.n) % period).astype(np.int64)
-    found = _ordered_rings(sweep, slot, period, "blocks", period=period, slots=np.arange(period))
+    found = _ordered_rings(sweep, slot, period, "blocks", period=period)
     # The repeat itself is the evidence (a deskewed cloud bends cones, not the block order).
     return dataclasses.replace(found, confidence=max(found.confidence, share))
 
