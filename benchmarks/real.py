@@ -70,6 +70,8 @@ SENSORS = {
     "ouster_os1_128.npz": "OS1-128",
     "rsbpearl.npz": "RS-Bpearl",
     "rsrubyplus.npz": "RS-Ruby Plus",
+    "av2_vlp32c_lower.npz": "VLP-32C, lower (upside down)",
+    "av2_vlp32c_upper.npz": "VLP-32C, upper",
 }
 PCAP = ("vlp16_veloview.pcap", "vlp16")
 # Other sweeps of the same rig in the folder: KITTI's two sweeps are of one car's HDL-64E.
@@ -174,9 +176,9 @@ def _tilted(pitch_deg: float, roll_deg: float):
     return lambda xyz: (np.asarray(xyz, np.float64) @ turn.T).astype(np.float32)
 
 
-def _tilted_tables(predictor, clouds: dict, args) -> dict:
+def _tilted_tables(predictor, clouds: dict, args, level_only: bool = False) -> dict:
     tables = {}
-    for pitch, roll in TILTS:
+    for pitch, roll in TILTS[:1] if level_only else TILTS:
         label = (
             f"tilted (pitch {pitch:g}, roll {roll:g} degrees), vehicle frame, no ring field"
             if pitch or roll
@@ -264,9 +266,11 @@ def main() -> None:
     parser.add_argument("--json", help="also write the per-sweep summary to this JSON file")
     parser.add_argument(
         "--tables",
-        choices=("all", "rig", "tilted"),
+        choices=("all", "rig", "tilted", "afresh"),
         default="all",
-        help="rig: the rig tables alone; tilted: the tilted units' tables alone",
+        help="rig: the rig tables alone; tilted: the tilted units' tables alone; afresh: the "
+        "level one alone (no ring field, each faulted copy numbered afresh, as check "
+        "--drop-ring numbers a faulted file)",
     )
     args = parser.parse_args()
     keep_freed_memory()  # as every jaxfault command does
@@ -282,8 +286,8 @@ def main() -> None:
                 n: dataclasses.replace(c, ring=None) if drop else c for n, c in clouds.items()
             }
             tables[label] = _model_table(predictor, sweeps, args, label)
-    if args.tables == "tilted":
-        tables.update(_tilted_tables(predictor, clouds, args))
+    if args.tables in ("tilted", "afresh"):
+        tables.update(_tilted_tables(predictor, clouds, args, level_only=args.tables == "afresh"))
     if args.tables in ("all", "rig"):
         tables.update(_rig_tables(predictor, clouds, args))
     pcap = root / PCAP[0]
