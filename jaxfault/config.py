@@ -294,6 +294,11 @@ class DataConfig:
       split: train/val/test fractions of the source scans.
       seed: fixes the split, every fault and FPS start points.
       scans_per_shard: source scans per shard file (4 examples each).
+      renumber_faulted: the share of ring-less scans without a rig profile (drawn from the
+        scan id) whose examples are each numbered afresh from their own points, as ``check
+        --drop-ring`` numbers a user's ring-less file (dead lasers then leave no ring behind
+        unless a table or the gaps show them); the others keep the rings recovered on the
+        clean scan, as a stream's learnt layout keeps them. The faults act on those either way.
     """
 
     source: SourceConfig = SourceConfig()
@@ -309,12 +314,16 @@ class DataConfig:
     split: tuple[float, float, float] = (0.7, 0.15, 0.15)
     seed: int = 0
     scans_per_shard: int = 32
+    renumber_faulted: float = 0.0
 
     def __post_init__(self):
         if self.sampling not in ("distance", "fps"):
             raise ValueError(f"sampling must be distance or fps, got {self.sampling!r}")
         if self.n_input < 1 or self.scans_per_shard < 1:
             raise ValueError("n_input and scans_per_shard must be positive")
+        if not 0.0 <= self.renumber_faulted <= 1.0:
+            share = self.renumber_faulted
+            raise ValueError(f"renumber_faulted must be a share in [0, 1], got {share}")
         if len(self.split) != 3 or abs(sum(self.split) - 1) > 1e-6 or min(self.split) < 0:
             raise ValueError(
                 f"split must be three non-negative fractions summing to 1, got {self.split}"

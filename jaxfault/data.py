@@ -108,6 +108,9 @@ def _examples(scan_id: str, cloud, config: DataConfig, rig) -> list[dict]:
         # A ring-less sweep judged against a rig is numbered by its layout, as a user's is
         # (check --drop-ring --rig): the faults act on those rings.
         cloud = dataclasses.replace(cloud, ring=rig.rings(cloud.xyz).ring)
+    # Without one, each example numbered afresh in a share of the scans (as a user's
+    # ring-less file is), the others by the clean scan's rings (as a stream's layout keeps them).
+    afresh = ringless or (cloud.ring is None and renumbers(scan_id, config))
     # A fault of the sensor acts on every return it gives (a dirty window does not know the
     # range filter), with the rings they came with or were recovered with.
     cloud = returns(cloud, config)
@@ -118,7 +121,7 @@ def _examples(scan_id: str, cloud, config: DataConfig, rig) -> list[dict]:
         faulted, info = apply_fault(class_id, cloud, key, config.faults)
         sweep = measure(
             faulted.xyz,
-            None if ringless else faulted.ring,
+            None if afresh else faulted.ring,
             config,
             key=jax.random.fold_in(key, 99),
             rig=rig,
@@ -135,6 +138,15 @@ def _examples(scan_id: str, cloud, config: DataConfig, rig) -> list[dict]:
             }
         )
     return examples
+
+
+def renumbers(scan_id: str, config: DataConfig) -> bool:
+    """Whether a ring-less scan's examples are numbered afresh (``data.renumber_faulted``, a
+    share drawn from the scan id, the same for any worker count)."""
+    if not config.renumber_faulted:
+        return False
+    rng = np.random.default_rng(np.random.SeedSequence([scan_seed(scan_id), 31]))
+    return bool(rng.random() < config.renumber_faulted)
 
 
 def rig_profile(scan_id: str, config: DataConfig):

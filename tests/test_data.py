@@ -269,3 +269,41 @@ def _cmdline(pid: int) -> bytes:
         return Path(f"/proc/{pid}/cmdline").read_bytes()
     except OSError:
         return b""
+
+
+def test_renumbered_faulted_copies_are_numbered_as_a_users_ringless_file():
+    import dataclasses
+
+    import jax
+
+    from jaxfault.data import make_examples, scan_seed
+    from jaxfault.faults import ChannelFailureConfig, FaultConfig, apply_fault
+    from jaxfault.sim import PRESETS
+    from jaxfault.sweep import measure, returns
+
+    cloud = simulate_scan(4, "urban", sensor=PRESETS["os1_64"])
+    cloud = dataclasses.replace(cloud, ring=None)
+    faults = FaultConfig(channel_failure=ChannelFailureConfig(method="rings"))
+    config = DataConfig(n_input=128, faults=faults, renumber_faulted=1.0)
+    scan_id = "sim/urban/000004"
+    examples = make_examples(scan_id, cloud, config)
+    clean = returns(cloud, config)  # the rings the faults act on: recovered on the clean scan
+    for class_id, example in enumerate(examples):
+        key = jax.random.fold_in(jax.random.key(config.seed), scan_seed(scan_id))
+        faulted, _ = apply_fault(class_id, clean, jax.random.fold_in(key, class_id), faults)
+        fresh = measure(faulted.xyz, None, config).grid  # what check --drop-ring measures
+        np.testing.assert_array_equal(example["grid"], fresh)
+    # Numbered by the clean scan's rings, the dead lasers stay in the grid as dead rings;
+    # numbered afresh, they are gone.
+    kept = make_examples(scan_id, cloud, dataclasses.replace(config, renumber_faulted=0.0))
+    dead = CLASSES.index("channel_failure")
+    assert kept[dead]["grid"][..., 1].mean() > examples[dead]["grid"][..., 1].mean() + 0.05
+    # A share of the scans, drawn from the scan id.
+    from jaxfault.data import renumbers
+
+    half = dataclasses.replace(config, renumber_faulted=0.5)
+    ids = [f"sim/urban/{i:06d}" for i in range(200)]
+    drawn = [renumbers(i, half) for i in ids]
+    assert 80 <= sum(drawn) <= 120 and drawn == [renumbers(i, half) for i in ids]
+    with pytest.raises(ValueError, match="renumber_faulted"):
+        DataConfig(renumber_faulted=1.5)
