@@ -178,7 +178,7 @@ def _tilted(pitch_deg: float, roll_deg: float):
 
 def _tilted_tables(predictor, clouds: dict, args, level_only: bool = False) -> dict:
     tables = {}
-    for pitch, roll in TILTS[:1] if level_only else TILTS:
+    for pitch, roll in ((0.0, 0.0),) if level_only else TILTS:
         label = (
             f"tilted (pitch {pitch:g}, roll {roll:g} degrees), vehicle frame, no ring field"
             if pitch or roll

@@ -46,7 +46,7 @@ from tqdm import tqdm
 import jaxfault
 from jaxfault import CLASSES
 from jaxfault.cli import entry_point, log_to_stderr
-from jaxfault.config import DataConfig, SourceConfig, differing_text
+from jaxfault.config import DataConfig, SourceConfig, differing_text, from_json
 from jaxfault.io import SUFFIX_TEXT, is_scan_file
 from jaxfault.memory import keep_freed_memory
 from jaxfault.sources import SkippedScan, iter_scans, list_scans, scan_seed
@@ -59,6 +59,8 @@ __all__ = [
     "evaluation_data",
     "load_split",
     "main",
+    "make_examples",
+    "renumbers",
 ]
 
 logger = logging.getLogger(__name__)
@@ -145,7 +147,8 @@ def renumbers(scan_id: str, config: DataConfig) -> bool:
     share drawn from the scan id, the same for any worker count)."""
     if not config.renumber_faulted:
         return False
-    rng = np.random.default_rng(np.random.SeedSequence([scan_seed(scan_id), 31]))
+    # Its own stream of the scan id (the sources draw the unit, rig and shuffle from others).
+    rng = np.random.default_rng(np.random.SeedSequence([scan_seed(scan_id), 41]))
     return bool(rng.random() < config.renumber_faulted)
 
 
@@ -216,6 +219,9 @@ def _check_build_config(out: Path, config: DataConfig) -> None:
     wanted = {"version": jaxfault.__version__, "config": config.to_json()}
     if record.exists():
         found = json.loads(record.read_text())
+        with contextlib.suppress(TypeError, ValueError):  # fields since removed: differing
+            # Fields added since the build keep their defaults, which reproduce it.
+            found["config"] = from_json(DataConfig, found["config"]).to_json()
         if found != wanted:
             raise ValueError(
                 f"{out} holds a build of a different configuration or version (differing: "

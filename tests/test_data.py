@@ -115,6 +115,24 @@ def test_incompatible_config_refused(built):
     assert "config.n_input" in str(refused.value) and len(str(refused.value)) < 400
 
 
+def test_a_build_recorded_before_a_field_existed_is_kept(built, tmp_path):
+    """A field added since (its default reproduces the build) does not refuse the build; a
+    value other than the default does."""
+    import dataclasses
+    import shutil
+
+    out = tmp_path / "old"
+    shutil.copytree(built[0], out)
+    record = json.loads((out / "build.json").read_text())
+    del record["config"]["renumber_faulted"]
+    (out / "build.json").write_text(json.dumps(record))
+    before = _shard_bytes(out)
+    build_dataset(out, SMALL, workers=1, progress=False)
+    assert _shard_bytes(out) == before
+    with pytest.raises(ValueError, match="renumber_faulted"):
+        build_dataset(out, dataclasses.replace(SMALL, renumber_faulted=0.5), workers=1)
+
+
 def test_a_bad_source_writes_nothing(tmp_path):
     bad = DataConfig(source=SourceConfig(kind="directory", path=str(tmp_path / "missing")))
     with pytest.raises(ValueError, match="does not exist"):
@@ -276,9 +294,10 @@ def test_renumbered_faulted_copies_are_numbered_as_a_users_ringless_file():
 
     import jax
 
-    from jaxfault.data import make_examples, scan_seed
+    from jaxfault.data import make_examples
     from jaxfault.faults import ChannelFailureConfig, FaultConfig, apply_fault
     from jaxfault.sim import PRESETS
+    from jaxfault.sources import scan_seed
     from jaxfault.sweep import measure, returns
 
     cloud = simulate_scan(4, "urban", sensor=PRESETS["os1_64"])

@@ -120,6 +120,10 @@ def _origin_height(xyz: np.ndarray, h: np.ndarray, offset: np.ndarray) -> float:
 
 
 def geometry_rings(sweep: SweepAngles) -> Rings:
+    """Rings from the sweep's elevations alone: the cones' peaks after the sectors' offsets
+    (far returns, extended by near ones beyond their span), refined to the mean of their
+    returns, with the dead lasers the gaps show, each return refined for parallax. Source
+    ``geometry``; not trusted with fewer than four cones, and less sure with more than 128."""
     offset = elevation_offsets(sweep)
     corrected = sweep.elevation - offset_at(sweep, offset)
     centres = _cone_peaks(corrected[sweep.far])
@@ -188,9 +192,8 @@ def _fit_share(ring, pick, x, y, n):
     if len(alive) < 2:
         return 0.0, a, b
     order = alive[np.argsort(a[alive])]
-    gaps = np.diff(a[order])
     local = np.full(n, np.inf)
-    local[order] = np.minimum(np.r_[gaps[0], gaps], np.r_[gaps, gaps[-1]])
+    local[order] = local_gaps(a[order])
     residual = ys - (a[r] + b[r] * xs)
     return float(np.mean(np.abs(residual) <= local[r] / 3.0)), a, b
 
@@ -397,6 +400,3 @@ def fit_confidence(sweep, ring, centres) -> float:
     pick = spread_sample(pick)
     x = 1.0 / np.maximum(sweep.h[pick], 1e-3)
     return _fit_share(ring[pick], slice(None), x, sweep.elevation_at(pick), n)[0]
-
-
-# --------------------------------------------------------------------------- point order

@@ -1,6 +1,6 @@
 """Later sweeps numbered by a learnt :class:`RingLayout` (a stream's first sweeps, a rig):
-the returns follow the layout's cones (:func:`follow_cones`), its firing blocks or scan lines
-(:func:`with_layout`), or rings found afresh take the layout's ids (:func:`renumbered`)."""
+by the layout's firing blocks, scan lines or cones (:func:`with_layout`; the cones alone:
+:func:`follow_cones`), or rings found afresh take the layout's ids (:func:`renumbered`)."""
 
 from __future__ import annotations
 
@@ -109,12 +109,11 @@ def renumbered(fresh: Rings, layout: RingLayout) -> Rings:
 
 
 def follow_layout(xyz, layout: RingLayout) -> Rings | None:
-    """Each return of a sweep numbered by the nearest live cone of `layout` (after the
-    layout's turn and this sweep's sector offsets, or the layout's: :func:`follow_cones`), whatever
-    its confidence: the ids stay the
-    layout's when a fault (dead lasers, removed structures) makes the sweep's own cones
-    disagree with it. None for a layout with fewer than four live cones or a sweep without
-    returns."""
+    """Each return of a sweep ((N, 3) metres) numbered by the nearest live cone of `layout`
+    (after the layout's turn and this sweep's sector offsets, or the layout's:
+    :func:`follow_cones`), whatever its confidence: the ids stay the layout's when a fault
+    (dead lasers, removed structures) makes the sweep's own cones disagree with it. None for a
+    layout with fewer than four live cones or a sweep without returns."""
     _, sweep = layout_frame(xyz, layout)
     if sweep.n_returns < 32:
         return None

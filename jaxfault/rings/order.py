@@ -206,6 +206,3 @@ def firings(sweep: SweepAngles, geometry: Rings) -> Rings | None:
         "firings", centres, period=period, slot_ring=slot_ring, sector_offsets=offset
     )
     return Rings(ring.astype(np.int32), n_rings, "firings", conf, None, layout)
-
-
-# --------------------------------------------------------------------------- table, stream
