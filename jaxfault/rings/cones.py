@@ -138,6 +138,7 @@ def geometry_rings(sweep: SweepAngles) -> Rings:
     if len(centres) == 0:
         return Rings(np.zeros(sweep.n, np.int32), 0, "none", 0.0)
     picked = corrected[sweep.returns]
+    centres = _unsplit(centres)
     for _ in range(2):  # refine: centre = mean of the returns within a third of the gap
         centres = np.sort(_cone_means(picked, centres))
     centres = with_dead(centres)
@@ -313,6 +314,25 @@ def _peaks_at(counts, edges, sigma: float) -> np.ndarray:
     # A laser's cone holds at least a twentieth of a typical laser's returns.
     peaks = peaks[heights >= 0.05 * np.percentile(heights, 90)]
     return (edges[peaks] + edges[peaks + 1]) / 2.0
+
+
+def _unsplit(centres: np.ndarray) -> np.ndarray:
+    """Ascending cone peaks with each pair closer than 0.15 of every gap beside it (the one gap
+    at an edge) merged at their midpoint: one laser whose near and far returns lie on two
+    cones (its offset from the frame's origin bends the near ones), where the lasers either
+    side are degrees away (a VLP-32C's lowest ones, 4-9 degrees apart). No published table
+    has such a pair: the smallest gap of any is 0.28 of its neighbours' (the HDL-64E's 0.09
+    degree beside 0.32)."""
+    centres = np.asarray(centres, np.float64)
+    while len(centres) >= 3:
+        gaps = np.diff(centres)
+        beside = np.minimum(np.r_[np.inf, gaps[:-1]], np.r_[gaps[1:], np.inf])
+        split = np.flatnonzero(gaps < 0.15 * beside)
+        if not len(split):
+            break
+        i = int(split[np.argmin(gaps[split] / beside[split])])
+        centres = np.r_[centres[:i], (centres[i] + centres[i + 1]) / 2, centres[i + 2 :]]
+    return centres
 
 
 def with_dead(centres: np.ndarray) -> np.ndarray:

@@ -64,12 +64,14 @@ def field_table(xyz, ring) -> tuple[str | None, int | None]:
 
 
 def match_table(sweep: SweepAngles, found: Rings) -> Rings | None:
-    """The found cones matched to a preset's elevation table (:func:`table_for`). Returns
+    """The found cones that hold returns matched to a preset's elevation table
+    (:func:`table_for`; a cone interpolated for a dead laser is the table's to place). Returns
     rings numbered by the table (which names the sensor)."""
     if found.layout is None:
         return None
     centres = found.layout.centres
-    alive = ~np.isnan(centres)
+    seen = np.bincount(np.clip(found.ring[sweep.returns], 0, None), minlength=len(centres))
+    alive = ~np.isnan(centres) & (seen[: len(centres)] > 0)
     best = table_for(centres[alive])
     if best is None:
         return None
