@@ -219,9 +219,10 @@ def _check_build_config(out: Path, config: DataConfig) -> None:
     wanted = {"version": jaxfault.__version__, "config": config.to_json()}
     if record.exists():
         found = json.loads(record.read_text())
-        with contextlib.suppress(TypeError, ValueError):  # fields since removed: differing
-            # Fields added since the build keep their defaults, which reproduce it.
-            found["config"] = from_json(DataConfig, found["config"]).to_json()
+        if isinstance(found, dict) and isinstance(found.get("config"), dict):
+            with contextlib.suppress(TypeError, ValueError):  # fields since removed: differing
+                # Fields added since the build keep their defaults, which reproduce it.
+                found["config"] = from_json(DataConfig, found["config"]).to_json()
         if found != wanted:
             raise ValueError(
                 f"{out} holds a build of a different configuration or version (differing: "
