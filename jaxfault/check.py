@@ -207,15 +207,14 @@ def _stem(path) -> str:
 def _lasers(xyz, rings) -> dict:
     """The lasers the sensor has (its published table's, where one matched: on a ring field
     too) and the ones seen (rings with a return)."""
-    from jaxfault.rings import field_table
+    from jaxfault.rings import field_table, off_z_deg
 
     returns = np.linalg.norm(xyz, axis=1) > 0
     seen = len(np.unique(rings.ring[returns]))
     level = rings.level(np.asarray(xyz, np.float64))
     tilt = {}
     if rings.turn is not None:  # a unit tilted in the file's frame: judged in its own
-        cos = float(np.clip(rings.turn[2][2], -1.0, 1.0))
-        tilt = {"tilt_deg": round(float(np.degrees(np.arccos(cos))), 1)}
+        tilt = {"tilt_deg": round(off_z_deg(rings.turn[2][2]), 1)}
     if rings.source == "field":
         sensor, lasers = field_table(level, rings.ring)
         return {"sensor": sensor, "lasers": lasers, "seen": seen, **tilt}

@@ -37,7 +37,7 @@ from jaxfault.grid import RingCells, returns_mask, ring_cells
 from jaxfault.io import PointCloud
 from jaxfault.rig.errors import RigError
 from jaxfault.rig.layout import check_field, field_layout, rings_for_learning
-from jaxfault.rings import RingLayout, Rings, follow_layout, recover_rings
+from jaxfault.rings import RingLayout, Rings, follow_layout, off_z_deg, recover_rings
 from jaxfault.sensors import CATALOGUE, by_name
 
 __all__ = ["FORMAT", "VERSION", "Mount", "Rig", "RigError", "field_layout"]
@@ -474,7 +474,7 @@ def _mount(xyz, layout: RingLayout | None, min_range: float) -> Mount:
     tilt = 0.0
     if rotation is not None:
         xyz = xyz @ rotation.T
-        tilt = float(np.degrees(np.arccos(np.clip(rotation[2, 2], -1.0, 1.0))))
+        tilt = off_z_deg(rotation[2, 2])
     keep = returns_mask(xyz, min_range)
     horizontal = np.hypot(xyz[:, 0], xyz[:, 1])
     band = keep & (horizontal > 4.0) & (horizontal < 30.0) & (np.abs(xyz[:, 2]) < 4.0)

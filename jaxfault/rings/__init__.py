@@ -55,6 +55,7 @@ from jaxfault.rings.base import (
     Rings,
     elevation_deg,
     label_order,
+    off_z_deg,
     ring_accuracy,
 )
 from jaxfault.rings.cones import SweepAngles, geometry_rings
@@ -82,6 +83,7 @@ __all__ = [
     "field_table",
     "follow_layout",
     "label_order",
+    "off_z_deg",
     "ranges",
     "recover_rings",
     "ring_accuracy",
@@ -208,9 +210,9 @@ def _untilted(xyz: np.ndarray) -> tuple[Rings, float] | None:
         ring = found.ring
         if best is None or found.confidence > best.confidence:
             best, best_rotation = found, rotation
-        if np.degrees(np.arccos(np.clip(axis[2], -1.0, 1.0))) < 0.05:
+        if off_z_deg(axis[2]) < 0.05:
             break
-    tilt = float(np.degrees(np.arccos(np.clip(best_rotation[2, 2], -1.0, 1.0))))
+    tilt = off_z_deg(best_rotation[2, 2])
     layout = dataclasses.replace(best.layout, rotation=best_rotation) if best.layout else None
     return dataclasses.replace(best, layout=layout), tilt
 

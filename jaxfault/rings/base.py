@@ -137,6 +137,12 @@ def ring_accuracy(recovered, true) -> float:
     return float(counts.max() / len(true))
 
 
+def off_z_deg(z: float) -> float:
+    """Degrees between +z and a unit vector whose z component is `z` (a spin axis, or the
+    third row of the turn that brings one onto z)."""
+    return float(np.degrees(np.arccos(np.clip(z, -1.0, 1.0))))
+
+
 def local_gaps(centres: np.ndarray) -> np.ndarray:
     """(R,) each of ascending `centres` (R >= 2 cone elevations, degrees): the gap to its
     nearer neighbour, the scale "on its cone" is judged against (within a third of it)."""

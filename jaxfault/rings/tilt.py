@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from jaxfault.geometry import ranges, spread_sample
-from jaxfault.rings.base import FAR, Rings
+from jaxfault.rings.base import FAR, Rings, off_z_deg
 from jaxfault.rings.cones import SweepAngles
 
 
@@ -21,7 +21,7 @@ def field_rotation(xyz: np.ndarray, ring: np.ndarray) -> np.ndarray | None:
     if len(far) < 1000 or ring[far].min() < 0:
         return None
     axis = cone_axis(xyz[far] / r[far, None], ring[far])
-    if np.degrees(np.arccos(np.clip(axis[2], -1.0, 1.0))) < 0.5:
+    if off_z_deg(axis[2]) < 0.5:
         return None
     return rotation_to_z(axis)
 
