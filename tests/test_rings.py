@@ -21,6 +21,8 @@ from jaxfault.rings import (
     recover_rings,
     ring_accuracy,
 )
+from jaxfault.rings.cones import with_dead
+from jaxfault.sensors import CATALOGUE
 from jaxfault.sim import PRESETS, simulate_scan
 from jaxfault.sweep import returns
 
@@ -247,3 +249,22 @@ def test_a_frame_shifted_off_the_unit_gets_no_tilt():
         cloud = simulate_scan(seed, "urban", sensor=PRESETS["hdl32e"])
         found = recover_rings(cloud.xyz.astype(np.float64) + np.array([1.0, 0.0, 1.8]))
         assert found.turn is None, (seed, found.describe())
+
+
+def test_no_published_table_shows_a_dead_laser():
+    """Every catalogue table as its cones: nothing is inserted for a dead laser (their gaps
+    alternate, stagger and widen towards the edges, none past 1.7 times its neighbours')."""
+    for key, entry in CATALOGUE.items():
+        table = np.sort(np.asarray(entry.elevations_deg, np.float64))
+        np.testing.assert_array_equal(with_dead(table), table, err_msg=key)
+
+
+def test_a_run_of_dead_lasers_beside_a_single_one_is_found():
+    """Lasers 0.33 degree apart, three dead in a run and one more two lasers above them: the
+    run's gap (four spacings) is filled with three cones where the lasers were, though a
+    doubled gap lies beside it (its reference was once the widest of the four gaps beside,
+    which found one). The single one beside, a doubled gap next to the run's, is not found."""
+    table = np.arange(40) * 0.33 - 6.0
+    dead = [10, 11, 12, 15]
+    full = with_dead(np.delete(table, dead))
+    np.testing.assert_allclose(full, np.delete(table, [15]), atol=1e-9)

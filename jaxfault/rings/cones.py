@@ -141,10 +141,15 @@ def geometry_rings(sweep: SweepAngles) -> Rings:
     centres = _unsplit(centres)
     for _ in range(2):  # refine: centre = mean of the returns within a third of the gap
         centres = np.sort(_cone_means(picked, centres))
-    centres = with_dead(centres)
+    seen, centres = centres, with_dead(centres)
     ring = _parallax(sweep, corrected, centres, nearest(corrected, centres))
     layout = RingLayout("geometry", centres, sector_offsets=offset)
     confidence = cone_confidence(sweep, ring, centres, offset)
+    if len(centres) > len(seen):
+        # A dead laser returns nothing: returns that only a cone inserted for one puts on
+        # a cone (a wide gap they fill: cones smeared, a frame off the unit) are off them.
+        seen_ring = nearest(corrected, seen)
+        confidence = min(confidence, cone_confidence(sweep, seen_ring, seen, offset))
     if len(centres) > 128:  # no spinning lidar has more lasers: cones split by parallax
         confidence *= 128 / len(centres)
     if len(centres) < 4:  # a cloud whose cones were not found, not a unit with 1-3 lasers
@@ -337,19 +342,21 @@ def _unsplit(centres: np.ndarray) -> np.ndarray:
 
 def with_dead(centres: np.ndarray) -> np.ndarray:
     """Centres with interpolated entries inserted for dead lasers: a gap between peaks wider
-    than 1.8 times each of the two gaps on either side of it holds round(gap / the widest of
-    them) - 1 lasers (two on each side, so that a table whose gaps alternate, as the
-    HDL-64E's do between 0.17 and 0.37 degree, shows no dead laser)."""
+    than 1.8 times the mean of the two gaps on each side of it, on the wider side, holds
+    round(gap / that mean on the finer side) - 1 lasers. Means of two, so that a table whose
+    gaps alternate (the HDL-64E's between 0.17 and 0.37 degree, the OS0-128's four-laser
+    stagger) shows no dead laser: no published table has a gap past 1.7 times them. A run of
+    dead lasers beside a single one is found (the widest of the four gaps, the reference
+    before, hid it), two single ones a laser apart are not."""
     if len(centres) < 4:
         return centres
     spacing = np.diff(centres)
     out = [centres[0]]
     for i in range(len(spacing)):
         if 0 < i < len(spacing) - 1:
-            window = np.r_[spacing[max(0, i - 2) : i], spacing[i + 1 : i + 3]]
-            reference = float(window.max())
-            if spacing[i] > 1.8 * reference:
-                missing = int(round(spacing[i] / reference)) - 1
+            sides = (spacing[max(0, i - 2) : i].mean(), spacing[i + 1 : i + 3].mean())
+            if spacing[i] > 1.8 * max(sides):
+                missing = int(round(spacing[i] / min(sides))) - 1
                 out.extend(centres[i] + spacing[i] * np.arange(1, missing + 1) / (missing + 1))
         out.append(centres[i + 1])
     return np.asarray(out)
