@@ -31,13 +31,9 @@ import dataclasses
 import hashlib
 import json
 import logging
-import multiprocessing
 import os
-import signal
 import sys
-import threading
-import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +45,7 @@ from jaxfault.cli import entry_point, log_to_stderr
 from jaxfault.config import DataConfig, SourceConfig, differing_text, from_json
 from jaxfault.io import SUFFIX_TEXT, is_scan_file
 from jaxfault.memory import keep_freed_memory
+from jaxfault.pool import spawn_pool
 from jaxfault.sources import SkippedScan, iter_scans, list_scans, scan_seed
 
 __all__ = [
@@ -271,23 +268,12 @@ def build_dataset(
             _build_shard(path, ids, config)
             bar.update(len(ids))
     else:
-        context = multiprocessing.get_context("spawn")  # JAX is multithreaded: never fork it
-        with (
-            _exit_on_sigterm(),
-            ProcessPoolExecutor(
-                workers, mp_context=context, initializer=_init_worker, initargs=(os.getpid(),)
-            ) as pool,
-        ):
-            try:
-                futures = {
-                    pool.submit(_build_shard, path, ids, config): len(ids) for path, ids in todo
-                }
-                for future in as_completed(futures):
-                    future.result()
-                    bar.update(futures[future])
-            except (KeyboardInterrupt, SystemExit):
-                _terminate_workers(pool)
-                raise
+        # A shard cut short leaves no file (shards are written atomically).
+        with spawn_pool(workers, keep_freed_memory) as pool:
+            futures = {pool.submit(_build_shard, path, ids, config): len(ids) for path, ids in todo}
+            for future in as_completed(futures):
+                future.result()
+                bar.update(futures[future])
     bar.close()
     manifest = _manifest(out, tasks, config)
     tmp = out / "manifest.json.tmp"
@@ -296,50 +282,6 @@ def build_dataset(
     if manifest["skipped"]:
         logger.warning("%d scan(s) skipped; see manifest.json", len(manifest["skipped"]))
     return manifest
-
-
-@contextlib.contextmanager
-def _exit_on_sigterm():
-    """Inside, SIGTERM raises SystemExit(143) in this process, so that the build stops its
-    workers on the way out (left alone, SIGTERM ends the process and orphans them). A no-op
-    off the main thread, where no signal handler can be set."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def stop(signum, frame):
-        raise SystemExit(128 + signum)
-
-    previous = signal.signal(signal.SIGTERM, stop)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _terminate_workers(pool: ProcessPoolExecutor) -> None:
-    """Cancels the shards not started and terminates the workers: leaving the pool would wait
-    for every queued shard. A shard cut short leaves no file (shards are written atomically)."""
-    # ProcessPoolExecutor has no public way to end running tasks before Python 3.14's
-    # terminate_workers(); its processes are in _processes until shutdown.
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for process in processes:
-        process.terminate()
-
-
-def _init_worker(parent: int) -> None:
-    """Worker initializer: its malloc keeps freed memory (:func:`jaxfault.memory.
-    keep_freed_memory`: the simulator's temporaries), and the worker exits when `parent` is no
-    longer its parent (killed outright, say), instead of finishing its shard as an orphan."""
-    keep_freed_memory()
-
-    def watch():
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
 
 
 def _manifest(out: Path, tasks, config: DataConfig) -> dict:

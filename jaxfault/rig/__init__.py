@@ -37,7 +37,8 @@ from jaxfault.grid import RingCells, returns_mask, ring_cells
 from jaxfault.io import PointCloud
 from jaxfault.rig.errors import RigError
 from jaxfault.rig.layout import check_field, field_layout, rings_for_learning
-from jaxfault.rings import RingLayout, Rings, follow_layout, off_z_deg, recover_rings
+from jaxfault.rig.mount import Mount, measure_mount
+from jaxfault.rings import RingLayout, Rings, follow_layout, recover_rings
 from jaxfault.sensors import CATALOGUE, by_name
 
 __all__ = ["FORMAT", "VERSION", "Mount", "Rig", "RigError", "field_layout"]
@@ -51,23 +52,6 @@ MASK_OCCUPANCY = 0.05
 # normal, which the model learnt); a ring of the rig that returns less on its normal sweeps is
 # scaled up to it (a sparse 128-beam unit's weak lasers, an open scene's upper rings).
 DENSE_LEVEL = 0.8
-
-
-@dataclasses.dataclass(frozen=True)
-class Mount:
-    """How the unit sits on the vehicle.
-
-    Attributes:
-      rotation: (3, 3) the turn that brings the spin axis onto z (None: level).
-      tilt_deg: angle between the spin axis and the frame's z, degrees.
-      upside_down: the unit hangs upside down (the ground lies above its lasers' cones).
-      height: the optical centre above the ground, metres (None where no ground was seen).
-    """
-
-    rotation: np.ndarray | None = None
-    tilt_deg: float = 0.0
-    upside_down: bool = False
-    height: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -179,7 +163,7 @@ class Rig:
             measured,
             n_rings=n_rings,
             layout=layout,
-            mount=_mount(used[0].xyz, layout, data.grid_min_range),
+            mount=measure_mount(used[0].xyz, layout, data.grid_min_range),
             sensor=key,
             ring_field=not drop_ring and all(c.ring is not None for c in used),
         )
@@ -462,35 +446,6 @@ def _catalogue_key(name: str | None, n_rings: int) -> str | None:
     same = [s for s in entries if s.n_lasers == n_rings]
     entry = (same or entries or [by_name(name)])[0]
     return None if entry is None else entry.key
-
-
-def _mount(xyz, layout: RingLayout | None, min_range: float) -> Mount:
-    """Tilt from the layout's turn; upside down and height from the ground, taken as the most
-    populated 0.1 m height band of the returns 4-30 m out horizontally and at least 0.3 m off
-    the lasers' plane: below the unit on an upright mount, above it on an upside-down one.
-    What the scene suggests (a low ceiling can outnumber the floor): reported, not judged by."""
-    xyz = np.asarray(xyz, np.float64)
-    rotation = None if layout is None or layout.rotation is None else np.asarray(layout.rotation)
-    tilt = 0.0
-    if rotation is not None:
-        xyz = xyz @ rotation.T
-        tilt = off_z_deg(rotation[2, 2])
-    keep = returns_mask(xyz, min_range)
-    horizontal = np.hypot(xyz[:, 0], xyz[:, 1])
-    band = keep & (horizontal > 4.0) & (horizontal < 30.0) & (np.abs(xyz[:, 2]) < 4.0)
-    if np.count_nonzero(band) < 100:
-        return Mount(rotation, tilt)
-    z = xyz[band, 2]
-    edges = np.arange(0.3, 4.05, 0.1)  # nearer than 0.3 m to the lasers' plane: the horizon
-    below, _ = np.histogram(-z, bins=edges)
-    above, _ = np.histogram(z, bins=edges)
-    flipped = above.max() > below.max()
-    counts = above if flipped else below
-    if counts.max() < 50:
-        return Mount(rotation, tilt)
-    peak = int(counts.argmax())
-    height = 0.5 * (edges[peak] + edges[peak + 1])
-    return Mount(rotation, tilt, upside_down=bool(flipped), height=float(height))
 
 
 def _occupancy(cells: RingCells, n_rings: int) -> np.ndarray:
