@@ -268,7 +268,6 @@ def build_dataset(
             _build_shard(path, ids, config)
             bar.update(len(ids))
     else:
-        # A shard cut short leaves no file (shards are written atomically).
         with spawn_pool(workers, keep_freed_memory) as pool:
             futures = {pool.submit(_build_shard, path, ids, config): len(ids) for path, ids in todo}
             for future in as_completed(futures):

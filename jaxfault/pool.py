@@ -23,10 +23,20 @@ __all__ = ["spawn_pool"]
 
 @contextlib.contextmanager
 def spawn_pool(
-    workers: int, initializer: Callable | None = None, initargs: tuple = ()
+    workers: int, initializer: Callable[..., object] | None = None, initargs: tuple = ()
 ) -> Iterator[ProcessPoolExecutor]:
-    """`workers` spawned processes, each running ``initializer(*initargs)`` first (module
-    docstring: what ends them)."""
+    """A process pool that stops with its parent (module docstring).
+
+    Args:
+      workers: the number of spawned processes.
+      initializer: run first in each worker with `initargs`; a module-level function (a
+        spawned worker gets it by pickling), or None.
+      initargs: its arguments.
+
+    Yields:
+      The ``ProcessPoolExecutor``; leaving the block by Ctrl-C or SIGTERM cancels its queued
+      tasks and terminates its workers.
+    """
     context = multiprocessing.get_context("spawn")
     with (
         _exit_on_sigterm(),
@@ -74,7 +84,7 @@ def _terminate_workers(pool: ProcessPoolExecutor) -> None:
         process.terminate()
 
 
-def _init_worker(parent: int, initializer: Callable | None, initargs: tuple) -> None:
+def _init_worker(parent: int, initializer: Callable[..., object] | None, initargs: tuple) -> None:
     """Worker initializer: the caller's, then a thread that exits the worker when `parent` is
     no longer its parent."""
     if initializer is not None:

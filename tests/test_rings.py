@@ -8,6 +8,8 @@ import jax
 import numpy as np
 import pytest
 from conftest import REALDATA, tilted
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from jaxfault.config import DataConfig
 from jaxfault.faults import apply_fault, fault_variant
@@ -21,7 +23,7 @@ from jaxfault.rings import (
     recover_rings,
     ring_accuracy,
 )
-from jaxfault.rings.cones import with_dead
+from jaxfault.rings.cones import SweepAngles, geometry_rings, with_dead
 from jaxfault.sensors import CATALOGUE
 from jaxfault.sim import PRESETS, simulate_scan
 from jaxfault.sweep import returns
@@ -253,18 +255,72 @@ def test_a_frame_shifted_off_the_unit_gets_no_tilt():
 
 def test_no_published_table_shows_a_dead_laser():
     """Every catalogue table as its cones: nothing is inserted for a dead laser (their gaps
-    alternate, stagger and widen towards the edges, none past 1.7 times its neighbours')."""
+    alternate, stagger and widen towards the edges, none past 1.8 times its neighbours')."""
     for key, entry in CATALOGUE.items():
         table = np.sort(np.asarray(entry.elevations_deg, np.float64))
         np.testing.assert_array_equal(with_dead(table), table, err_msg=key)
 
 
-def test_a_run_of_dead_lasers_beside_a_single_one_is_found():
+def test_a_run_of_dead_lasers_is_found():
     """Lasers 0.33 degree apart, three dead in a run and one more two lasers above them: the
-    run's gap (four spacings) is filled with three cones where the lasers were, though a
-    doubled gap lies beside it (its reference was once the widest of the four gaps beside,
-    which found one). The single one beside, a doubled gap next to the run's, is not found."""
+    run's gap (four spacings) is filled with three cones where the lasers were, counted by the
+    finer side's spacing though a doubled gap lies on the other. The single one beside, a
+    doubled gap next to the run's, is not found."""
     table = np.arange(40) * 0.33 - 6.0
     dead = [10, 11, 12, 15]
     full = with_dead(np.delete(table, dead))
     np.testing.assert_allclose(full, np.delete(table, [15]), atol=1e-9)
+
+
+def test_a_single_dead_laser_of_a_published_table_gets_at_most_one_cone_too_many():
+    """Each interior laser of every catalogue table dead in turn: at most one cone too many is
+    inserted for it (where its own gaps were wider than its neighbours'), never a run of them
+    (a laser dead where a sparse spacing meets a dense one, counted by the dense spacing,
+    would get four: the Pandar40P's at -7.15 degrees)."""
+    for key, entry in CATALOGUE.items():
+        table = np.sort(np.asarray(entry.elevations_deg, np.float64))
+        for i in range(1, len(table) - 1):
+            inserted = len(with_dead(np.delete(table, i))) - (len(table) - 1)
+            assert inserted <= 2, (key, i, inserted)
+
+
+def test_split_or_repeated_cones_show_no_dead_laser():
+    """Cones in pairs 0.001 degree apart (one laser split, a label repeated), the pairs a degree
+    apart: no gap is judged against a side holding such a pair, nothing is inserted."""
+    pairs = np.repeat(np.arange(6.0), 2) + np.tile([0.0, 0.001], 6)
+    np.testing.assert_array_equal(with_dead(pairs), pairs)
+    exact = np.repeat(np.arange(6.0), 2)  # a repeated label's cone: zero gaps
+    np.testing.assert_array_equal(with_dead(exact), exact)
+
+
+def test_returns_only_a_cone_inserted_for_a_dead_laser_holds_are_off_their_cones():
+    """A simulated VLP-16 whose 9th laser's returns are smeared evenly between the cones of
+    its neighbours, clear of a third of the gap round each: no peak there, and the cone the
+    gap gets as a dead laser must not count them as on a cone (a dead laser returns
+    nothing), so the confidence falls by their share."""
+    cloud = simulate_scan(0, "urban", sensor=PRESETS["vlp16"])
+    xyz = cloud.xyz.astype(np.float64)
+    smeared = (cloud.ring == 8) & (np.linalg.norm(xyz, axis=1) >= NO_RETURN)
+    table = np.sort(np.asarray(PRESETS["vlp16"].elevations_deg, np.float64))
+    low, high = table[7] + 0.7, table[9] - 0.7  # 2 degrees apart: a third is 0.67
+    elevation = np.random.default_rng(0).uniform(low, high, np.count_nonzero(smeared))
+    xyz[smeared, 2] = np.hypot(xyz[smeared, 0], xyz[smeared, 1]) * np.tan(np.radians(elevation))
+    share = np.count_nonzero(smeared) / np.count_nonzero(np.linalg.norm(xyz, axis=1) >= NO_RETURN)
+    found = geometry_rings(SweepAngles(xyz))
+    assert found.n_rings == 16, found.describe()
+    assert found.confidence <= 1.0 - 0.9 * share, (found.confidence, share)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(8, 128), st.floats(0.1, 3.0), st.integers(0, 2**32 - 1))
+def test_single_dead_lasers_never_give_more_cones_than_the_unit_has(n, spacing, seed):
+    """A table of n lasers with gaps within 10 % of a spacing shows no dead laser; with some
+    of every fourth interior laser dead, the cones inserted are no more than the lasers dead
+    (each single one's gap spans two spacings, never counted as three)."""
+    rng = np.random.default_rng(seed)
+    table = np.r_[0.0, np.cumsum(spacing * rng.uniform(0.9, 1.1, n - 1))] - 10.0
+    assert len(with_dead(table)) == n
+    candidates = np.arange(1 + int(rng.integers(4)), n - 1, 4)
+    dead = candidates[rng.random(len(candidates)) < 0.5]
+    full = with_dead(np.delete(table, dead))
+    assert n - len(dead) <= len(full) <= n, (len(full), n, len(dead))

@@ -34,7 +34,16 @@ def measure_mount(xyz, layout: RingLayout | None, min_range: float) -> Mount:
     """Tilt from the layout's turn; upside down and height from the ground, taken as the most
     populated 0.1 m height band of the returns 4-30 m out horizontally and at least 0.3 m off
     the lasers' plane: below the unit on an upright mount, above it on an upside-down one.
-    What the scene suggests (a low ceiling can outnumber the floor): reported, not judged by."""
+    What the scene suggests (a low ceiling can outnumber the floor): reported, not judged by.
+
+    Args:
+      xyz: (N, 3) one normal sweep, metres, in the frame its file holds it.
+      layout: its ring layout (its ``rotation`` turns the spin axis onto z), or None.
+      min_range: returns nearer than this (metres) are no-returns.
+
+    Returns:
+      A :class:`Mount` (height None where fewer than 100 returns lie in the band).
+    """
     xyz = np.asarray(xyz, np.float64)
     rotation = None if layout is None or layout.rotation is None else np.asarray(layout.rotation)
     tilt = 0.0

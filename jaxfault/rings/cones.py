@@ -123,7 +123,9 @@ def geometry_rings(sweep: SweepAngles) -> Rings:
     """Rings from the sweep's elevations alone: the cones' peaks after the sectors' offsets
     (far returns, extended by near ones beyond their span), refined to the mean of their
     returns, with the dead lasers the gaps show, each return refined for parallax. Source
-    ``geometry``; not trusted with fewer than four cones, and less sure with more than 128."""
+    ``geometry``; not trusted with fewer than four cones, and less sure with more than 128;
+    never surer than the cones found make it (returns that only a cone inserted for a dead
+    laser would hold are off their cones)."""
     offset = elevation_offsets(sweep)
     corrected = sweep.elevation - offset_at(sweep, offset)
     centres = _cone_peaks(corrected[sweep.far])
@@ -141,7 +143,8 @@ def geometry_rings(sweep: SweepAngles) -> Rings:
     centres = _unsplit(centres)
     for _ in range(2):  # refine: centre = mean of the returns within a third of the gap
         centres = np.sort(_cone_means(picked, centres))
-    seen, centres = centres, with_dead(centres)
+    seen = centres
+    centres = with_dead(seen)
     ring = _parallax(sweep, corrected, centres, nearest(corrected, centres))
     layout = RingLayout("geometry", centres, sector_offsets=offset)
     confidence = cone_confidence(sweep, ring, centres, offset)
@@ -341,22 +344,32 @@ def _unsplit(centres: np.ndarray) -> np.ndarray:
 
 
 def with_dead(centres: np.ndarray) -> np.ndarray:
-    """Centres with interpolated entries inserted for dead lasers: a gap between peaks wider
-    than 1.8 times the mean of the two gaps on each side of it, on the wider side, holds
-    round(gap / that mean on the finer side) - 1 lasers. Means of two, so that a table whose
-    gaps alternate (the HDL-64E's between 0.17 and 0.37 degree, the OS0-128's four-laser
-    stagger) shows no dead laser: no published table has a gap past 1.7 times them. A run of
-    dead lasers beside a single one is found (the widest of the four gaps, the reference
-    before, hid it), two single ones a laser apart are not."""
+    """Centres with interpolated entries inserted for dead lasers.
+
+    An interior gap between peaks (not the first or last) wider than 1.8 times the mean of
+    the (up to) two gaps on each side of it, on the wider side, holds round(gap / spacing) - 1
+    lasers. The spacing is the finer side's mean where the sides agree within 1.6 times, else
+    the wider side's (a laser dead where a sparse spacing meets a dense one is not counted by
+    the dense one). Means of two, so that a table whose gaps alternate (the HDL-64E's
+    between 0.17 and 0.37 degree, the OS0-128's four-laser stagger) shows no dead laser, nor
+    does any published table. A run of dead lasers is found; a single one beside a run, or
+    two single ones a laser apart, are not; a single dead laser of a published table gets at
+    most one cone too many (where its own gaps were wider than its neighbours').
+    """
     if len(centres) < 4:
         return centres
     spacing = np.diff(centres)
     out = [centres[0]]
     for i in range(len(spacing)):
         if 0 < i < len(spacing) - 1:
-            sides = (spacing[max(0, i - 2) : i].mean(), spacing[i + 1 : i + 3].mean())
-            if spacing[i] > 1.8 * max(sides):
-                missing = int(round(spacing[i] / min(sides))) - 1
+            before, after = spacing[max(0, i - 2) : i], spacing[i + 1 : i + 3]
+            finer, wider = sorted((before.mean(), after.mean()))
+            # A side holding two cones closer than 0.15 of it (one laser split, a label
+            # repeated: no published table has such a pair) is no reference.
+            near = min(before.min(), after.min())
+            if near > 0.15 * wider and spacing[i] > 1.8 * wider:
+                step = finer if wider < 1.6 * finer else wider
+                missing = min(int(round(spacing[i] / step)) - 1, MAX_LASERS)
                 out.extend(centres[i] + spacing[i] * np.arange(1, missing + 1) / (missing + 1))
         out.append(centres[i + 1])
     return np.asarray(out)
