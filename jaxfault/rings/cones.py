@@ -147,12 +147,12 @@ def geometry_rings(sweep: SweepAngles) -> Rings:
     centres = with_dead(seen)
     ring = _parallax(sweep, corrected, centres, nearest(corrected, centres))
     layout = RingLayout("geometry", centres, sector_offsets=offset)
-    confidence = cone_confidence(sweep, ring, centres, offset)
+    far = corrected[sweep.far]
+    confidence = _on_cones(far, ring[sweep.far], centres)
     if len(centres) > len(seen):
         # A dead laser returns nothing: returns that only a cone inserted for one puts on
         # a cone (a wide gap they fill: cones smeared, a frame off the unit) are off them.
-        seen_ring = nearest(corrected, seen)
-        confidence = min(confidence, cone_confidence(sweep, seen_ring, seen, offset))
+        confidence = min(confidence, _on_cones(far, nearest(far, seen), seen))
     if len(centres) > 128:  # no spinning lidar has more lasers: cones split by parallax
         confidence *= 128 / len(centres)
     if len(centres) < 4:  # a cloud whose cones were not found, not a unit with 1-3 lasers
@@ -416,15 +416,19 @@ def medians(values: np.ndarray, label: np.ndarray, n: int) -> np.ndarray:
 
 def cone_confidence(sweep: SweepAngles, ring: np.ndarray, centres: np.ndarray, offset) -> float:
     """Share of far returns within a third of the local ring gap of their ring's centre."""
+    corrected = (sweep.elevation - offset_at(sweep, offset))[sweep.far]
+    return _on_cones(corrected, ring[sweep.far], centres)
+
+
+def _on_cones(elevation: np.ndarray, ring: np.ndarray, centres: np.ndarray) -> float:
+    """:func:`cone_confidence` of returns at these (offset-corrected) elevations."""
     if len(centres) == 0:
         return 0.0
-    far = sweep.far
-    corrected = (sweep.elevation - offset_at(sweep, offset))[far]
-    r = np.clip(ring[far], 0, len(centres) - 1)
     if len(centres) == 1:
         return 1.0
+    r = np.clip(ring, 0, len(centres) - 1)
     local = local_gaps(centres)
-    ok = np.abs(corrected - centres[r]) <= local[r] / 3.0
+    ok = np.abs(elevation - centres[r]) <= local[r] / 3.0
     return float(np.mean(ok)) if len(ok) else 0.0
 
 
