@@ -11,7 +11,7 @@ does. ``benchmarks/real.py`` prints the table of
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 
 import jax
 import numpy as np
@@ -78,6 +78,7 @@ def check_sweeps(
     seed: int = 0,
     rigs: Mapping | None = None,
     frame: Callable[[np.ndarray], np.ndarray] | None = None,
+    variants: Sequence[str] | None = None,
 ) -> list[SweepResult]:
     """Classifies every sweep as it is and with `draws` draws of each fault variant.
 
@@ -93,9 +94,14 @@ def check_sweeps(
         holds them (a tilted unit's vehicle frame, say): the faults act in the sensor's own
         frame, as they happen, and the sweep and each faulted copy are then moved by it and
         judged without a ring field, each numbered afresh (no rig: not with `rigs`).
+      variants: the :data:`FAULT_VARIANTS` to draw (all by default); a draw's key does not
+        depend on which others are drawn.
     """
     if frame is not None and rigs is not None:
         raise ValueError("a frame judges without a rig: give frame or rigs, not both")
+    unknown = set(variants or ()) - set(FAULT_VARIANTS)
+    if unknown:
+        raise ValueError(f"unknown fault variants {sorted(unknown)}; known: {FAULT_VARIANTS}")
     data = predictor.config.data
     results = []
     root = jax.random.key(seed)
@@ -112,6 +118,8 @@ def check_sweeps(
             _result(name, "normal", -1, 0, *_judge(predictor, cloud, rig, ringless, frame))
         )
         for v, (variant, class_id, config) in enumerate(fault_variants(data.faults)):
+            if variants is not None and variant not in variants:
+                continue
             for i in range(draws):
                 key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, s), v), i)
                 faulted, _ = apply_fault(class_id, cloud, key, config)

@@ -120,12 +120,28 @@ def test_each_example_says_the_share_of_returns_its_fault_removed(hdl32e_results
             assert 0.0 < r.removed <= 1.0, r
 
 
+def test_a_subset_of_the_variants_draws_the_same_faults(shipped, realdata, hdl32e_results):
+    name = "nuscenes_hdl32e.pcd.bin"
+    cloud = read_points(realdata / name)
+    subset = check_sweeps(shipped, {name: cloud}, draws=3, seed=0, variants=["global_occlusion"])
+    whole = [
+        r for r in hdl32e_results if r.sweep == name and r.variant in ("normal", "global_occlusion")
+    ]
+    assert [(r.variant, r.seed, r.removed) for r in subset] == [
+        (r.variant, r.seed, r.removed) for r in whole
+    ]
+    with pytest.raises(ValueError, match="unknown fault variants"):
+        check_sweeps(shipped, {name: cloud}, variants=["dirt"])
+
+
 @pytest.mark.parametrize("name", ["pandar40p.npz", "pandarqt64.npz"])
 def test_shipped_model_sees_a_dirty_window_on_a_dual_return_unit(shipped, realdata, name):
     """Dual-return sweeps report every firing twice: random removal of 30-50 % of the
     returns empties few firings, and a grid of firings alone would call it normal."""
-    results = check_sweeps(shipped, {name: read_points(realdata / name)}, draws=3, seed=1)
-    rows = [r for r in results if r.variant == "global_occlusion"]
+    cloud = read_points(realdata / name)
+    results = check_sweeps(shipped, {name: cloud}, draws=3, seed=1, variants=["global_occlusion"])
+    assert [r.variant for r in results] == ["normal"] + ["global_occlusion"] * 3
+    rows = results[1:]
     assert [CLASSES[r.predicted] for r in rows] == ["global_occlusion"] * 3
     assert min(r.c_model for r in rows) >= C_THRESH
 
