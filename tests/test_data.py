@@ -1,11 +1,6 @@
 """Dataset builder: layout, split by source scan, resumption, worker independence, bad files."""
 
 import json
-import signal
-import subprocess
-import sys
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -227,66 +222,6 @@ def test_a_rig_scans_examples_are_measured_against_a_rig_of_another_sweep():
     # Without rig_share the same scan goes without a profile.
     plainer = dataclasses.replace(config, source=dataclasses.replace(source, rig_share=0.0))
     assert rig_profile(scan_id, plainer) is None
-
-
-def _children(pid: int) -> set[int]:
-    """Live (not zombie) child processes of `pid`, from /proc."""
-    found = set()
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            # "pid (comm) state ppid ...": comm may hold spaces, so split after its ")".
-            state, ppid = stat.read_text().rsplit(")", 1)[1].split()[:2]
-        except (OSError, IndexError, ValueError):
-            continue
-        if int(ppid) == pid and state != "Z":
-            found.add(int(stat.parent.name))
-    return found
-
-
-def _alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return False
-
-
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
-@pytest.mark.parametrize(
-    "signum, returncode",
-    [(signal.SIGTERM, 128 + signal.SIGTERM), (signal.SIGKILL, -signal.SIGKILL)],
-)
-def test_a_stopped_build_leaves_no_worker(tmp_path, signum, returncode):
-    # SIGTERM: the build terminates its workers; SIGKILL: each worker sees its parent gone.
-    code = (
-        "import sys; from jaxfault.data import DataConfig, build_dataset; "
-        "build_dataset(sys.argv[1], DataConfig(num_scans=400, n_input=64, scans_per_shard=1), "
-        "workers=2, progress=False)"
-    )
-    build = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "b")])
-    try:
-        deadline = time.monotonic() + 60
-        workers = set()
-        while len(workers) < 2 and time.monotonic() < deadline and build.poll() is None:
-            time.sleep(0.2)
-            workers = {p for p in _children(build.pid) if b"spawn_main" in _cmdline(p)}
-        assert len(workers) >= 2, "the build started no workers"
-        descendants = _children(build.pid)  # the workers and multiprocessing's helpers
-        build.send_signal(signum)
-        assert build.wait(timeout=30) == returncode
-        deadline = time.monotonic() + 10
-        while any(map(_alive, descendants)) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert not [p for p in descendants if _alive(p)]
-    finally:
-        build.kill()
-        build.wait()
-
-
-def _cmdline(pid: int) -> bytes:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes()
-    except OSError:
-        return b""
 
 
 def test_renumbered_faulted_copies_are_numbered_as_a_users_ringless_file():

@@ -8,7 +8,8 @@ caller writes them (:func:`jaxfault.audit.parts.write_atomic`). Every worker is 
 recording.
 
 * Local, one worker: this process, with a progress bar over frames. Local, N workers: a
-  ``concurrent.futures`` process pool (spawned processes, each with its own Auditor), with a
+  pool of spawned processes, each with its own Auditor (:func:`jaxfault.pool.spawn_pool`:
+  Ctrl-C or SIGTERM terminate them, and they exit if the audit is killed outright), with a
   bar over recordings.
 * Ray: ``ray.data`` over the list of recordings, one block each, ``map_batches`` on a fixed
   pool of N actors (``ActorPoolStrategy(size=N)``, one CPU each); the thread limit goes in
@@ -80,14 +81,13 @@ def run_local(
             if cpus is not None:
                 unpin(cpus)
         return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
 
-    context = multiprocessing.get_context("spawn")  # no JAX state inherited from a fork
+    from jaxfault.pool import spawn_pool
+
+    # Spawned (no JAX state inherited from a fork); Ctrl-C or SIGTERM stop the workers.
     with (
-        ProcessPoolExecutor(
-            workers, mp_context=context, initializer=_start_worker, initargs=(settings, one_core)
-        ) as pool,
+        spawn_pool(workers, _start_worker, (settings, one_core)) as pool,
         _bar(len(todo), "recording", progress) as bar,
     ):
         futures = {pool.submit(_audit_in_worker, log): position for position, log in todo}
