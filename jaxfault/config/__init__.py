@@ -1,5 +1,6 @@
 """Every configuration of the package (how a config file is loaded, overridden and saved:
-:mod:`jaxfault.configfile`, whose names this module re-exports).
+:mod:`jaxfault.config.file`; the faults' configurations: :mod:`jaxfault.config.faults`; the
+verifier's: :mod:`jaxfault.config.verifier`; this package re-exports their names).
 
 The frozen dataclasses of every stage live here (they are re-exported by the modules that use
 them: ``jaxfault.data.DataConfig``, ``jaxfault.models.ModelConfig``, ...), so that anything
@@ -10,10 +11,15 @@ neither the training code nor the simulator.
 from __future__ import annotations
 
 import dataclasses
-import math
 
-from jaxfault import C_THRESH, CLASSES
-from jaxfault.configfile import (
+from jaxfault import CLASSES
+from jaxfault.config.faults import (
+    ChannelFailureConfig,
+    FaultConfig,
+    GlobalOcclusionConfig,
+    PartialOcclusionConfig,
+)
+from jaxfault.config.file import (
     apply_overrides,
     differing_fields,
     differing_text,
@@ -23,6 +29,7 @@ from jaxfault.configfile import (
     parse_value,
     to_json,
 )
+from jaxfault.config.verifier import VerifierConfig
 
 __all__ = [
     "AugmentConfig",
@@ -63,117 +70,6 @@ def sensor_presets() -> tuple[str, ...]:
 
 MODELS = ("hybrid", "gcn3d", "pointnet2", "pointnext", "cnn", "grid")
 GRID_MODELS = MODELS  # every model can take the occupancy branch ("grid" is nothing else)
-
-
-def _check_range(name, value, low=-math.inf, high=math.inf):
-    if len(value) != 2 or not low <= value[0] <= value[1] <= high:
-        raise ValueError(f"{name} must be a (low, high) pair within [{low}, {high}], got {value}")
-
-
-@dataclasses.dataclass(frozen=True)
-class ChannelFailureConfig:
-    """Channel failure.
-
-    Attributes:
-      method: ``clusters`` (the paper's), ``rings`` (whole laser channels, jittable) or
-        ``mixed`` (each draw picks one of the two with even odds, from its key: a channel
-        failure on a real sensor is dead lasers as often as it is lost structures).
-      z_band: the dense band ``[z_min^K, z_max^K]`` in metres, sensor frame. The paper gives no
-        numbers; for an HDL-32E about 1.84 m above the road the ground lies near z = -1.84, and
-        most returns of a sweep lie on it, so the default band is the ground +- 0.6 m (road,
-        curbs, kerb-side clutter). Everything above it (walls, vehicles, trees) is "sparse".
-      n_kmeans: KMeans clusters on z inside the band (paper: 50).
-      kmeans_fit_points: KMeans is fitted on an evenly strided subset of at most this many band
-        points, then every band point is assigned to its nearest centre (same clusters on 1-D
-        data, a fraction of the time).
-      dbscan_eps, dbscan_min_samples: DBSCAN on xyz outside the band (paper: 0.5 m, 5).
-        DBSCAN noise points belong to no cluster and are never removed: channel failure stays a
-        removal of whole structures, unlike global occlusion's point-by-point removal.
-      dbscan_max_points: above this many points outside the band (a 128-beam sweep holds
-        several hundred thousand), DBSCAN runs on `dbscan_voxel` m voxels, each weighted by
-        its points (``sample_weight``), and every point takes its voxel's cluster: exact
-        DBSCAN keeps every neighbourhood in memory, over 20 GB for a dense 128-beam sweep.
-      p_drop: range of the fraction of clusters (or of the cloud's channels) removed
-        (paper: U[0.3, 0.8]).
-      n_rings: laser channels assumed by the jittable :func:`ring_failure_mask` when called
-        directly; :func:`channel_failure` uses the cloud's own ring count (its ``ring`` field,
-        or rings recovered by :func:`jaxfault.sweep.rings_of`).
-      band_around_ground: centre the dense band on the cloud's ground, the mode of the z
-        histogram (0.1 m bins) of the points 1-20 m away horizontally (nearer ones are the
-        ego vehicle: a roof is no ground), +- `band_half_width`;
-        `z_band` is then unused. Mounting heights differ between vehicles, and a fixed band
-        would miss the ground of a sensor 0.5 m or 2.5 m above it. False uses `z_band`.
-      band_half_width: half height of that band, metres.
-    """
-
-    method: str = "clusters"
-    z_band: tuple[float, float] = (-2.44, -1.24)
-    n_kmeans: int = 50
-    kmeans_fit_points: int = 8192
-    dbscan_eps: float = 0.5
-    dbscan_min_samples: int = 5
-    dbscan_max_points: int = 60_000
-    dbscan_voxel: float = 0.1
-    p_drop: tuple[float, float] = (0.3, 0.8)
-    n_rings: int = 32
-    band_around_ground: bool = True
-    band_half_width: float = 0.6
-
-    def __post_init__(self):
-        if self.method not in ("clusters", "rings", "mixed"):
-            raise ValueError(
-                f"channel failure method must be clusters, rings or mixed, got {self.method!r}"
-            )
-        _check_range("p_drop", self.p_drop, 0.0, 1.0)
-        _check_range("z_band", self.z_band)
-
-
-@dataclasses.dataclass(frozen=True)
-class GlobalOcclusionConfig:
-    """Global occlusion: each point removed independently with p_remove ~ U[range] (paper)."""
-
-    p_remove: tuple[float, float] = (0.3, 0.5)
-
-    def __post_init__(self):
-        _check_range("p_remove", self.p_remove, 0.0, 1.0)
-
-
-@dataclasses.dataclass(frozen=True)
-class PartialOcclusionConfig:
-    """Partial occlusion: K cylindrical sectors, points inside removed with probability r_del.
-
-    Attributes:
-      n_sectors: K ~ U{low..high} (paper: 1..4).
-      width_deg: sector azimuth width ~ U[range] (paper: 25-45 degrees); centre ~ U[0, 360).
-      rho_mask: sector radius limit ~ U[range], metres. The paper gives no distribution; 10 m is
-        a nearby obstacle or a smear on the window that still lets far returns through, 50 m
-        (the range box) blocks the whole sector.
-      z_low, z_high: the sector's vertical range, each ~ U[range] in metres (sensor frame). The
-        paper gives none; the defaults always reach below the ground (z < -1.84) half of the time
-        or more and up to between 0.5 m and the top of the box.
-      r_del: deletion probability inside a sector ~ U[range] (paper: 0.5-1.0).
-    """
-
-    n_sectors: tuple[int, int] = (1, 4)
-    width_deg: tuple[float, float] = (25.0, 45.0)
-    rho_mask: tuple[float, float] = (10.0, 50.0)
-    z_low: tuple[float, float] = (-3.0, -2.0)
-    z_high: tuple[float, float] = (0.5, 3.0)
-    r_del: tuple[float, float] = (0.5, 1.0)
-
-    def __post_init__(self):
-        if not 1 <= self.n_sectors[0] <= self.n_sectors[1]:
-            raise ValueError(f"n_sectors must satisfy 1 <= low <= high, got {self.n_sectors}")
-        for name in ("width_deg", "rho_mask", "z_low", "z_high"):
-            _check_range(name, getattr(self, name))
-        _check_range("r_del", self.r_del, 0.0, 1.0)
-
-
-@dataclasses.dataclass(frozen=True)
-class FaultConfig:
-    channel_failure: ChannelFailureConfig = ChannelFailureConfig()
-    global_occlusion: GlobalOcclusionConfig = GlobalOcclusionConfig()
-    partial_occlusion: PartialOcclusionConfig = PartialOcclusionConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -443,90 +339,6 @@ class AugmentConfig:
     rotation_deg: float = 180.0
     translation: tuple[float, float, float] = (0.2, 0.2, 0.05)
     jitter: float = 0.01
-
-
-@dataclasses.dataclass(frozen=True)
-class VerifierConfig:
-    """Thresholds of the stepwise verifier (benchmarks/README.md: how the defaults were measured).
-
-    Attributes:
-      n_thresh: minimum points in range per sweep until the sensor's own reference is
-        learnt (and never less after): an absolute floor. Sensors differ by an order of
-        magnitude in returns per sweep (benchmarks/README.md: the counts of the shared real
-        sweeps), so the floor is low: a sensor that has all but stopped returning.
-      n_thresh_fraction: once `reference_frames` clean frames have been seen, the count
-        threshold is this fraction of their median point count (but at least `n_thresh`):
-        the expectation is learnt from the sensor itself, at its own rate, beam count and
-        mounting. 0.25 fires when three quarters of the returns are gone, below anything the
-        faults the model knows produce (at most 50 % removed by global occlusion).
-      reference_frames: clean frames (no flag, no error) whose point counts form the
-        reference; 0 keeps the absolute `n_thresh` for ever.
-      t_thresh: acquisition duration (seconds) that sets a timer flag: 1.5 periods at 10 Hz.
-      t_counter_thresh: more consecutive timer flags than this conclude an acquisition error.
-      c_thresh: model confidence ``1 - p(normal)`` that sets a lidar-fault flag.
-      l_counter_thresh: more consecutive lidar-fault flags than this conclude a lidar fault.
-        These two come from ``benchmarks/stream.py``'s replay of normal frames and fault
-        episodes through the shipped model: the pair with the fewest false alarms among those
-        that miss no more episodes than any setting does (benchmarks/README.md, "Streaming
-        detector": the replay).
-      clear_frames: consecutive clean frames that clear a latched fault.
-      stale_timeout: seconds without a frame before the level turns STALE.
-      occupancy: run the occupancy stage (False: the paper's three stages only).
-      occupancy_frames: clean frames whose median occupancy is the baseline (1 s at 10 Hz).
-      occupancy_min_frames: clean frames needed before the stage judges at all.
-      occupancy_max_age_s: a baseline whose newest frame is older than this is dropped and
-        learnt again (after a gap in the stream: the scene has moved on), except while a
-        fault is latched: then it stays the baseline from before the fault.
-      occupancy_reliable: a cell (ring x sector) is judged only where the baseline returned
-        at least this share of its slots.
-      occupancy_sector_drop: share of a sector's expected returns (over the rings that see
-        the ground all round) lost that flags it as blocked. Partial occlusion deletes 50 % or
-        more within its radius, a passing vehicle returns itself.
-      occupancy_ring_drop: share of a ring's expected returns lost that calls it dead.
-      occupancy_whole_drop: share of the expected returns lost over the whole sweep, spread
-        over 75 % of the sectors, that calls it thinned (global occlusion removes 30-50 %).
-      name, hardware_id: the diagnostic's name and hardware id.
-    """
-
-    n_thresh: int = 1000
-    n_thresh_fraction: float = 0.25
-    reference_frames: int = 10
-    t_thresh: float = 0.15
-    t_counter_thresh: int = 2
-    c_thresh: float = C_THRESH
-    l_counter_thresh: int = 3
-    clear_frames: int = 10
-    stale_timeout: float = 0.5
-    occupancy: bool = True
-    occupancy_frames: int = 10
-    occupancy_min_frames: int = 5
-    occupancy_max_age_s: float = 2.0
-    occupancy_reliable: float = 0.75
-    occupancy_sector_drop: float = 0.4
-    occupancy_ring_drop: float = 0.9
-    occupancy_whole_drop: float = 0.2
-    name: str = "jaxfault: lidar fault detector"
-    hardware_id: str = "lidar"
-
-    def __post_init__(self):
-        if not 0.0 <= self.n_thresh_fraction < 1.0:
-            raise ValueError(f"n_thresh_fraction must lie in [0, 1), got {self.n_thresh_fraction}")
-        names = ("n_thresh", "reference_frames", "t_counter_thresh", "l_counter_thresh")
-        for name in (*names, "clear_frames", "occupancy_frames", "occupancy_min_frames"):
-            if getattr(self, name) < 0 or getattr(self, name) != int(getattr(self, name)):
-                raise ValueError(
-                    f"{name} must be a non-negative integer, got {getattr(self, name)}"
-                )
-        if not 0.0 <= self.c_thresh <= 1.0:
-            raise ValueError(f"c_thresh must lie in [0, 1], got {self.c_thresh}")
-        if self.t_thresh <= 0 or self.stale_timeout <= 0 or self.occupancy_max_age_s <= 0:
-            raise ValueError("t_thresh, stale_timeout and occupancy_max_age_s must be positive")
-        if not 1 <= self.occupancy_min_frames <= max(self.occupancy_frames, 1):
-            raise ValueError("occupancy_min_frames must lie in [1, occupancy_frames]")
-        for name in ("occupancy_reliable", "occupancy_sector_drop", "occupancy_ring_drop",
-                     "occupancy_whole_drop"):  # fmt: skip
-            if not 0.0 < getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must lie in (0, 1], got {getattr(self, name)}")
 
 
 @dataclasses.dataclass(frozen=True)
