@@ -85,10 +85,9 @@ def _terminate_workers(pool: ProcessPoolExecutor) -> None:
 
 
 def _init_worker(parent: int, initializer: Callable[..., object] | None, initargs: tuple) -> None:
-    """Worker initializer: the caller's, then a thread that exits the worker when `parent` is
-    no longer its parent."""
-    if initializer is not None:
-        initializer(*initargs)
+    """Worker initializer: a thread that exits the worker when `parent` is no longer its
+    parent (started first: the caller's initializer may take seconds, loading a model), then
+    the caller's."""
 
     def watch():
         while os.getppid() == parent:
@@ -96,3 +95,5 @@ def _init_worker(parent: int, initializer: Callable[..., object] | None, initarg
         os._exit(1)
 
     threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+    if initializer is not None:
+        initializer(*initargs)

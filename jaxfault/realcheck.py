@@ -11,7 +11,7 @@ does. ``benchmarks/real.py`` prints the table of
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 
 import jax
 import numpy as np
@@ -78,9 +78,10 @@ def check_sweeps(
     seed: int = 0,
     rigs: Mapping | None = None,
     frame: Callable[[np.ndarray], np.ndarray] | None = None,
-    variants: Sequence[str] | None = None,
+    variants: tuple[str, ...] | list[str] | None = None,
 ) -> list[SweepResult]:
-    """Classifies every sweep as it is and with `draws` draws of each fault variant.
+    """Classifies every sweep as it is and with `draws` draws of each fault variant (of
+    `variants`).
 
     Args:
       predictor: a :class:`jaxfault.predict.Predictor`.
@@ -99,6 +100,8 @@ def check_sweeps(
     """
     if frame is not None and rigs is not None:
         raise ValueError("a frame judges without a rig: give frame or rigs, not both")
+    if isinstance(variants, str):
+        raise TypeError(f"variants is a list of fault variants, got the string {variants!r}")
     unknown = set(variants or ()) - set(FAULT_VARIANTS)
     if unknown:
         raise ValueError(f"unknown fault variants {sorted(unknown)}; known: {FAULT_VARIANTS}")

@@ -30,8 +30,9 @@ AUDIT = (
         (BUILD, signal.SIGTERM, 128 + signal.SIGTERM),
         (BUILD, signal.SIGKILL, -signal.SIGKILL),
         (AUDIT, signal.SIGTERM, 128 + signal.SIGTERM),
+        (AUDIT, signal.SIGKILL, -signal.SIGKILL),
     ],
-    ids=["build-sigterm", "build-sigkill", "audit-sigterm"],
+    ids=["build-sigterm", "build-sigkill", "audit-sigterm", "audit-sigkill"],
 )
 def test_a_stopped_pool_leaves_no_worker(tmp_path, code, signum, returncode):
     # SIGTERM: the owner terminates its workers; SIGKILL: each worker sees its parent gone.

@@ -132,6 +132,8 @@ def test_a_subset_of_the_variants_draws_the_same_faults(shipped, realdata, hdl32
     ]
     with pytest.raises(ValueError, match="unknown fault variants"):
         check_sweeps(shipped, {name: cloud}, variants=["dirt"])
+    with pytest.raises(TypeError, match="the string"):
+        check_sweeps(shipped, {name: cloud}, variants="global_occlusion")
 
 
 @pytest.mark.parametrize("name", ["pandar40p.npz", "pandarqt64.npz"])

@@ -27,6 +27,7 @@ import logging
 import os
 import warnings
 from collections.abc import Callable, Sequence
+from concurrent.futures import as_completed
 from pathlib import Path
 
 from jaxfault.audit.worker import (
@@ -37,6 +38,7 @@ from jaxfault.audit.worker import (
     thread_env,
     unpin,
 )
+from jaxfault.pool import spawn_pool
 
 __all__ = ["RAY_MISSING", "RayAuditor", "run_local", "run_ray"]
 
@@ -81,10 +83,6 @@ def run_local(
             if cpus is not None:
                 unpin(cpus)
         return
-    from concurrent.futures import as_completed
-
-    from jaxfault.pool import spawn_pool
-
     # Spawned (no JAX state inherited from a fork); Ctrl-C or SIGTERM stop the workers.
     with (
         spawn_pool(workers, _start_worker, (settings, one_core)) as pool,

@@ -2,10 +2,10 @@
 :mod:`jaxfault.config.file`; the faults' configurations: :mod:`jaxfault.config.faults`; the
 verifier's: :mod:`jaxfault.config.verifier`; this package re-exports their names).
 
-The frozen dataclasses of every stage live here (they are re-exported by the modules that use
-them: ``jaxfault.data.DataConfig``, ``jaxfault.models.ModelConfig``, ...), so that anything
-that only *reads* a saved configuration, the predictor and the verifier among them, needs
-neither the training code nor the simulator.
+The frozen dataclasses of every stage live in this package (they are re-exported by the
+modules that use them: ``jaxfault.data.DataConfig``, ``jaxfault.models.ModelConfig``, ...), so
+that anything that only *reads* a saved configuration, the predictor and the verifier among
+them, needs neither the training code nor the simulator.
 """
 
 from __future__ import annotations

@@ -39,9 +39,9 @@ class ChannelFailureConfig:
         DBSCAN keeps every neighbourhood in memory, over 20 GB for a dense 128-beam sweep.
       p_drop: range of the fraction of clusters (or of the cloud's channels) removed
         (paper: U[0.3, 0.8]).
-      n_rings: laser channels assumed by the jittable :func:`ring_failure_mask` when called
-        directly; :func:`channel_failure` uses the cloud's own ring count (its ``ring`` field,
-        or rings recovered by :func:`jaxfault.sweep.rings_of`).
+      n_rings: laser channels assumed by the jittable :func:`jaxfault.faults.ring_failure_mask`
+        when called directly; :func:`jaxfault.faults.channel_failure` uses the cloud's own ring
+        count (its ``ring`` field, or rings recovered by :func:`jaxfault.sweep.rings_of`).
       band_around_ground: centre the dense band on the cloud's ground, the mode of the z
         histogram (0.1 m bins) of the points 1-20 m away horizontally (nearer ones are the
         ego vehicle: a roof is no ground), +- `band_half_width`;
@@ -115,6 +115,8 @@ class PartialOcclusionConfig:
 
 @dataclasses.dataclass(frozen=True)
 class FaultConfig:
+    """The three fault generators' configurations, one per fault class."""
+
     channel_failure: ChannelFailureConfig = ChannelFailureConfig()
     global_occlusion: GlobalOcclusionConfig = GlobalOcclusionConfig()
     partial_occlusion: PartialOcclusionConfig = PartialOcclusionConfig()
