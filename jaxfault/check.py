@@ -12,7 +12,9 @@ against a rig, and also names the dead rings, blocked sectors and whole-sweep th
 the verifier's occupancy stage finds against the rig's normal sweeps; where the model calls
 the sweep normal, dead rings or a thinned sweep decide the verdict
 (:mod:`jaxfault.rig.against`; ``decided_by: rig``), and a blocked sector does where the
-model's most likely class is partial occlusion too (``decided_by: model and rig``).
+model's most likely class is partial occlusion too (``decided_by: model and rig``). Without
+``--rig``, a partial occlusion or channel failure verdict comes with a note: a single sweep of an
+unknown rig cannot tell its vehicle's body or its absent lasers from a fault.
 ``--plot OUT.png`` draws each sweep's firing grid (with those marks and the rig's static
 mask) beside a top view of its points (:func:`jaxfault.plots.sweep_figure`;
 docs/pictures.md).
@@ -62,7 +64,9 @@ def check_file(
     with ``against_rig``: the dead rings, blocked sectors and whole-sweep thinning found
     against it (:func:`jaxfault.rig.against.against_rig`), whose ``fault_class`` is the
     verdict where the model calls the sweep normal (and a blocked sector partial occlusion
-    where that is the model's most likely class). With `plot`, the sweep's
+    where that is the model's most likely class). Without a rig, a partial occlusion or
+    channel failure verdict has a ``hint``: what a rig's own nature does alike, and how a rig
+    learnt from its normal sweeps tells (:data:`RIG_NATURE`). With `plot`, the sweep's
     picture is written there as a PNG (any file that was read; ``plot`` in the dict)."""
     c_thresh = C_THRESH if c_thresh is None else c_thresh
     row, cloud, sweep = _check(predictor, path, drop_ring, c_thresh, rig)
@@ -112,19 +116,30 @@ def _check(predictor, path, drop_ring: bool, c_thresh: float, rig):
     # The verifier's rule (flagged or normal, and a flagged sweep's most likely fault), then
     # what the rig's normal sweeps alone say is missing.
     verdict, decided_by = judge(probs, marks, c_thresh)
-    return (
-        {
-            **out,
-            "verdict": verdict,
-            "decided_by": decided_by,
-            "probabilities": {
-                name: round(float(p), 4) for name, p in zip(CLASSES, probs, strict=True)
-            },
-            "c_model": round(c_model(probs), 4),
-        },
-        cloud,
-        sweep,
-    )
+    out = {
+        **out,
+        "verdict": verdict,
+        "decided_by": decided_by,
+        "probabilities": {name: round(float(p), 4) for name, p in zip(CLASSES, probs, strict=True)},
+        "c_model": round(c_model(probs), 4),
+    }
+    if rig is None and verdict in RIG_NATURE:
+        out["hint"] = RIG_NATURE[verdict]
+    return out, cloud, sweep
+
+
+# What a rig's own nature looks like to a single sweep judged without a rig: the same marks in
+# every normal sweep of that rig. Said beside such a verdict, with the way to tell.
+_LEARN = (
+    "; if the rig's normal sweeps show it too, it is the rig's: learn the rig from them "
+    "(python -m jaxfault.rig learn NORMAL ... --out RIG.json) and check against it (--rig RIG.json)"
+)
+RIG_NATURE = {
+    "partial_occlusion": "judged without a rig: the vehicle's own body, a second unit, a mast or "
+    "a bracket hide sectors as a blockage does" + _LEARN,
+    "channel_failure": "judged without a rig: lasers absent or weak on this unit, or a sparse "
+    "scene, leave rings dark as dead lasers do" + _LEARN,
+}
 
 
 def _figure(row: dict, cloud, sweep, rig, c_thresh: float):
@@ -251,6 +266,8 @@ def _text(row: dict) -> str:
                 "  verdict from a blocked sector against the rig and the model's most likely "
                 f"class (below its threshold, c_model {row['c_model']:.2f})"
             )
+    if "hint" in row:
+        lines.append(f"  note: {row['hint']}")
     if "plot" in row:
         lines.append(f"  picture: {row['plot']}")
     if row.get("reason"):

@@ -200,6 +200,22 @@ def test_check_names_the_lasers_the_sensor_has_and_the_ones_seen(shipped, tmp_pa
     assert ringless["seen"] == 15 and ringless["source"] != "field"
 
 
+def test_a_fault_judged_without_a_rig_says_how_a_rig_would_tell(shipped, hidden_rig, tmp_path):
+    from jaxfault.check import _text
+
+    blocked, normal = tmp_path / "blocked.npz", tmp_path / "normal.npz"
+    write_points(blocked, _blocked(simulate_scan(4, "urban", sensor=HIDDEN), 40.0, 80.0))
+    write_points(normal, simulate_scan(0, "urban", sensor=PRESETS["vlp32c"]))
+    row = check_file(shipped, blocked)
+    assert row["verdict"] == "partial_occlusion", row
+    assert "without a rig" in row["hint"] and "python -m jaxfault.rig learn" in row["hint"]
+    assert f"note: {row['hint']}" in _text(row)
+    against = check_file(shipped, blocked, rig=hidden_rig)
+    assert against["verdict"] == "partial_occlusion" and "hint" not in against
+    assert check_file(shipped, normal)["verdict"] == "normal"
+    assert "hint" not in check_file(shipped, normal)
+
+
 def test_learning_refuses_an_empty_or_unmeasurable_sweep():
     with pytest.raises(RigError, match="returns: no rig in it"):
         Rig.learn([PointCloud(np.zeros((100, 3), np.float32))])
