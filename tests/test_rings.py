@@ -242,6 +242,32 @@ def test_dead_lasers_on_a_real_sweep_still_match_its_table():
     assert np.mean(found.ring == faulted.ring) >= 0.9  # the same ids, not shifted ones
 
 
+@pytest.mark.parametrize("name, seed", [("pandar_ot128", 0), ("pandar_ot128", 2), ("pandar64", 1)])
+def test_a_dense_unit_with_most_lasers_dead_keeps_its_table(name, seed):
+    """A dense unit (lasers 0.1-0.17 degree apart) with about 70 % of its lasers dead, its
+    points shuffled: the live ones' cones, some 0.1 degree apart beside gaps of a degree, are
+    no split cones, and match the published table (before: the histogram was smoothed until
+    they merged, 10-18 cones from geometry and 7-24 % of the returns right)."""
+    cloud = simulate_scan(seed, "highway", sensor=PRESETS[name])
+    rng = np.random.default_rng(seed)
+    alive = rng.random(len(PRESETS[name].elevations_deg)) < 0.3
+    xyz, ring = cloud.xyz[alive[cloud.ring]], cloud.ring[alive[cloud.ring]]
+    perm = rng.permutation(len(xyz))
+    found = recover_rings(xyz[perm].astype(np.float64))
+    assert found.source == "table" and found.trusted, found.describe()
+    assert ring_accuracy(found.ring, ring[perm]) >= 0.99
+
+
+def test_no_cone_of_a_published_table_looks_split():
+    """Every catalogue table as its peaks: at most the one close pair the finest scale allows
+    (the HDL-64E's 0.09 degree beside 0.32); the Pandar64's pairs (0.16 beside 0.82) are its
+    own."""
+    from jaxfault.rings.cones import _close_pairs
+
+    for key, entry in CATALOGUE.items():
+        assert _close_pairs(np.sort(np.asarray(entry.elevations_deg))) <= 1, key
+
+
 def test_a_frame_shifted_off_the_unit_gets_no_tilt():
     """A level HDL-32E's sweep moved 1 m forward and 1.8 m up (a vehicle frame with a lever
     arm): no axis through the frame's origin lays its returns on sharp cones, so no tilt is

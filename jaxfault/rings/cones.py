@@ -295,12 +295,24 @@ def _cone_peaks(sample: np.ndarray) -> np.ndarray:
     centres = np.zeros(0)
     for sigma in (2.0, 5.0, 15.0, 40.0):  # bins of 0.01 degree
         centres = _peaks_at(counts, edges, sigma)
-        gaps = np.diff(centres)
-        close = int(np.sum(gaps < 0.3 * np.median(gaps))) if len(gaps) >= 2 else 0
+        close = _close_pairs(centres)
         # Sharp cones may show one close pair of a real table (the HDL-64E's 0.09 degree).
         if len(centres) <= MAX_LASERS and close <= (1 if sigma == 2.0 else 0):
             break
     return centres
+
+
+def _close_pairs(centres: np.ndarray) -> int:
+    """Pairs of neighbouring peaks closer than 0.3 of the median gap and of the gaps beside
+    them (the smaller one; the one gap at an edge): one cone split in two at too fine a scale.
+    The median alone is widened by dead lasers: a dense unit's lasers 0.1 degree apart beside
+    dead ones a degree away are no split; the gaps beside alone would take a table's own pairs
+    (the Pandar64's 0.16 degree beside 0.82) for splits."""
+    gaps = np.diff(centres)
+    if len(gaps) < 2:
+        return 0
+    beside = np.minimum(np.append(gaps[1:], np.inf), np.insert(gaps[:-1], 0, np.inf))
+    return int(np.sum((gaps < 0.3 * np.median(gaps)) & (gaps < 0.3 * beside)))
 
 
 def _peaks_at(counts, edges, sigma: float) -> np.ndarray:
