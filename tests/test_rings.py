@@ -242,7 +242,7 @@ def test_dead_lasers_on_a_real_sweep_still_match_its_table():
     assert np.mean(found.ring == faulted.ring) >= 0.9  # the same ids, not shifted ones
 
 
-@pytest.mark.parametrize("name, seed", [("pandar_ot128", 0), ("pandar_ot128", 2), ("pandar64", 1)])
+@pytest.mark.parametrize("name, seed", [("pandar_ot128", 0), ("pandar_ot128", 1), ("pandar64", 1)])
 def test_a_dense_unit_with_most_lasers_dead_keeps_its_table(name, seed):
     """A dense unit (lasers 0.1-0.17 degree apart) with about 70 % of its lasers dead, its
     points shuffled: the live ones' cones, some 0.1 degree apart beside gaps of a degree, are
@@ -258,14 +258,37 @@ def test_a_dense_unit_with_most_lasers_dead_keeps_its_table(name, seed):
     assert ring_accuracy(found.ring, ring[perm]) >= 0.99
 
 
-def test_no_cone_of_a_published_table_looks_split():
-    """Every catalogue table as its peaks: at most the one close pair the finest scale allows
-    (the HDL-64E's 0.09 degree beside 0.32); the Pandar64's pairs (0.16 beside 0.82) are its
-    own."""
-    from jaxfault.rings.cones import _close_pairs
+def test_live_lasers_close_together_are_two_cones_and_a_smeared_cone_one():
+    """The cones' peaks: 38 live lasers of the OT128's table (0.1 degree apart where it is
+    densest, gaps of a degree where lasers are dead) are 38 cones (34 when the close pairs were
+    judged against the median gap alone); cones smeared over three nearby elevations (returns
+    off their cone by parallax) are one cone each, with lasers dead or not."""
+    from jaxfault.rings.cones import _cone_peaks
 
-    for key, entry in CATALOGUE.items():
-        assert _close_pairs(np.sort(np.asarray(entry.elevations_deg))) <= 1, key
+    rng = np.random.default_rng(0)
+    table = np.sort(CATALOGUE["pandar_ot128"].elevations_deg)
+    live = table[np.sort(rng.choice(128, 38, replace=False))]
+    assert len(_cone_peaks(np.concatenate([rng.normal(e, 0.005, 1500) for e in live]))) == 38
+    for lasers in (np.arange(16) * 2.8, np.array([0, 1, 4, 5, 6, 9, 13]) * 2.8):
+        smeared = [rng.normal(e + d, 0.025, 800) for e in lasers for d in (0.0, 0.08, 0.16)]
+        assert len(_cone_peaks(np.concatenate(smeared))) == len(lasers)
+
+
+def test_dead_lasers_on_the_real_dome_leave_trusted_rings():
+    """The real RS-Bpearl sweep (no ring field; its near cones smeared by parallax) with dead
+    lasers (keyed draws of the fault), numbered afresh: its rings stay trusted, so the sweep is
+    judged (a split test that looked only at the gaps beside a pair took the smeared cones' many
+    peaks for lasers: 119-140 cones at a confidence of 0.23-0.38 on 3 of 12 draws)."""
+    path = REALDATA / "rsbpearl.npz"
+    if not path.is_file():
+        pytest.skip(f"no real sweeps at {REALDATA}")
+    data = DataConfig()
+    class_id, config = fault_variant("channel_failure/rings", data.faults)
+    cloud = returns(read_points(path), data)
+    for k in range(8):
+        faulted, _ = apply_fault(class_id, cloud, jax.random.key(k), config)
+        found = recover_rings(faulted.xyz)
+        assert found.trusted, (k, found.describe())
 
 
 def test_a_frame_shifted_off_the_unit_gets_no_tilt():

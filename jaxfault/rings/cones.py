@@ -285,8 +285,8 @@ def _cone_peaks(sample: np.ndarray) -> np.ndarray:
 
     A cone's width is not known in advance (a calibrated table gives sharp cones, parallax
     and deskewing wide ones): the histogram is smoothed at growing scales, and the finest
-    scale whose peaks could be a sensor's lasers (at most 256, no two closer than 0.3 times
-    the median gap) gives the cones."""
+    scale whose peaks could be a sensor's lasers (at most 256, no cone split in two:
+    :func:`_split_pairs`) gives the cones."""
     if len(sample) == 0:
         return np.zeros(0)
     low, high = float(sample.min()) - 1.0, float(sample.max()) + 1.0
@@ -294,28 +294,36 @@ def _cone_peaks(sample: np.ndarray) -> np.ndarray:
     counts, edges = np.histogram(sample, bins=bins, range=(low, high))
     centres = np.zeros(0)
     for sigma in (2.0, 5.0, 15.0, 40.0):  # bins of 0.01 degree
-        centres = _peaks_at(counts, edges, sigma)
-        close = _close_pairs(centres)
+        peaks, smooth = _peaks_at(counts, sigma)
+        centres = (edges[peaks] + edges[peaks + 1]) / 2.0
+        close = _split_pairs(peaks, smooth)
         # Sharp cones may show one close pair of a real table (the HDL-64E's 0.09 degree).
         if len(centres) <= MAX_LASERS and close <= (1 if sigma == 2.0 else 0):
             break
     return centres
 
 
-def _close_pairs(centres: np.ndarray) -> int:
-    """Pairs of neighbouring peaks closer than 0.3 of the median gap and of the gaps beside
-    them (the smaller one; the one gap at an edge): one cone split in two at too fine a scale.
-    The median alone is widened by dead lasers: a dense unit's lasers 0.1 degree apart beside
-    dead ones a degree away are no split; the gaps beside alone would take a table's own pairs
-    (the Pandar64's 0.16 degree beside 0.82) for splits."""
-    gaps = np.diff(centres)
+def _split_pairs(peaks: np.ndarray, smooth: np.ndarray) -> int:
+    """Pairs of neighbouring peaks (indices into the smoothed histogram `smooth`) that look
+    like one cone split in two at too fine a scale: closer than 0.3 of the median gap, with
+    the histogram between them staying above a quarter of the lower peak. Two lasers' cones
+    empty the histogram between them however close they are, so that a dense unit's live
+    lasers 0.1 degree apart, beside dead ones a degree away (which widen the median gap), are
+    no split."""
+    gaps = np.diff(peaks)
     if len(gaps) < 2:
         return 0
-    beside = np.minimum(np.append(gaps[1:], np.inf), np.insert(gaps[:-1], 0, np.inf))
-    return int(np.sum((gaps < 0.3 * np.median(gaps)) & (gaps < 0.3 * beside)))
+    split = 0
+    for i in np.flatnonzero(gaps < 0.3 * np.median(gaps)):
+        left, right = peaks[i], peaks[i + 1]
+        lower = min(smooth[left], smooth[right])
+        split += int(smooth[left : right + 1].min() > 0.25 * lower)
+    return split
 
 
-def _peaks_at(counts, edges, sigma: float) -> np.ndarray:
+def _peaks_at(counts, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """The histogram `counts` smoothed by a Gaussian of `sigma` bins, and the indices of its
+    peaks that stand above counting noise."""
     half = int(3 * sigma)
     kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
     kernel /= kernel.sum()
@@ -329,11 +337,10 @@ def _peaks_at(counts, edges, sigma: float) -> np.ndarray:
     )
     peaks = peaks[keep]
     if len(peaks) == 0:
-        return np.zeros(0)
+        return peaks, smooth
     heights = smooth[peaks]
     # A laser's cone holds at least a twentieth of a typical laser's returns.
-    peaks = peaks[heights >= 0.05 * np.percentile(heights, 90)]
-    return (edges[peaks] + edges[peaks + 1]) / 2.0
+    return peaks[heights >= 0.05 * np.percentile(heights, 90)], smooth
 
 
 def _unsplit(centres: np.ndarray) -> np.ndarray:
