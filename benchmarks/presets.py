@@ -4,8 +4,8 @@
         [--families highway,urban,rural,campus,indoor] [--seeds 1] [--draws 1]
 
 For every preset of :data:`jaxfault.sim.PRESETS` (the catalogue's units as the simulator has
-them) and every scene family, `--seeds` normal sweeps (scene seeds from 90,000 on, beyond any
-the dataset builder draws for the default dataset), each judged as it is and with `--draws`
+them) and every scene family, `--seeds` normal sweeps (scene seeds from 90,000 on; the default
+dataset's scans are scenes 0-599), each judged as it is and with `--draws`
 keyed draws of each fault variant (:func:`jaxfault.realcheck.check_sweeps`, as
 ``benchmarks/real.py`` judges real sweeps): with the ring field, and without it, the sweep and
 each faulted copy numbered afresh (as ``check --drop-ring``). Per preset it prints the normal
