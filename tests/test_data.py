@@ -247,11 +247,19 @@ def test_renumbered_faulted_copies_are_numbered_as_a_users_ringless_file():
         faulted, _ = apply_fault(class_id, clean, jax.random.fold_in(key, class_id), faults)
         fresh = measure(faulted.xyz, None, config).grid  # what check --drop-ring measures
         np.testing.assert_array_equal(example["grid"], fresh)
-    # Numbered by the clean scan's rings, the dead lasers stay in the grid as dead rings;
-    # numbered afresh, they are gone.
-    kept = make_examples(scan_id, cloud, dataclasses.replace(config, renumber_faulted=0.0))
+    # Numbered by the clean scan's rings, the dead lasers stay in the grid as dead rings.
+    # Numbered afresh, they keep their ids where the live cones match the published table (as
+    # here), and are gone on a unit whose own calibration matches none (0.15 degree rms off).
     dead = CLASSES.index("channel_failure")
-    assert kept[dead]["grid"][..., 1].mean() > examples[dead]["grid"][..., 1].mean() + 0.05
+    kept = make_examples(scan_id, cloud, dataclasses.replace(config, renumber_faulted=0.0))
+    np.testing.assert_array_equal(kept[dead]["grid"], examples[dead]["grid"])
+    base = PRESETS["os1_64"]
+    jitter = np.random.default_rng(0).normal(0.0, 0.15, len(base.elevations_deg))
+    unit = dataclasses.replace(base, elevations_deg=tuple(np.add(base.elevations_deg, jitter)))
+    cloud = dataclasses.replace(simulate_scan(4, "urban", sensor=unit), ring=None)
+    fresh = make_examples(scan_id, cloud, config)
+    kept = make_examples(scan_id, cloud, dataclasses.replace(config, renumber_faulted=0.0))
+    assert kept[dead]["grid"][..., 1].mean() > fresh[dead]["grid"][..., 1].mean() + 0.05
     # A share of the scans, drawn from the scan id.
     from jaxfault.data import renumbers
 
