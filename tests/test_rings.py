@@ -230,13 +230,7 @@ def test_dead_lasers_on_a_real_sweep_still_match_its_table():
     published table, though the lowest live laser, seen only near the unit, lies half a gap
     off its table elevation; the dead lasers keep their ids (before: 11 cones from geometry,
     17 % of the returns right)."""
-    path = REALDATA / "pandarxt32.npz"
-    if not path.is_file():
-        pytest.skip(f"no real sweeps at {REALDATA}")
-    data = DataConfig()
-    class_id, config = fault_variant("channel_failure/rings", data.faults)
-    cloud = returns(read_points(path), data)
-    faulted, _ = apply_fault(class_id, cloud, jax.random.key(5), config)
+    faulted = next(_dead_laser_draws("pandarxt32.npz", [5]))
     found = recover_rings(faulted.xyz)
     assert found.source == "table" and found.n_rings == 32, found.describe()
     assert np.mean(found.ring == faulted.ring) >= 0.9  # the same ids, not shifted ones
@@ -278,17 +272,24 @@ def test_dead_lasers_on_the_real_dome_leave_trusted_rings():
     """The real RS-Bpearl sweep (no ring field; its near cones smeared by parallax) with dead
     lasers (keyed draws of the fault), numbered afresh: its rings stay trusted, so the sweep is
     judged (a split test that looked only at the gaps beside a pair took the smeared cones' many
-    peaks for lasers: 119-140 cones at a confidence of 0.23-0.38 on 3 of 12 draws)."""
-    path = REALDATA / "rsbpearl.npz"
+    peaks for lasers: 119-140 cones at a confidence of 0.23-0.38 on 3 of benchmarks/real.py's 12
+    draws, and failed here)."""
+    for k, faulted in enumerate(_dead_laser_draws("rsbpearl.npz", range(8))):
+        found = recover_rings(faulted.xyz)
+        assert found.trusted, (k, found.describe())
+
+
+def _dead_laser_draws(name: str, keys):
+    """The shared real sweep `name`'s returns with the dead-laser fault drawn by each of
+    ``jax.random.key(k)`` for k in `keys` (skips without the shared sweeps)."""
+    path = REALDATA / name
     if not path.is_file():
         pytest.skip(f"no real sweeps at {REALDATA}")
     data = DataConfig()
     class_id, config = fault_variant("channel_failure/rings", data.faults)
     cloud = returns(read_points(path), data)
-    for k in range(8):
-        faulted, _ = apply_fault(class_id, cloud, jax.random.key(k), config)
-        found = recover_rings(faulted.xyz)
-        assert found.trusted, (k, found.describe())
+    for k in keys:
+        yield apply_fault(class_id, cloud, jax.random.key(k), config)[0]
 
 
 def test_a_frame_shifted_off_the_unit_gets_no_tilt():
